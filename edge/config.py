@@ -1,0 +1,342 @@
+"""Pydantic models of the whole configuration file, validated before anything starts.
+
+Validation runs in two passes: the core sections first, then each sensor, strategy and sink
+block against the options model its plugin registered. Every problem from both passes is
+collected into one :class:`edge.errors.ConfigError`, each naming its key path
+(``sensors.lidar_bow.listen``), the bad value and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from edge.errors import ConfigError, ConfigProblem, UnknownNameError
+from edge.plugins import Registry
+
+
+class StrictModel(BaseModel):
+    """Base for config models: unknown keys are errors, values are not coerced loosely."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Mount(StrictModel):
+    """Pose of a sensor in the vessel body frame (FRD).
+
+    Position of the sensor's origin in metres, then the rotation from the sensor's own FRD
+    frame to the body frame as yaw, then pitch, then roll, in degrees.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    roll: float = Field(0.0, ge=-180, le=180)
+    pitch: float = Field(0.0, ge=-90, le=90)
+    yaw: float = Field(0.0, ge=-360, le=360)
+
+    def rotation(self) -> np.ndarray:
+        """3x3 rotation taking sensor-frame vectors into the body frame."""
+        from edge.geo import rotation_zyx
+
+        return rotation_zyx(math.radians(self.yaw), math.radians(self.pitch),
+                            math.radians(self.roll))
+
+    def translation(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.z], dtype=np.float64)
+
+
+class Box(StrictModel):
+    """An axis-aligned box in the body frame (metres)."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Box:
+        if any(a > b for a, b in zip(self.min, self.max, strict=True)):
+            raise ValueError("every min must be <= the matching max")
+        return self
+
+
+class VesselConfig(StrictModel):
+    """The own vessel: its name, where the sea surface is, and the hull to ignore."""
+
+    name: str = "own ship"
+    # z (FRD, down positive) of the calm sea surface in the body frame.
+    waterline_z: float = 0.0
+    # Points inside this box are the vessel itself (hull, superstructure) and are dropped.
+    hull_box: Box | None = None
+
+
+class ClusterConfig(StrictModel):
+    method: Literal["grid"] = "grid"
+    cell_m: float = Field(1.0, gt=0, description="grid cell size for connected components")
+    min_points: int = Field(5, ge=1)
+    max_extent_m: float = Field(400.0, gt=0)
+
+
+class LidarPerceptionConfig(StrictModel):
+    """The first LiDAR pipeline: range and water filtering, voxels, clustering."""
+
+    min_range_m: float = Field(1.0, ge=0)
+    max_range_m: float = Field(200.0, gt=0)
+    voxel_m: float = Field(0.2, ge=0, description="voxel size; 0 turns downsampling off")
+    water_intensity_max: float = Field(10.0, ge=0)
+    water_band_m: float = Field(0.6, ge=0, description="half-height of the band around sea level")
+    below_water_m: float = Field(1.0, ge=0, description="points this far under the sea are dropped")
+    cluster: ClusterConfig = ClusterConfig()
+
+    @model_validator(mode="after")
+    def _ranges(self) -> LidarPerceptionConfig:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError("min_range_m must be smaller than max_range_m")
+        return self
+
+
+class PerceptionConfig(StrictModel):
+    lidar: LidarPerceptionConfig = LidarPerceptionConfig()
+
+
+class FusionConfig(BaseModel):
+    """Which strategy runs, on which master sensor, within which budget.
+
+    Keys other than those below are the strategy's own options.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    strategy: str = "lidar"
+    master: str | None = Field(None, description="sensor whose frames drive the ticks")
+    budget_ms: float | None = Field(None, gt=0, description="frame budget; default from profile")
+    sync_tolerance_ms: float = Field(150.0, gt=0)
+
+
+class SchedulerConfig(StrictModel):
+    profile: Literal["generic_x86", "orin_nx_16gb", "agx_orin", "orin_nano_8gb"] = "generic_x86"
+    ewma_alpha: float = Field(0.2, gt=0, le=1)
+
+
+class TrackerConfig(StrictModel):
+    gate_m: float = Field(8.0, gt=0, description="association distance")
+    max_age_s: float = Field(3.0, gt=0, description="a track unseen this long is lost")
+    confirm_hits: int = Field(2, ge=1)
+
+
+class SupervisorConfig(StrictModel):
+    backoff_initial_s: float = Field(0.5, gt=0)
+    backoff_max_s: float = Field(30.0, gt=0)
+    stable_after_s: float = Field(30.0, gt=0)
+    max_restarts: int = Field(10, ge=1)
+    restart_window_s: float = Field(60.0, gt=0)
+
+
+class StatusConfig(StrictModel):
+    file: Path | None = None  # JSON status written here (and at shutdown)
+    interval_s: float = Field(1.0, gt=0)
+    sensor_timeout_s: float = Field(1.0, gt=0, description="a sensor silent this long is missing")
+
+
+class SensorBlock(BaseModel):
+    """A sensor: driver name, mount, and the driver's own options inline."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    driver: str
+    mount: Mount = Mount()
+    enabled: bool = True
+
+
+class OutputBlock(BaseModel):
+    """An output: sink name and the sink's own options inline."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    sink: str
+    enabled: bool = True
+
+
+class RawConfig(StrictModel):
+    """The whole file after the first pass (plugin options still unvalidated)."""
+
+    vessel: VesselConfig = VesselConfig()
+    sensors: dict[str, SensorBlock]
+    fusion: FusionConfig = FusionConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    outputs: list[OutputBlock] = []
+    scheduler: SchedulerConfig = SchedulerConfig()
+    supervisor: SupervisorConfig = SupervisorConfig()
+    status: StatusConfig = StatusConfig()
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """A validated sensor block: what a driver factory receives."""
+
+    name: str
+    driver: str
+    mount: Mount
+    options: BaseModel
+
+
+@dataclass(frozen=True)
+class StrategySpec:
+    """What a strategy factory receives."""
+
+    name: str
+    options: BaseModel
+    perception: PerceptionConfig
+    vessel: VesselConfig
+    mounts: dict[str, Mount]
+
+
+@dataclass(frozen=True)
+class SinkSpec:
+    """What a sink factory receives."""
+
+    name: str  # e.g. "nmea_udp#0"
+    sink: str
+    options: BaseModel
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole validated configuration."""
+
+    raw: RawConfig
+    sensors: dict[str, SensorSpec]
+    strategy: StrategySpec
+    outputs: list[SinkSpec]
+    master: str
+
+    @property
+    def fusion(self) -> FusionConfig:
+        return self.raw.fusion
+
+
+def _dotted(prefix: tuple[str | int, ...], loc: tuple[str | int, ...]) -> str:
+    return ".".join(str(p) for p in (*prefix, *loc))
+
+
+def _problems(err: ValidationError, prefix: tuple[str | int, ...] = ()) -> list[ConfigProblem]:
+    out = []
+    for e in err.errors(include_url=False):
+        loc = tuple(e["loc"])
+        value = e.get("input")
+        if e["type"] == "missing":
+            value = None
+            expected = "a value (this key is required)"
+        elif e["type"] == "extra_forbidden":
+            expected = "no such key (unknown key)"
+        else:
+            expected = e["msg"]
+            ctx = e.get("ctx") or {}
+            if "expected" in ctx:
+                expected = f"{e['msg']}"
+        out.append(ConfigProblem(_dotted(prefix, loc), value, expected))
+    return out
+
+
+def _validate_options(
+    model: type[BaseModel], data: dict[str, Any], prefix: tuple[str | int, ...],
+    problems: list[ConfigProblem],
+) -> BaseModel | None:
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        problems.extend(_problems(err, prefix))
+        return None
+
+
+def _unknown(path: str, err: UnknownNameError) -> ConfigProblem:
+    known = ", ".join(err.known) or "none"
+    return ConfigProblem(path, err.name, f"one of the known {err.kind}s: {known}")
+
+
+def validate_config(data: Any, registry: Registry, source: str = "config") -> Config:
+    """Validate a parsed YAML document; raise ConfigError listing every problem."""
+    problems: list[ConfigProblem] = []
+    if not isinstance(data, dict):
+        raise ConfigError([ConfigProblem("<top>", data, "a mapping of sections")], source)
+    try:
+        raw = RawConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_problems(err), source) from None
+
+    sensors: dict[str, SensorSpec] = {}
+    for name, block in raw.sensors.items():
+        if not block.enabled:
+            continue
+        try:
+            entry = registry.drivers.get(block.driver)
+        except UnknownNameError as err:
+            problems.append(_unknown(f"sensors.{name}.driver", err))
+            continue
+        opts = _validate_options(entry.options, dict(block.model_extra or {}),
+                                 ("sensors", name), problems)
+        if opts is not None:
+            sensors[name] = SensorSpec(name, block.driver, block.mount, opts)
+
+    fusion = raw.fusion
+    strategy_opts: BaseModel | None = None
+    try:
+        sentry = registry.strategies.get(fusion.strategy)
+        strategy_opts = _validate_options(sentry.options, dict(fusion.model_extra or {}),
+                                          ("fusion",), problems)
+    except UnknownNameError as err:
+        problems.append(_unknown("fusion.strategy", err))
+
+    master = fusion.master
+    if master is not None and master not in raw.sensors:
+        problems.append(ConfigProblem("fusion.master", master,
+                                      f"one of the configured sensors: {', '.join(raw.sensors)}"))
+    if master is None:
+        # Default master: the first sensor whose driver produces point clouds ("lidar" role).
+        lidars = [n for n, s in sensors.items()
+                  if getattr(s.options, "ROLE", None) == "lidar"]
+        master = lidars[0] if lidars else next(iter(sensors), "")
+
+    outputs: list[SinkSpec] = []
+    for i, out in enumerate(raw.outputs):
+        if not out.enabled:
+            continue
+        try:
+            oentry = registry.sinks.get(out.sink)
+        except UnknownNameError as err:
+            problems.append(_unknown(f"outputs.{i}.sink", err))
+            continue
+        oopts = _validate_options(oentry.options, dict(out.model_extra or {}), ("outputs", i),
+                                  problems)
+        if oopts is not None:
+            outputs.append(SinkSpec(f"{out.sink}#{i}", out.sink, oopts))
+
+    if problems:
+        raise ConfigError(problems, source)
+    assert strategy_opts is not None
+    strategy = StrategySpec(fusion.strategy, strategy_opts, raw.perception, raw.vessel,
+                            {n: s.mount for n, s in sensors.items()})
+    return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master)
+
+
+def load_config(path: str | Path, registry: Registry) -> Config:
+    """Read and validate a YAML configuration file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError([ConfigProblem("<file>", str(p), f"a readable file ({err.strerror})")],
+                          str(p)) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown place"
+        raise ConfigError([ConfigProblem("<yaml>", where, f"valid YAML ({err})")], str(p)) from None
+    return validate_config(data, registry, source=str(p))

@@ -1,0 +1,211 @@
+"""The data that flows: drivers -> buffers -> scheduler -> fusion -> tracker -> sinks.
+
+Conventions (see DESIGN.md): body frame FRD (x forward, y starboard, z down), local level
+frame NED, UTC as integer nanoseconds, SI units inside (metres, seconds, radians), point data
+as float32 numpy arrays. Bearings and headings are radians clockwise from north.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+U8 = npt.NDArray[np.uint8]
+U16 = npt.NDArray[np.uint16]
+
+
+class TimeQuality(enum.IntEnum):
+    """How far a message's time stamp can be trusted (higher is better)."""
+
+    HOST = 0  # host receive time: the sensor clock was missing or implausible
+    SENSOR = 1  # the sensor's own clock, plausible but not known to be disciplined
+    GNSS = 2  # the sensor's clock is locked to GNSS time (PPS / PTP)
+
+
+class Frame(str, enum.Enum):
+    """Coordinate frame of a point cloud."""
+
+    SENSOR = "sensor"  # the sensor's own FRD frame (driver output)
+    BODY = "body"  # vessel body FRD frame (after the mount transform)
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloud:
+    """One LiDAR frame (a full rotation).
+
+    ``xyz`` is (N, 3) float32 metres in ``frame``; ``t_ns`` per-point UTC ns; ``intensity``
+    the device's reflectivity (0..255 on Hesai, calibrated reflectivity on Ouster);
+    ``channel`` the laser index (0-based); ``return_id`` 0 for the first/only listed return,
+    1 for the second of a dual-return pair.
+    """
+
+    sensor: str
+    stamp_ns: int  # frame time: the time of the first point
+    xyz: F32
+    t_ns: I64
+    intensity: F32
+    channel: U16
+    return_id: U8
+    frame: Frame = Frame.SENSOR
+    time_quality: TimeQuality = TimeQuality.SENSOR
+    frame_id: int = 0
+    complete: bool = True  # False when packets were missing
+
+    def __post_init__(self) -> None:
+        n = self.xyz.shape[0]
+        if self.xyz.shape != (n, 3) or self.xyz.dtype != np.float32:
+            raise ValueError(f"xyz must be (N,3) float32, got {self.xyz.shape} {self.xyz.dtype}")
+        for name in ("t_ns", "intensity", "channel", "return_id"):
+            arr = getattr(self, name)
+            if arr.shape != (n,):
+                raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+    def select(self, mask: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> PointCloud:
+        """A cloud with only the points picked by a boolean mask or index array."""
+        return PointCloud(
+            sensor=self.sensor,
+            stamp_ns=self.stamp_ns,
+            xyz=self.xyz[mask],
+            t_ns=self.t_ns[mask],
+            intensity=self.intensity[mask],
+            channel=self.channel[mask],
+            return_id=self.return_id[mask],
+            frame=self.frame,
+            time_quality=self.time_quality,
+            frame_id=self.frame_id,
+            complete=self.complete,
+        )
+
+    def with_xyz(self, xyz: F32, frame: Frame) -> PointCloud:
+        """The same points expressed in another frame."""
+        return PointCloud(
+            sensor=self.sensor,
+            stamp_ns=self.stamp_ns,
+            xyz=xyz,
+            t_ns=self.t_ns,
+            intensity=self.intensity,
+            channel=self.channel,
+            return_id=self.return_id,
+            frame=frame,
+            time_quality=self.time_quality,
+            frame_id=self.frame_id,
+            complete=self.complete,
+        )
+
+
+@dataclass(frozen=True)
+class GnssFix:
+    """A position fix of the GNSS antenna (WGS84)."""
+
+    sensor: str
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0  # height above mean sea level
+    quality: int = 1  # GGA fix quality (0 none, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float, ...)
+    num_sats: int = 0
+    hdop: float = float("nan")
+    time_quality: TimeQuality = TimeQuality.SENSOR
+
+
+@dataclass(frozen=True)
+class Velocity:
+    """Speed and course over ground."""
+
+    sensor: str
+    t_ns: int
+    sog_mps: float
+    cog_rad: float  # clockwise from true north
+    time_quality: TimeQuality = TimeQuality.SENSOR
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """Heading (and roll/pitch when the source gives them) of the vessel body frame."""
+
+    sensor: str
+    t_ns: int
+    heading_rad: float  # true heading, clockwise from north
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    time_quality: TimeQuality = TimeQuality.SENSOR
+
+
+@dataclass(frozen=True)
+class NavState:
+    """Own-ship navigation state at one instant, for the vessel reference point (body origin)."""
+
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    heading_rad: float
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    sog_mps: float = 0.0
+    cog_rad: float = 0.0
+    valid: bool = True
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One obstacle found in one frame, in the body frame."""
+
+    t_ns: int
+    sensor: str
+    position: F64  # (3,) best estimate of the obstacle's centre, body FRD metres
+    centroid: F64  # (3,) mean of its points
+    nearest: F64  # (3,) the point nearest the vessel
+    extent: F64  # (3,) length, width, height of its bounding box (m)
+    n_points: int
+    class_name: str = "unknown"
+    class_prob: float = 0.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """A tracked obstacle placed in WGS84, ready for the sinks."""
+
+    track_id: int  # stable for the life of the track
+    number: int  # 0..99 for NMEA TTM/TLL
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    range_m: float  # from own ship reference point
+    bearing_rad: float  # true, clockwise from north
+    course_rad: float = 0.0
+    speed_mps: float = 0.0
+    class_name: str = "unknown"
+    status: str = "T"  # T tracking, Q acquiring, L lost
+    n_points: int = 0
+
+
+@dataclass(frozen=True)
+class TargetReport:
+    """Everything a sink needs for one output cycle."""
+
+    t_ns: int
+    own: NavState | None
+    targets: tuple[Target, ...] = field(default_factory=tuple)
+
+
+Message = PointCloud | GnssFix | Velocity | Attitude
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """What one scheduler tick hands the fusion strategy: time-aligned sensor data."""
+
+    t_ns: int  # the master frame's time
+    clouds: dict[str, PointCloud]  # LiDAR frames in their sensor frames, by sensor name
+    nav: NavState | None  # own ship at t_ns, when known
+    missing: tuple[str, ...] = ()  # sensors expected but absent or stale this tick

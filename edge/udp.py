@@ -1,0 +1,121 @@
+"""UDP plumbing shared by every network driver and sink: addresses, receive buffers, drops."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+_LOG = logging.getLogger(__name__)
+
+DEFAULT_RCVBUF = 8 * 1024 * 1024
+
+
+def parse_hostport(text: str, default_port: int | None = None) -> tuple[str, int]:
+    """``"host:port"`` (or ``"host"`` with a default port, or ``"[v6]:port"``) as a tuple."""
+    text = text.strip()
+    host, sep, port = text.rpartition(":")
+    if text.startswith("[") and "]" in text:
+        close = text.index("]")
+        host, rest = text[1:close], text[close + 1:]
+        sep, port = (":", rest[1:]) if rest.startswith(":") else ("", "")
+    elif not sep:
+        host, port = text, ""
+    if not port:
+        if default_port is None:
+            raise ValueError(f"{text!r} has no port; expected host:port")
+        return host or "0.0.0.0", default_port
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{text!r}: port must be 1..65535")
+    return host or "0.0.0.0", int(port)
+
+
+def validate_hostport(text: str) -> str:
+    """Pydantic-friendly check; returns the text unchanged when it parses."""
+    parse_hostport(text)
+    return text
+
+
+@dataclass
+class BufferReport:
+    requested: int
+    granted: int  # what the kernel reports (Linux doubles the request for bookkeeping)
+    clamped: bool
+
+
+def set_rcvbuf(sock: socket.socket, size: int) -> BufferReport:
+    """Ask for a receive buffer, read back what was granted, warn when rmem_max clamped it."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    clamped = granted < size  # Linux reports double the usable size when not clamped
+    if clamped:
+        _LOG.warning(
+            "UDP receive buffer clamped to %d bytes (asked %d); raise net.core.rmem_max",
+            granted, size)
+    return BufferReport(size, granted, clamped)
+
+
+def kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped on this socket (the drops column of /proc/net/udp)."""
+    try:
+        inode = str(Path(f"/proc/self/fd/{sock.fileno()}").readlink()).strip("socket:[]")
+    except OSError:
+        return None
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) >= 13 and cols[9] == inode:
+                return int(cols[12])
+    return None
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, on_datagram: Callable[[bytes, int], None],
+                 on_error: Callable[[Exception], None]) -> None:
+        self._on_datagram = on_datagram
+        self._on_error = on_error
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self._on_datagram(data, time.time_ns())
+
+    def error_received(self, exc: Exception) -> None:
+        self._on_error(exc)
+
+
+def open_socket(host: str, port: int, rcvbuf: int = DEFAULT_RCVBUF,
+                broadcast: bool = True) -> tuple[socket.socket, BufferReport]:
+    """A bound, non-blocking UDP socket with SO_REUSEADDR and a large receive buffer."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if broadcast:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        report = set_rcvbuf(sock, rcvbuf)
+        sock.bind((host, port))
+        sock.setblocking(False)
+    except OSError:
+        sock.close()
+        raise
+    return sock, report
+
+
+async def open_receiver(
+    host: str, port: int, on_datagram: Callable[[bytes, int], None],
+    on_error: Callable[[Exception], None] = lambda exc: None,
+    rcvbuf: int = DEFAULT_RCVBUF,
+) -> tuple[asyncio.DatagramTransport, socket.socket, BufferReport]:
+    """Bind a UDP receiver; ``on_datagram(payload, host_rx_ns)`` runs on the event loop."""
+    sock, report = open_socket(host, port, rcvbuf)
+    loop = asyncio.get_running_loop()
+    transport, _ = await loop.create_datagram_endpoint(
+        lambda: _Protocol(on_datagram, on_error), sock=sock)
+    return transport, sock, report
