@@ -1,0 +1,1 @@
+"""LiDAR perception: filtering, downsampling, clustering and per-cluster measurements."""

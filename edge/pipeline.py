@@ -1,0 +1,39 @@
+"""One tick of numeric work: fusion strategy -> geolocation -> tracker -> a target report."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from edge.config import Config
+from edge.geo import body_to_geodetic
+from edge.messages import Bundle, TargetReport
+from edge.strategy import StageClock, Strategy
+from edge.tracking import GeoDetection, NearestTracker
+
+
+class Pipeline:
+    """Runs in the scheduler's worker thread; holds the tracker's state between ticks."""
+
+    def __init__(self, config: Config, strategy: Strategy) -> None:
+        self.strategy = strategy
+        self.tracker = NearestTracker(config.raw.tracker)
+        self.quality_levels = strategy.quality_levels
+        self.ungeolocated = 0  # ticks whose detections could not be placed (no nav state)
+
+    def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport:
+        detections = self.strategy.process(bundle, quality, clock)
+        nav = bundle.nav
+        if nav is None or not nav.valid:
+            if detections:
+                self.ungeolocated += 1
+            return TargetReport(bundle.t_ns, nav, ())
+        with clock.stage("geolocate"):
+            geo: list[GeoDetection] = []
+            if detections:
+                pts = np.array([d.position for d in detections])
+                lat, lon, _ = body_to_geodetic(pts, nav)
+                geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name)
+                       for a, o, d in zip(lat, lon, detections, strict=True)]
+        with clock.stage("track"):
+            targets = self.tracker.update(bundle.t_ns, nav, geo)
+        return TargetReport(bundle.t_ns, nav, tuple(targets))

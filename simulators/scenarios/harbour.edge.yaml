@@ -1,0 +1,39 @@
+# Daemon configuration for the built-in harbour scenario (used by `edge demo`).
+# The sensor blocks are what a boat would have, pointed at the simulators on loopback.
+vessel:
+  name: demo vessel
+  waterline_z: 0.0          # body origin at the waterline
+  hull_box: {min: [-6.0, -2.0, -4.0], max: [3.0, 2.0, 0.5]}
+
+sensors:
+  lidar_bow:
+    driver: hesai_xt32
+    listen: "127.0.0.1:2368"
+    mount: {x: 2.0, y: 0.0, z: -2.5}
+  gnss:
+    driver: nmea_gnss
+    listen: "127.0.0.1:10111"
+    mount: {x: 0.0, y: 0.0, z: -3.0}
+
+fusion:
+  strategy: lidar
+  master: lidar_bow
+
+perception:
+  lidar:
+    min_range_m: 3.0
+    max_range_m: 200.0
+    voxel_m: 0.2
+    cluster: {cell_m: 1.0, min_points: 8}
+
+tracker: {gate_m: 8.0, max_age_s: 3.0, confirm_hits: 2}
+
+outputs:
+  - sink: nmea_udp
+    target: "127.0.0.1:10110"
+    sentences: [TTM, TLL]
+    own_ship: [GGA, RMC, HDT]
+    target_rate_hz: 1.0
+
+scheduler: {profile: generic_x86}
+status: {interval_s: 1.0, sensor_timeout_s: 1.0}
