@@ -260,18 +260,32 @@ def _unknown(path: str, err: UnknownNameError) -> ConfigProblem:
     return ConfigProblem(path, err.name, f"one of the known {err.kind}s: {known}")
 
 
+def _section(data: dict[str, Any], key: str, kind: type) -> Any:
+    value = data.get(key)
+    return value if isinstance(value, kind) else kind()
+
+
 def validate_config(data: Any, registry: Registry, source: str = "config") -> Config:
-    """Validate a parsed YAML document; raise ConfigError listing every problem."""
-    problems: list[ConfigProblem] = []
+    """Validate a parsed YAML document; raise ConfigError listing every problem.
+
+    The plugin blocks are checked even when the core sections have errors, so one run of
+    ``edge check-config`` shows everything that is wrong.
+    """
     if not isinstance(data, dict):
         raise ConfigError([ConfigProblem("<top>", data, "a mapping of sections")], source)
+    problems: list[ConfigProblem] = []
+    raw: RawConfig | None = None
     try:
         raw = RawConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_problems(err), source) from None
+        problems.extend(_problems(err))
 
     sensors: dict[str, SensorSpec] = {}
-    for name, block in raw.sensors.items():
+    for name, block_data in _section(data, "sensors", dict).items():
+        try:
+            block = SensorBlock.model_validate(block_data)
+        except ValidationError:
+            continue  # already reported by the first pass
         if not block.enabled:
             continue
         try:
@@ -284,27 +298,25 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
         if opts is not None:
             sensors[name] = SensorSpec(name, block.driver, block.mount, opts)
 
-    fusion = raw.fusion
     strategy_opts: BaseModel | None = None
     try:
-        sentry = registry.strategies.get(fusion.strategy)
-        strategy_opts = _validate_options(sentry.options, dict(fusion.model_extra or {}),
-                                          ("fusion",), problems)
-    except UnknownNameError as err:
-        problems.append(_unknown("fusion.strategy", err))
-
-    master = fusion.master
-    if master is not None and master not in raw.sensors:
-        problems.append(ConfigProblem("fusion.master", master,
-                                      f"one of the configured sensors: {', '.join(raw.sensors)}"))
-    if master is None:
-        # Default master: the first sensor whose driver produces point clouds ("lidar" role).
-        lidars = [n for n, s in sensors.items()
-                  if getattr(s.options, "ROLE", None) == "lidar"]
-        master = lidars[0] if lidars else next(iter(sensors), "")
+        fusion = FusionConfig.model_validate(_section(data, "fusion", dict))
+    except ValidationError:
+        fusion = None
+    if fusion is not None:
+        try:
+            sentry = registry.strategies.get(fusion.strategy)
+            strategy_opts = _validate_options(sentry.options, dict(fusion.model_extra or {}),
+                                              ("fusion",), problems)
+        except UnknownNameError as err:
+            problems.append(_unknown("fusion.strategy", err))
 
     outputs: list[SinkSpec] = []
-    for i, out in enumerate(raw.outputs):
+    for i, out_data in enumerate(_section(data, "outputs", list)):
+        try:
+            out = OutputBlock.model_validate(out_data)
+        except ValidationError:
+            continue
         if not out.enabled:
             continue
         try:
@@ -317,10 +329,20 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
         if oopts is not None:
             outputs.append(SinkSpec(f"{out.sink}#{i}", out.sink, oopts))
 
-    if problems:
+    master = fusion.master if fusion is not None else None
+    names = list(_section(data, "sensors", dict))
+    if master is not None and master not in names:
+        problems.append(ConfigProblem("fusion.master", master,
+                                      f"one of the configured sensors: {', '.join(names)}"))
+    if master is None:
+        # Default master: the first sensor whose driver produces point clouds.
+        lidars = [n for n, s in sensors.items() if getattr(s.options, "ROLE", None) == "lidar"]
+        master = lidars[0] if lidars else next(iter(sensors), "")
+
+    if problems or raw is None:
         raise ConfigError(problems, source)
     assert strategy_opts is not None
-    strategy = StrategySpec(fusion.strategy, strategy_opts, raw.perception, raw.vessel,
+    strategy = StrategySpec(raw.fusion.strategy, strategy_opts, raw.perception, raw.vessel,
                             {n: s.mount for n, s in sensors.items()})
     return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master)
 

@@ -1,0 +1,52 @@
+"""Target numbers stay stable; lost tracks are reported once with status L."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from edge.config import TrackerConfig
+from edge.geo import ned_to_geodetic
+from edge.messages import NavState
+from edge.tracking import GeoDetection, NearestTracker
+
+OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
+
+
+def det(n, e):
+    lat, lon, _ = ned_to_geodetic(np.array([[n, e, 0.0]]), OWN.lat_deg, OWN.lon_deg, 0.0)
+    return GeoDetection(float(lat[0]), float(lon[0]), 100)
+
+
+def test_numbers_are_stable_and_motion_is_estimated():
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    seen = {}
+    for k in range(20):
+        t = k * 100_000_000
+        out = tr.update(t, OWN, [det(50 + 0.2 * k, 0), det(0, 80 - 0.3 * k)])
+        for target in out:
+            seen.setdefault(round(target.bearing_rad, 1), set()).add(target.number)
+    assert len(seen) == 2 and all(len(v) == 1 for v in seen.values())
+    first = [t for t in out if abs(t.bearing_rad) < 0.1][0]
+    assert math.isclose(first.speed_mps, 2.0, rel_tol=0.15)
+    assert abs(first.course_rad) < 0.1 or abs(first.course_rad - 2 * math.pi) < 0.1
+    assert math.isclose(first.range_m, 50 + 0.2 * 19, abs_tol=0.05)
+
+
+def test_unconfirmed_tracks_are_not_reported_and_lost_once():
+    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=3))
+    assert tr.update(0, OWN, [det(30, 30)]) == []
+    assert tr.update(100_000_000, OWN, [det(30, 30)]) == []
+    out = tr.update(200_000_000, OWN, [det(30, 30)])
+    assert [t.status for t in out] == ["T"]
+    # a far detection starts a second track, which is not reported yet
+    assert [t.number for t in tr.update(300_000_000, OWN, [det(30, 30), det(-60, 0)])] == \
+        [out[0].number]
+
+
+def test_lost_reported_exactly_once():
+    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=1))
+    tr.update(0, OWN, [det(30, 30)])
+    assert [t.status for t in tr.update(1_000_000_000, OWN, [])] == ["L"]
+    assert tr.update(1_100_000_000, OWN, []) == []
