@@ -1,0 +1,25 @@
+# Example boat configuration: a Hesai XT32 on the bow mast, a u-blox receiver on USB,
+# targets to the chart plotter network by broadcast. Validate with `edge check-config`.
+vessel:
+  name: my vessel
+  waterline_z: 0.0
+  hull_box: {min: [-8.0, -2.5, -5.0], max: [3.5, 2.5, 1.0]}
+
+sensors:
+  lidar_bow:
+    driver: hesai_xt32
+    listen: "0.0.0.0:2368"
+    mount: {x: 2.1, y: 0.0, z: -1.8}
+  gnss:
+    driver: nmea_gnss
+    port: /dev/ttyACM0
+    baud: 115200
+    mount: {x: -1.0, y: 0.0, z: -3.2}
+
+fusion: {strategy: lidar, master: lidar_bow}
+
+outputs:
+  - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
+
+scheduler: {profile: orin_nx_16gb}
+status: {file: /run/edge/status.json, interval_s: 1.0}
