@@ -1,0 +1,1 @@
+"""Hardware driver plugins, one package per device family."""

@@ -1,0 +1,423 @@
+"""NMEA 0183 GNSS / heading receiver over UDP or a serial port (driver "nmea_gnss").
+
+Sentences are cut out of an arbitrary byte stream (any split, garbage, NULs, the doubled
+``$$`` starts of ST Teseo receivers, sentences run together), their checksums checked, and
+the few that matter parsed with pynmea2: GGA/GNS/RMC -> GnssFix, RMC/VTG -> Velocity,
+HDT/THS -> Attitude (true heading only; HDG/HDM are magnetic and ignored). Anything
+malformed is counted and dropped.
+
+NMEA gives only a time of day; the date comes from the last RMC or ZDA (the host's UTC date
+until one arrives), and a time of day more than 12 h from the running clock crosses
+midnight. Sentences without a time (VTG, HDT, THS) take the last epoch's time advanced by
+the host clock. Every time is judged against the host clock (a receiver after a GPS week
+rollover reports 1999) and falls back to host receive time when implausible.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import logging
+import math
+import re
+import time
+from collections import Counter
+from typing import Any, ClassVar
+
+import pynmea2
+import serial
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from edge.config import SensorSpec
+from edge.driver import Driver, Publish
+from edge.errors import DeviceOpenError, DriverError
+from edge.hookspecs import hookimpl
+from edge.messages import Attitude, GnssFix, Message, TimeQuality, Velocity
+from edge.outputs.nmea import KNOT, checksum
+from edge.timebase import judge_sensor_clock
+from edge.udp import open_receiver, parse_hostport
+
+_LOG = logging.getLogger(__name__)
+
+NS = 1_000_000_000
+DAY_NS = 86_400 * NS
+DEFAULT_UDP_PORT = 10110
+MAX_LINE = 200  # longer than the standard's 82: RTK receivers print 8-decimal minutes
+SOURCE_HOLD_NS = 5 * NS  # a preferred source seen this recently mutes the others
+UNTIMED_HOLD_NS = 2 * NS  # untimed sentences borrow the last epoch's time this long
+HANDLED = frozenset({"GGA", "GNS", "RMC", "VTG", "ZDA", "HDT", "THS"})
+_TOKEN = re.compile(rb"[$!][^$!\r\n]*")
+_UNPRINTABLE = re.compile(rb"[^\x20-\x7e]")
+_TOD = re.compile(r"(\d{2})(\d{2})(\d{2})(\.\d+)?")
+_GNS_QUALITY = {"A": 1, "P": 1, "D": 2, "R": 4, "F": 5, "E": 6, "M": 7, "S": 8}
+_EPOCH = dt.date(1970, 1, 1)
+
+
+class NmeaGnssOptions(BaseModel):
+    """Exactly one of ``listen`` (UDP) or ``port`` (serial)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    ROLE: ClassVar[str] = "gnss"
+
+    listen: str | None = Field(None, description="UDP host:port to receive on, e.g. 0.0.0.0:10110")
+    port: str | None = Field(None, description="serial device, e.g. /dev/ttyACM0")
+    baud: int = Field(115200, gt=0)
+    talkers: list[str] | None = Field(None, description="accept only these talker ids (GP, GN..)")
+    clock_tolerance_s: float = Field(86_400.0, gt=0,
+                                     description="receiver time this far from the host's is "
+                                                 "not trusted")
+    require_checksum: bool = True
+    pps: str | None = Field(None, description="PPS device, for the timebase (not read here)")
+
+    @field_validator("listen")
+    @classmethod
+    def _hostport(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_hostport(v, DEFAULT_UDP_PORT)
+        return v
+
+    @field_validator("talkers")
+    @classmethod
+    def _talker_ids(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
+        bad = [t for t in v if len(t) != 2 or not t.isalnum()]
+        if bad:
+            raise ValueError(f"talker ids are two letters (GP, GN, ...), got {bad}")
+        return [t.upper() for t in v]
+
+    @model_validator(mode="after")
+    def _one_source(self) -> NmeaGnssOptions:
+        if (self.listen is None) == (self.port is None):
+            got = "both" if self.listen is not None else "neither"
+            raise ValueError("set exactly one of 'listen' (UDP host:port) or 'port' "
+                             f"(serial device); got {got}")
+        return self
+
+
+def _tod_ns(text: str) -> int:
+    """``hhmmss[.sss]`` -> nanoseconds since midnight."""
+    m = _TOD.fullmatch(text)
+    if not m:
+        raise ValueError(f"bad time {text!r}")
+    h, mi, s = int(m[1]), int(m[2]), int(m[3])
+    if h > 23 or mi > 59 or s > 60:
+        raise ValueError(f"bad time {text!r}")
+    frac = round(float(m[4]) * NS) if m[4] else 0
+    return ((h * 60 + mi) * 60 + s) * NS + frac
+
+
+def _coord(text: str, hemi: str, is_lat: bool) -> float:
+    """``(d)ddmm.mmmm`` plus hemisphere -> signed degrees."""
+    whole, _, frac = text.partition(".")
+    if len(whole) < 3 or not whole.isdigit() or (frac and not frac.isdigit()):
+        raise ValueError(f"bad coordinate {text!r}")
+    deg, minutes = int(whole[:-2]), float(f"{whole[-2:]}.{frac or '0'}")
+    value = deg + minutes / 60.0
+    pos, neg = ("N", "S") if is_lat else ("E", "W")
+    if minutes >= 60.0 or value > (90.0 if is_lat else 180.0) or hemi not in (pos, neg):
+        raise ValueError(f"bad coordinate {text!r} {hemi!r}")
+    return -value if hemi == neg else value
+
+
+def _float(text: str | None) -> float | None:
+    """A numeric field; None when empty."""
+    if text is None or text == "":
+        return None
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"bad number {text!r}")
+    return value
+
+
+class NmeaStreamParser:
+    """Bytes in, GnssFix / Velocity / Attitude out; problems go to ``counters``."""
+
+    def __init__(self, sensor: str, counters: Counter[str] | None = None, *,
+                 require_checksum: bool = True, talkers: list[str] | None = None,
+                 clock_tolerance_s: float = 86_400.0, max_line: int = MAX_LINE) -> None:
+        self.sensor = sensor
+        self.counters: Counter[str] = Counter() if counters is None else counters
+        self.require_checksum = require_checksum
+        self.talkers = frozenset(talkers) if talkers else None
+        self.clock_tolerance_s = clock_tolerance_s
+        self.max_line = max_line
+        self._tail = b""
+        self._date: dt.date | None = None  # last date from RMC/ZDA
+        self._last_utc: int | None = None  # receiver UTC of the last timed sentence
+        self._last_t = 0  # its time on the common scale, its quality, its host time
+        self._last_q = TimeQuality.HOST
+        self._last_host: int | None = None
+        self._seen: dict[str, int] = {}  # sentence type -> host ns last seen
+        self._alt = 0.0  # last GGA/GNS altitude, for RMC-only fixes
+
+    def feed(self, data: bytes, host_rx_ns: int, final: bool = False) -> list[Message]:
+        """Parse a chunk; ``final`` (one UDP datagram) flushes an unterminated last sentence."""
+        buf = self._tail + data
+        start = max(buf.rfind(b"$"), buf.rfind(b"!"))
+        if not final and start >= 0 and max(buf.rfind(b"\r"), buf.rfind(b"\n")) < start:
+            buf, self._tail = buf[:start], buf[start:]
+            if len(self._tail) > self.max_line:
+                self.counters["overlong"] += 1
+                self._tail = b""
+        else:
+            self._tail = b""
+        out: list[Message] = []
+        used = 0
+        for token in _TOKEN.findall(buf):
+            used += len(token)
+            self._sentence(token, host_rx_ns, out)
+        junk = len(buf) - used - buf.count(b"\r") - buf.count(b"\n")
+        if junk:
+            self.counters["garbage_bytes"] += junk
+        return out
+
+    def _sentence(self, token: bytes, host_rx_ns: int, out: list[Message]) -> None:
+        token = token.rstrip(b" \t")
+        if len(token) <= 1:  # a lone start character, as in "$$GNGSA"
+            return
+        if len(token) > self.max_line:
+            self.counters["overlong"] += 1
+            return
+        if token[:1] == b"!" or _UNPRINTABLE.search(token):
+            self.counters["ignored" if token[:1] == b"!" else "malformed"] += 1
+            return
+        text = token.decode("ascii")
+        star = text.rfind("*")
+        if star < 0:
+            self.counters["missing_checksum"] += 1
+            if self.require_checksum:
+                return
+            body = text[1:]
+        else:
+            body, given = text[1:star], text[star + 1:]
+            if given.upper() != checksum(body):
+                self.counters["bad_checksum"] += 1
+                return
+        self.counters["sentences"] += 1
+        address = body.split(",", 1)[0]
+        kind = address[2:]
+        if len(address) != 5 or address.startswith("P") or kind not in HANDLED:
+            self.counters["ignored"] += 1
+            return
+        if self.talkers is not None and address[:2] not in self.talkers:
+            self.counters["filtered"] += 1
+            return
+        try:
+            if kind == "THS":  # not in pynmea2: heading, mode
+                self._ths(body.split(","), host_rx_ns, out)
+            else:
+                msg = pynmea2.parse("$" + body)
+                getattr(self, f"_{kind.lower()}")(msg, host_rx_ns, out)
+        except Exception as err:  # anything a device sends must be survivable
+            self.counters["parse_error"] += 1
+            _LOG.debug("%s: cannot parse %r: %s", self.sensor, text, err)
+
+    # --- time ---------------------------------------------------------------------------
+
+    def _stamp(self, tod: str, host_rx_ns: int, date: dt.date | None = None) -> tuple[int, TimeQuality]:
+        """Receiver time of day (+ date) -> (t_ns on the common scale, TimeQuality)."""
+        tod_ns = _tod_ns(tod)
+        if date is not None:
+            utc = (date - _EPOCH).days * DAY_NS + tod_ns
+            self._date = date
+        else:
+            if self._date is not None and self._last_utc is not None:
+                assert self._last_host is not None
+                ref = self._last_utc + (host_rx_ns - self._last_host)
+            else:
+                ref = host_rx_ns
+            utc = ref - ref % DAY_NS + tod_ns
+            if utc - ref > DAY_NS // 2:
+                utc -= DAY_NS
+            elif ref - utc > DAY_NS // 2:
+                utc += DAY_NS
+        verdict = judge_sensor_clock(utc, host_rx_ns, self.clock_tolerance_s)
+        self._last_utc, self._last_host = utc, host_rx_ns
+        self._last_t, self._last_q = utc + verdict.offset_ns, verdict.quality
+        return self._last_t, verdict.quality
+
+    def _untimed(self, host_rx_ns: int) -> tuple[int, TimeQuality]:
+        if self._last_host is not None and 0 <= host_rx_ns - self._last_host <= UNTIMED_HOLD_NS:
+            return self._last_t + (host_rx_ns - self._last_host), self._last_q
+        return host_rx_ns, TimeQuality.HOST
+
+    def _recent(self, kinds: tuple[str, ...], host_rx_ns: int) -> bool:
+        return any(host_rx_ns - self._seen.get(k, -SOURCE_HOLD_NS - 1) <= SOURCE_HOLD_NS
+                   for k in kinds)
+
+    # --- sentences ----------------------------------------------------------------------
+
+    def _gga(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        self._seen["GGA"] = host_rx_ns
+        quality = int(msg.data[5] or 0)
+        if quality == 0:
+            self.counters["no_fix"] += 1
+            return
+        self._fix(msg, host_rx_ns, quality, msg.data[6], msg.data[7], msg.data[8], out)
+
+    def _gns(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        if self._recent(("GGA",), host_rx_ns):
+            return
+        self._seen["GNS"] = host_rx_ns
+        quality = max((_GNS_QUALITY.get(c, 0) for c in msg.data[5]), default=0)
+        if quality == 0:
+            self.counters["no_fix"] += 1
+            return
+        self._fix(msg, host_rx_ns, quality, msg.data[6], msg.data[7], msg.data[8], out)
+
+    def _fix(self, msg: Any, host_rx_ns: int, quality: int, sats: str, hdop: str, alt: str,
+             out: list[Message]) -> None:
+        lat = _coord(msg.data[1], msg.data[2], True)
+        lon = _coord(msg.data[3], msg.data[4], False)
+        t, q = self._stamp(msg.data[0], host_rx_ns)
+        alt_m = _float(alt)
+        if alt_m is not None:
+            self._alt = alt_m
+        hd = _float(hdop)
+        out.append(GnssFix(self.sensor, t, lat, lon, self._alt if alt_m is None else alt_m,
+                           quality, int(sats or 0), math.nan if hd is None else hd, q))
+
+    def _rmc(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        self._seen["RMC"] = host_rx_ns
+        d = msg.data
+        date = None
+        if len(d) > 8 and len(d[8]) == 6 and d[8].isdigit():
+            yy = int(d[8][4:])
+            date = dt.date(2000 + yy if yy < 80 else 1900 + yy, int(d[8][2:4]), int(d[8][:2]))
+        mode = d[11] if len(d) > 11 else ""
+        if d[1] != "A" or mode == "N":
+            self.counters["no_fix"] += 1
+            if date is not None:  # a void RMC still tells the date
+                self._stamp(d[0], host_rx_ns, date)
+            return
+        lat, lon = _coord(d[2], d[3], True), _coord(d[4], d[5], False)
+        t, q = self._stamp(d[0], host_rx_ns, date)
+        if not self._recent(("GGA", "GNS"), host_rx_ns):
+            quality = _GNS_QUALITY.get(mode, 1)
+            out.append(GnssFix(self.sensor, t, lat, lon, self._alt, quality, 0, math.nan, q))
+        self._velocity(_float(d[6]), _float(d[7]), t, q, out)
+
+    def _vtg(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        if self._recent(("RMC",), host_rx_ns):
+            return
+        d = msg.data
+        if len(d) > 8 and d[8] == "N":
+            self.counters["no_fix"] += 1
+            return
+        knots = _float(d[4])
+        kmh = _float(d[6]) if len(d) > 6 else None
+        if knots is None and kmh is not None:
+            knots = kmh / 1.852
+        t, q = self._untimed(host_rx_ns)
+        self._velocity(knots, _float(d[0]), t, q, out)
+
+    def _velocity(self, knots: float | None, cog_deg: float | None, t: int, q: TimeQuality,
+                  out: list[Message]) -> None:
+        if knots is None:
+            return
+        cog = math.nan if cog_deg is None else math.radians(cog_deg % 360.0)
+        out.append(Velocity(self.sensor, t, knots * KNOT, cog, q))
+
+    def _zda(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        d = msg.data
+        if not (d[0] and d[1] and d[2] and d[3]):  # receivers send empty ZDAs before a fix
+            return
+        self._stamp(d[0], host_rx_ns, dt.date(int(d[3]), int(d[2]), int(d[1])))
+
+    def _hdt(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
+        self._heading(_float(msg.data[0]), host_rx_ns, out)
+
+    def _ths(self, fields: list[str], host_rx_ns: int, out: list[Message]) -> None:
+        valid = len(fields) > 2 and fields[2] in ("A", "E", "M", "S")
+        self._heading(_float(fields[1]) if valid else None, host_rx_ns, out)
+
+    def _heading(self, deg: float | None, host_rx_ns: int, out: list[Message]) -> None:
+        if deg is None:
+            self.counters["no_heading"] += 1
+            return
+        if not 0.0 <= deg <= 360.0:
+            raise ValueError(f"heading {deg} out of range")
+        t, q = self._untimed(host_rx_ns)
+        out.append(Attitude(self.sensor, t, math.radians(deg % 360.0), time_quality=q))
+
+
+class NmeaGnssDriver(Driver):
+    """Publishes what an NMEA 0183 receiver says, from UDP or a serial port."""
+
+    def __init__(self, spec: SensorSpec) -> None:
+        super().__init__(spec)
+        opts = spec.options
+        assert isinstance(opts, NmeaGnssOptions)
+        self.options = opts
+        self.parser = NmeaStreamParser(spec.name, self.counters,
+                                       require_checksum=opts.require_checksum,
+                                       talkers=opts.talkers,
+                                       clock_tolerance_s=opts.clock_tolerance_s)
+
+    async def run(self, publish: Publish) -> None:
+        if self.options.listen is not None:
+            await self._run_udp(publish, self.options.listen)
+        else:
+            assert self.options.port is not None
+            await self._run_serial(publish, self.options.port)
+
+    def _deliver(self, data: bytes, host_rx_ns: int, publish: Publish, final: bool) -> None:
+        self.counters["bytes"] += len(data)
+        for msg in self.parser.feed(data, host_rx_ns, final=final):
+            publish(msg)
+            self.mark_published()
+
+    async def _run_udp(self, publish: Publish, listen: str) -> None:
+        host, port = parse_hostport(listen, DEFAULT_UDP_PORT)
+
+        def on_error(exc: Exception) -> None:
+            self.counters["socket_errors"] += 1
+
+        try:
+            transport, _sock, report = await open_receiver(
+                host, port, lambda data, t: self._deliver(data, t, publish, True), on_error,
+                rcvbuf=64 * 1024)
+        except OSError as err:
+            raise DeviceOpenError(f"{self.name}: cannot listen on {listen}: {err}") from err
+        self.notes["listen"] = f"{host}:{port}"
+        self.notes["rcvbuf_granted"] = report.granted
+        try:
+            await asyncio.get_running_loop().create_future()  # until cancelled
+        finally:
+            transport.close()
+
+    async def _run_serial(self, publish: Publish, port: str) -> None:
+        """Non-blocking pyserial reads driven by the event loop's reader callback."""
+        try:
+            ser = serial.Serial(port, self.options.baud, timeout=0)
+        except (serial.SerialException, OSError, ValueError) as err:
+            raise DeviceOpenError(f"{self.name}: cannot open {port}: {err}") from err
+        loop = asyncio.get_running_loop()
+        failed: asyncio.Future[None] = loop.create_future()
+        fd = ser.fileno()
+
+        def on_readable() -> None:
+            try:
+                data = ser.read(ser.in_waiting or 1)
+            except (serial.SerialException, OSError) as err:
+                loop.remove_reader(fd)
+                if not failed.done():
+                    failed.set_exception(DriverError(f"{self.name}: {port}: {err}"))
+                return
+            if data:
+                self._deliver(data, time.time_ns(), publish, False)
+
+        self.notes["port"] = port
+        loop.add_reader(fd, on_readable)
+        try:
+            await failed
+        finally:
+            loop.remove_reader(fd)
+            ser.close()
+
+
+@hookimpl
+def edge_register_drivers(catalog: Any) -> None:
+    catalog.add("nmea_gnss", NmeaGnssDriver, options=NmeaGnssOptions,
+                summary="NMEA 0183 GNSS receiver / heading sensor over UDP or serial")

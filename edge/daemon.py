@@ -1,0 +1,385 @@
+"""The daemon: drivers, pipeline and sinks as supervised asyncio tasks, watched by systemd.
+
+Structure (Erlang-style, one level): every driver, the scheduler (the pipeline) and every
+sink runs in its own :class:`edge.supervisor.Supervised` restart loop, so one driver's failure
+never stops the others. A child that restarts too often escalates: the daemon cancels
+everything, writes its last status and returns :data:`EXIT_ESCALATION`, and systemd's
+``Restart=on-failure`` restarts the process. SIGTERM/SIGINT shut down cleanly (drivers are
+cancelled and close their sockets in their ``finally`` blocks).
+
+Message routing, on the event loop: a PointCloud from the master sensor starts a tick; one
+from another LiDAR becomes that sensor's latest frame for the next bundle; GnssFix, Velocity
+and Attitude go into the NavHistory.
+
+systemd: ``READY=1`` once the tasks run, ``STATUS=`` (the one-line summary) every status
+interval, ``STOPPING=1`` at shutdown. ``WATCHDOG=1`` goes out every ``WATCHDOG_USEC/2`` only
+while the pipeline is not stalled: a tick stuck in the worker thread, or frames waiting with
+no tick finishing, for longer than the watchdog interval stops the pings and systemd kills and
+restarts us. An idle pipeline (no master frames at all) keeps pinging on purpose: a missing
+sensor is reported in the status and restarted by its supervisor, and a process restart
+would not bring it back (but would stop everything else the daemon still does).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import functools
+import logging
+import signal
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from edge.channel import Latest
+from edge.config import Config
+from edge.driver import Driver
+from edge.messages import Attitude, GnssFix, Message, PointCloud, TargetReport, Velocity
+from edge.plugins import Registry
+from edge.scheduler import PROFILES, Scheduler, TickPipeline
+from edge.sdnotify import Notifier
+from edge.sink import Sink
+from edge.status import SensorHealth, report_targets, summary_line, write_status_file
+from edge.supervisor import Supervised
+
+_LOG = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_CONFIG = 2  # a component could not be built; systemd/edge.service does not restart on 2
+EXIT_ESCALATION = 70  # EX_SOFTWARE: a child restarted too often
+EXIT_INTERRUPTED = 130
+
+ReportHook = Callable[[TargetReport], None]
+
+
+def _role(spec: Any) -> str | None:
+    return getattr(spec.options, "ROLE", None)
+
+
+class Daemon:
+    """The running appliance; ``run()`` returns the process exit code."""
+
+    def __init__(
+        self,
+        config: Config,
+        registry: Registry,
+        notifier: Notifier | None = None,
+        pipeline: TickPipeline | None = None,
+        *,
+        on_report: ReportHook | None = None,
+        nav_factory: Callable[[np.ndarray], Any] | None = None,
+        stop_timeout_s: float = 5.0,
+    ) -> None:
+        self.config = config
+        self.registry = registry
+        self.notifier = notifier if notifier is not None else Notifier()
+        self._pipeline = pipeline
+        self._on_report_hook = on_report
+        self._nav_factory = nav_factory
+        self.stop_timeout_s = stop_timeout_s
+        self.state = "created"
+        self.escalation: str | None = None
+        self.counters: Counter[str] = Counter()
+        self.drivers: dict[str, Driver] = {}
+        self.sinks: dict[str, tuple[Sink, Latest[TargetReport]]] = {}
+        self.children: dict[str, Supervised] = {}
+        self.scheduler: Scheduler | None = None
+        self.nav: Any = None
+        self.health: SensorHealth | None = None
+        self.last_report: TargetReport | None = None
+        self._messages: Counter[str] = Counter()
+        self._nav_source: str | None = None
+        self._started_mono = time.monotonic()
+        self._stop: asyncio.Event | None = None
+        self._stop_requested = False
+        self._built = False
+        self._status_write_failed = False
+
+    # -- construction ------------------------------------------------------------------------
+
+    def build(self) -> None:
+        """Create drivers, sinks, strategy, pipeline, nav history and scheduler."""
+        if self._built:
+            return
+        cfg, reg = self.config, self.registry
+        policy = cfg.raw.supervisor
+        for name, spec in cfg.sensors.items():
+            drv: Driver = reg.drivers.get(spec.driver).factory(spec)
+            self.drivers[name] = drv
+            publish = self._publisher(name, drv)
+            self.children[f"sensor:{name}"] = Supervised(
+                f"sensor:{name}", functools.partial(drv.run, publish), policy)
+        for sspec in cfg.outputs:
+            sink: Sink = reg.sinks.get(sspec.sink).factory(sspec)
+            channel: Latest[TargetReport] = Latest()
+            self.sinks[sspec.name] = (sink, channel)
+            self.children[f"sink:{sspec.name}"] = Supervised(
+                f"sink:{sspec.name}", functools.partial(sink.run, channel), policy)
+        pipeline = self._pipeline
+        if pipeline is None:
+            from edge.pipeline import Pipeline
+
+            strategy = reg.strategies.get(cfg.strategy.name).factory(cfg.strategy)
+            pipeline = Pipeline(cfg, strategy)
+        gnss = [n for n, s in cfg.sensors.items() if _role(s) == "gnss"]
+        self._nav_source = gnss[0] if gnss else None
+        self.nav = self._make_nav(self._nav_source)
+        fusion = cfg.fusion
+        budget_ms = fusion.budget_ms or PROFILES[cfg.raw.scheduler.profile].budget_ms
+        self.scheduler = Scheduler(
+            pipeline, budget_ms / 1e3, self._fan_out,
+            nav=lambda t: self.nav.at(t),
+            lidars=[n for n, s in cfg.sensors.items() if n != cfg.master and _role(s) == "lidar"],
+            missing=lambda: self.health.missing() if self.health else (),
+            sync_tolerance_s=fusion.sync_tolerance_ms / 1e3,
+            ewma_alpha=cfg.raw.scheduler.ewma_alpha)
+        self.children["pipeline"] = Supervised("pipeline", self.scheduler.run, policy)
+        self._built = True
+
+    def _make_nav(self, source: str | None) -> Any:
+        spec = self.config.sensors.get(source) if source else None
+        antenna = spec.mount.translation() if spec is not None else np.zeros(3)
+        if self._nav_factory is not None:
+            return self._nav_factory(antenna)
+        from edge.navstate import NavHistory
+
+        return NavHistory(antenna)
+
+    # -- routing (on the event loop, called by the drivers) ---------------------------------
+
+    def _publisher(self, name: str, driver: Driver) -> Callable[[Message], None]:
+        master = self.config.master
+
+        def publish(msg: Message) -> None:
+            driver.mark_published()
+            self._messages[name] += 1
+            try:
+                if isinstance(msg, PointCloud):
+                    assert self.scheduler is not None
+                    if name == master:
+                        self.scheduler.on_master_frame(msg)
+                    else:
+                        self.scheduler.on_cloud(msg)
+                elif isinstance(msg, (GnssFix, Velocity, Attitude)):
+                    self._push_nav(name, msg)
+                else:
+                    self.counters["unrouted"] += 1
+            except Exception:  # whatever a driver hands us must not crash the driver
+                self.counters["route_errors"] += 1
+                _LOG.debug("routing a message from %s failed", name, exc_info=True)
+
+        return publish
+
+    def _push_nav(self, sensor: str, msg: GnssFix | Velocity | Attitude) -> None:
+        if isinstance(msg, GnssFix):
+            if self._nav_source is None:
+                # The first receiver heard from is the position source: start the history
+                # again with its antenna's lever arm.
+                self._nav_source = sensor
+                self.nav = self._make_nav(sensor)
+            elif sensor != self._nav_source:
+                self.counters["fixes_ignored"] += 1  # two antennas in one history would jitter
+                return
+        self.nav.push(msg)
+
+    def _fan_out(self, report: TargetReport) -> None:
+        self.last_report = report
+        for _, channel in self.sinks.values():
+            channel.put(report)
+        if self._on_report_hook is not None:
+            self._on_report_hook(report)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def request_shutdown(self, reason: str = "requested") -> None:
+        """Begin a clean shutdown (signal handlers call this on the loop)."""
+        if not self._stop_requested:
+            _LOG.info("shutting down (%s)", reason)
+        self._stop_requested = True
+        if self._stop is not None:
+            self._stop.set()
+
+    def _install_signals(self, loop: asyncio.AbstractEventLoop) -> list[signal.Signals]:
+        done = []
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.request_shutdown, sig.name)
+                done.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError) as err:
+                _LOG.warning("cannot handle %s: %s", sig.name, err)
+        return done
+
+    async def run(self, *, handle_signals: bool = False) -> int:
+        """Run until shutdown (0) or escalation (70); 2 when a component cannot be built."""
+        loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        if self._stop_requested:
+            self._stop.set()
+        try:
+            self.build()
+        except Exception as err:
+            _LOG.error("cannot start: %s", err, exc_info=True)
+            self.state = "failed"
+            return EXIT_CONFIG
+        self._started_mono = time.monotonic()
+        self.health = SensorHealth(self.drivers, self.config.raw.status.sensor_timeout_s,
+                                   self._started_mono)
+        signals = self._install_signals(loop) if handle_signals else []
+        tasks: dict[asyncio.Task[None], Supervised] = {}
+        aux: list[asyncio.Task[Any]] = []
+        code = EXIT_OK
+        try:
+            self.state = "starting"
+            for child in self.children.values():
+                tasks[asyncio.create_task(child.run(), name=child.name)] = child
+            await asyncio.sleep(0)  # let every task start before we say so
+            self.state = "running"
+            self.notifier.ready(summary_line(self.status()))
+            aux.append(asyncio.create_task(self._status_loop(), name="status"))
+            interval = self.notifier.watchdog_interval_s()
+            if interval is not None and self.notifier.enabled:
+                aux.append(asyncio.create_task(self._watchdog_loop(interval), name="watchdog"))
+            _LOG.info("running: %d sensors, %d sinks, master %s", len(self.drivers),
+                      len(self.sinks), self.config.master)
+            stop = asyncio.create_task(self._stop.wait(), name="stop")
+            aux.append(stop)
+            done, _ = await asyncio.wait([*tasks, stop], return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is stop:
+                    continue
+                code = EXIT_ESCALATION
+                why = None if task.cancelled() else task.exception()
+                self.escalation = str(why) if why else f"{task.get_name()} stopped"
+                _LOG.critical("escalation: %s; stopping everything", self.escalation)
+        finally:
+            await self._shutdown(tasks, aux, code)
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+        return code
+
+    async def _shutdown(self, tasks: dict[asyncio.Task[None], Supervised],
+                        aux: list[asyncio.Task[Any]], code: int) -> None:
+        self.state = "stopping"
+        self.notifier.stopping()
+        everything = [*tasks, *aux]
+        for task in everything:
+            task.cancel()
+        if everything:
+            _, pending = await asyncio.wait(everything, timeout=self.stop_timeout_s)
+            for task in pending:
+                _LOG.warning("%s did not stop within %.1f s", task.get_name(),
+                             self.stop_timeout_s)
+        for task in everything:
+            if task.done() and not task.cancelled():
+                task.exception()  # retrieved: it was logged by its supervisor
+        if self.scheduler is not None:
+            self.scheduler.close()
+        self.state = "failed" if code else "stopped"
+        self._write(self.status())
+
+    async def _status_loop(self) -> None:
+        interval = self.config.raw.status.interval_s
+        while True:
+            try:
+                status = self.status()
+                self.notifier.status(summary_line(status))
+                self._write(status)
+            except Exception:
+                _LOG.exception("status refresh failed")
+            await asyncio.sleep(interval)
+
+    async def _watchdog_loop(self, interval_s: float) -> None:
+        held = False
+        while True:
+            assert self.scheduler is not None
+            if self.scheduler.stalled(interval_s):
+                if not held:
+                    _LOG.error("pipeline stalled for over %.1f s: watchdog pings withheld",
+                               interval_s)
+                held = True
+                self.counters["watchdog_withheld"] += 1
+            else:
+                if held:
+                    _LOG.warning("pipeline progressing again: watchdog pings resume")
+                held = False
+                self.notifier.watchdog()
+                self.counters["watchdog_pings"] += 1
+            await asyncio.sleep(interval_s / 2)
+
+    def _write(self, status: dict[str, Any]) -> None:
+        path = self.config.raw.status.file
+        if path is None:
+            return
+        try:
+            write_status_file(path, status)
+            self._status_write_failed = False
+        except OSError as err:
+            if not self._status_write_failed:
+                _LOG.warning("cannot write status file %s: %s", path, err)
+            self._status_write_failed = True
+
+    # -- status ------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-ready snapshot of everything (see edge.status for the layout)."""
+        now = time.monotonic()
+        states = {}
+        if self.health is not None:
+            states = self.health.update(
+                {n: d.last_message_mono for n, d in self.drivers.items()}, now)
+        sensors: dict[str, Any] = {}
+        for name, drv in self.drivers.items():
+            try:
+                info = drv.status()
+            except Exception as exc:  # a plugin's status must not break ours
+                info = {"status_error": repr(exc)}
+            age = self.health.ages.get(name) if self.health else None
+            sensors[name] = {
+                "state": states[name].value if name in states else "starting",
+                "age_s": None if age is None else round(age, 3),
+                "messages": self._messages[name], **info,
+                "supervisor": self.children[f"sensor:{name}"].snapshot()}
+        sinks = {name: {"sink": sink.spec.sink, "counters": dict(sink.counters),
+                        "reports": ch.put_count, "dropped": ch.dropped,
+                        "supervisor": self.children[f"sink:{name}"].snapshot()}
+                 for name, (sink, ch) in self.sinks.items()}
+        pipeline: dict[str, Any] = {}
+        if self.scheduler is not None:
+            pipeline = {"supervisor": self.children["pipeline"].snapshot(),
+                        "scheduler": self.scheduler.snapshot()}
+        return {
+            "state": self.state,
+            "time_utc_ns": time.time_ns(),
+            "uptime_s": round(now - self._started_mono, 3),
+            "master": self.config.master,
+            "sensors": sensors,
+            "missing": self.health.missing() if self.health else [],
+            "pipeline": pipeline,
+            "sinks": sinks,
+            "nav": self._nav_status(),
+            "targets": report_targets(self.last_report),
+            "escalation": self.escalation,
+            "counters": dict(self.counters),
+            "notify": {"enabled": self.notifier.enabled, "sent": self.notifier.sent,
+                       "failed": self.notifier.failed},
+        }
+
+    def _nav_status(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"source": self._nav_source}
+        latest = getattr(self.nav, "latest", None)
+        state = latest() if callable(latest) else None
+        if dataclasses.is_dataclass(state) and not isinstance(state, type):
+            out.update(dataclasses.asdict(state))
+        return out
+
+
+def run_daemon(config: Config, registry: Registry, **kwargs: Any) -> int:
+    """Run the daemon in a fresh event loop with SIGTERM/SIGINT handled (``edge run``)."""
+    daemon = Daemon(config, registry, **kwargs)
+    try:
+        return asyncio.run(daemon.run(handle_signals=True))
+    except KeyboardInterrupt:  # before the handlers were installed
+        return EXIT_INTERRUPTED

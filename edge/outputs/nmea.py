@@ -1,0 +1,167 @@
+"""NMEA 0183 encoders: tracked targets (TTM, TLL) and own ship (GGA, RMC, HDT, OSD).
+
+Sentences come back without CR LF (the transport adds it). Each one carries a checksum and,
+with its CR LF, stays within the standard's 82 characters; target names are shortened to
+fit. Positions carry 5 decimals of minutes (about 2 cm), bearings 2 decimals of a degree,
+distances 3 decimals of a nautical mile (about 2 m). TTM uses the 15-field form with UTC,
+true bearing and course, and nautical miles and knots, which is what OpenCPN reads.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from edge.messages import NavState, Target
+
+MAX_LEN = 82  # including CR LF
+NM = 1852.0
+KNOT = NM / 3600.0
+NAME_MAX = 20  # OpenCPN keeps up to 20 characters of a target name
+_NS = 1_000_000_000
+
+
+def checksum(body: str) -> str:
+    """XOR of the characters between the start character and ``*``, two upper-case hex."""
+    c = 0
+    for b in body.encode("ascii"):
+        c ^= b
+    return f"{c:02X}"
+
+
+def sentence(body: str, start: str = "$") -> str:
+    """``$body*hh``; raises ValueError when it would not fit 82 characters with CR LF."""
+    s = f"{start}{body}*{checksum(body)}"
+    if len(s) + 2 > MAX_LEN:
+        raise ValueError(f"NMEA sentence of {len(s) + 2} characters > {MAX_LEN}: {s}")
+    return s
+
+
+def _ddmm(value: float, deg_digits: int, decimals: int) -> str:
+    scale = 10 ** decimals
+    total = round(abs(value) * 60.0 * scale)  # whole units of 10^-decimals minutes
+    deg, minutes = divmod(total, 60 * scale)
+    whole, frac = divmod(minutes, scale)
+    return f"{deg:0{deg_digits}d}{whole:02d}.{frac:0{decimals}d}"
+
+
+def format_lat(deg: float, decimals: int = 5) -> tuple[str, str]:
+    """Latitude as (``ddmm.mmmmm``, ``N``/``S``)."""
+    return _ddmm(deg, 2, decimals), "N" if deg >= 0 else "S"
+
+
+def format_lon(deg: float, decimals: int = 5) -> tuple[str, str]:
+    """Longitude as (``dddmm.mmmmm``, ``E``/``W``), wrapped into [-180, 180)."""
+    deg = (deg + 180.0) % 360.0 - 180.0
+    return _ddmm(deg, 3, decimals), "E" if deg >= 0 else "W"
+
+
+def utc_hms(t_ns: int) -> str:
+    """``hhmmss.ss`` of a UTC time in nanoseconds (truncated to centiseconds)."""
+    cs = t_ns // 10_000_000
+    secs, centi = divmod(cs, 100)
+    tm = time.gmtime(secs)
+    return f"{tm.tm_hour:02d}{tm.tm_min:02d}{tm.tm_sec:02d}.{centi:02d}"
+
+
+def utc_date(t_ns: int) -> str:
+    """``ddmmyy`` of a UTC time in nanoseconds."""
+    tm = time.gmtime(t_ns // _NS)
+    return f"{tm.tm_mday:02d}{tm.tm_mon:02d}{tm.tm_year % 100:02d}"
+
+
+def _deg(rad: float, decimals: int = 1) -> str:
+    """A direction in degrees within [0, 360), as text ('' when not finite)."""
+    if not math.isfinite(rad):
+        return ""
+    text = f"{math.degrees(rad) % 360.0:.{decimals}f}"
+    return f"{0.0:.{decimals}f}" if float(text) >= 360.0 else text
+
+
+def _num(value: float, decimals: int) -> str:
+    return f"{value:.{decimals}f}" if math.isfinite(value) else ""
+
+
+def target_name(target: Target) -> str:
+    """``CLASSNAME`` + track id, upper case, letters and digits only, at most 20 chars."""
+    cls = "".join(ch for ch in target.class_name.upper() if ch.isascii() and ch.isalnum())
+    tid = str(target.track_id)
+    return (cls[:max(0, NAME_MAX - len(tid))] + tid)[-NAME_MAX:]
+
+
+def _fit_name(template: str, name: str) -> str:
+    """``template`` with ``{name}`` filled by as much of ``name`` as keeps it within limits.
+
+    The class part is shortened first so the track id survives.
+    """
+    room = MAX_LEN - len(f"${template}*hh") - 2 + len("{name}")
+    if len(name) > room:
+        digits = len(name) - len(name.rstrip("0123456789"))
+        cls, tid = name[:len(name) - digits], name[len(name) - digits:]
+        name = (cls[:max(0, room - len(tid))] + tid)[:max(0, room)]
+    return sentence(template.replace("{name}", name))
+
+
+def _status(target: Target) -> str:
+    return target.status if target.status in ("T", "Q", "L") else "T"
+
+
+def ttm(target: Target, t_ns: int, talker: str = "RA") -> str:
+    """TTM, 15 fields: true bearing and course, NM and knots, name, status, UTC, auto."""
+    fields = [
+        f"{target.number % 100:02d}",
+        _num(target.range_m / NM, 3),
+        _deg(target.bearing_rad, 2), "T",
+        _num(target.speed_mps / KNOT, 1),
+        _deg(target.course_rad, 1), "T",
+        "", "",  # CPA distance and time: OpenCPN computes its own
+        "N",
+        "{name}",
+        _status(target),
+        "",  # reference target
+        utc_hms(t_ns),
+        "A",
+    ]
+    return _fit_name(f"{talker}TTM," + ",".join(fields), target_name(target))
+
+
+def tll(target: Target, t_ns: int, talker: str = "RA") -> str:
+    """TLL: number, position, name, UTC, status, reference (empty)."""
+    lat, ns = format_lat(target.lat_deg)
+    lon, ew = format_lon(target.lon_deg)
+    fields = [f"{target.number % 100:02d}", lat, ns, lon, ew, "{name}", utc_hms(t_ns),
+              _status(target), ""]
+    return _fit_name(f"{talker}TLL," + ",".join(fields), target_name(target))
+
+
+def gga(nav: NavState, t_ns: int, talker: str = "GP") -> str:
+    """GGA of the body origin: quality 1 when ``nav.valid``, else 0 (no fix)."""
+    lat, ns = format_lat(nav.lat_deg)
+    lon, ew = format_lon(nav.lon_deg)
+    quality = "1" if nav.valid else "0"
+    body = (f"{talker}GGA,{utc_hms(t_ns)},{lat},{ns},{lon},{ew},{quality},,,"
+            f"{_num(nav.alt_m, 1)},M,,M,,")
+    return sentence(body)
+
+
+def rmc(nav: NavState, t_ns: int, talker: str = "GP") -> str:
+    """RMC (NMEA 2.3, with mode): status A when ``nav.valid``, else V."""
+    lat, ns = format_lat(nav.lat_deg)
+    lon, ew = format_lon(nav.lon_deg)
+    status, mode = ("A", "A") if nav.valid else ("V", "N")
+    body = (f"{talker}RMC,{utc_hms(t_ns)},{status},{lat},{ns},{lon},{ew},"
+            f"{_num(nav.sog_mps / KNOT, 2)},{_deg(nav.cog_rad, 1)},{utc_date(t_ns)},,,{mode}")
+    return sentence(body)
+
+
+def hdt(nav: NavState, talker: str = "HC") -> str:
+    """HDT: true heading. Talker HC by default: gpsd 3.22 drops $HE and $RA headings."""
+    return sentence(f"{talker}HDT,{_deg(nav.heading_rad, 1)},T")
+
+
+def osd(nav: NavState, talker: str = "RA") -> str:
+    """OSD: heading, course and speed (from positioning), knots."""
+    status = "A" if nav.valid else "V"
+    body = (f"{talker}OSD,{_deg(nav.heading_rad, 1)},{status},{_deg(nav.cog_rad, 1)},P,"
+            f"{_num(nav.sog_mps / KNOT, 1)},P,,,N")
+    return sentence(body)

@@ -1,0 +1,369 @@
+"""The fixed-budget frame scheduler: one tick per master frame, latest wins, quality levels.
+
+Each master-sensor frame starts a tick. The numeric work (the pipeline's ``run_tick``) runs
+on one worker thread, so the event loop keeps serving sockets. A tick cannot be cancelled
+once it runs (GPU and numpy calls in a thread cannot be interrupted), so the budget is held
+by dropping frames, not by cancelling work: while a tick runs, only the newest frame that
+arrives is kept pending and every older one is counted as dropped. Nothing is ever queued.
+
+Every tick records its plan (the quality level), its measured cost per stage and in total,
+and whether it missed the deadline (cost above the budget). An EWMA of the cost drives the
+quality level through :func:`choose_quality`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import queue
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor, Future
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from edge.channel import Latest
+from edge.messages import Bundle, NavState, PointCloud, TargetReport
+from edge.strategy import StageClock
+
+_LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A target board: the frame budget the pipeline gets and why."""
+
+    name: str
+    budget_ms: float
+    notes: str
+
+
+# Budgets are for a 10 Hz master LiDAR (a 100 ms frame period). The rest of the period is
+# left to the event loop, which decodes packets in Python on the same CPU; the weaker the
+# CPU, the more of the period that takes. Starting points to be measured on each board.
+PROFILES: dict[str, Profile] = {p.name: p for p in (
+    Profile("generic_x86", 90.0, "desktop/server x86-64, optional discrete GPU; "
+            "90 of 100 ms, packet decoding costs little here"),
+    Profile("agx_orin", 85.0, "Jetson AGX Orin: 12 Cortex-A78AE cores, 2048-core Ampere "
+            "GPU, 2 DLA; 85 of 100 ms"),
+    Profile("orin_nx_16gb", 80.0, "Jetson Orin NX 16 GB: 8 Cortex-A78AE cores, 1024-core "
+            "Ampere GPU, 2 DLA; 80 of 100 ms"),
+    Profile("orin_nano_8gb", 70.0, "Jetson Orin Nano 8 GB: 6 Cortex-A78AE cores, 1024-core "
+            "Ampere GPU, no DLA, shared 8 GB; 70 of 100 ms, expect the lower quality levels"),
+)}
+
+
+class TickPipeline(Protocol):
+    quality_levels: tuple[str, ...]
+
+    def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport: ...
+
+
+QualityPolicy = Callable[[Mapping[str, float], float, Sequence[str], int], int]
+
+
+def choose_quality(ewma_costs: Mapping[str, float], budget_s: float, levels: Sequence[str],
+                   current: int, headroom: float = 0.6) -> int:
+    """The quality level (index into ``levels``, 0 best) for the next ticks.
+
+    First version: ``ewma_costs["total"]`` is the smoothed cost measured at ``current``. Over
+    the budget: one level down (cheaper). Under ``headroom`` of the budget: one level back
+    up. In between: stay. Together with the scheduler's dwell (several ticks at a level before
+    it is judged again) the gap between ``headroom`` and 1 is the hysteresis.
+    """
+    total = ewma_costs.get("total")
+    if total is None or not levels:
+        return current
+    if total > budget_s and current < len(levels) - 1:
+        return current + 1
+    if total < headroom * budget_s and current > 0:
+        return current - 1
+    return current
+
+
+class WorkerThread(Executor):
+    """One daemon thread that runs the numeric work in order.
+
+    Unlike ThreadPoolExecutor, a call that hangs (a wedged GPU driver) cannot keep the
+    process from exiting after SIGTERM: the thread is a daemon thread, never joined.
+    """
+
+    def __init__(self, name: str = "edge-pipeline") -> None:
+        self._name = name
+        self._jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self._lock = threading.Lock()
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("worker thread is shut down")
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._work, name=self._name, daemon=True)
+                self._thread.start()
+            self._jobs.put((fut, fn, args, kwargs))
+        return fut
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            fut, fn, args, kwargs = job
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args, **kwargs))
+            except BaseException as exc:  # noqa: BLE001 - handed to the awaiting side
+                fut.set_exception(exc)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        with self._lock:
+            self._closed = True
+            thread = self._thread
+        if cancel_futures:
+            while True:
+                try:
+                    job = self._jobs.get_nowait()
+                except queue.Empty:
+                    break
+                if job is not None:
+                    job[0].cancel()
+        self._jobs.put(None)
+        if wait and thread is not None:
+            thread.join()
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one tick planned, cost and achieved."""
+
+    seq: int
+    t_ns: int
+    quality: int
+    level: str
+    cost_s: float
+    stages: dict[str, float] = field(default_factory=dict)
+    missed: bool = False
+    targets: int = 0
+    missing: tuple[str, ...] = ()
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seq": self.seq, "t_ns": self.t_ns, "quality": self.quality,
+                "level": self.level, "cost_ms": round(self.cost_s * 1e3, 3),
+                "stages_ms": {k: round(v * 1e3, 3) for k, v in self.stages.items()},
+                "missed": self.missed, "targets": self.targets,
+                "missing": list(self.missing), "error": self.error}
+
+
+class Scheduler:
+    """Turns master frames into pipeline ticks on one worker thread, within a budget.
+
+    ``on_master_frame`` and ``on_cloud`` are called on the event loop by the daemon; ``run``
+    is the supervised task that executes ticks. ``nav(t_ns)`` gives the own-ship state for a
+    bundle, ``missing()`` the sensors the daemon currently reports missing, ``lidars`` the
+    other LiDARs a bundle should hold. ``on_report`` receives each TargetReport on the loop.
+    """
+
+    def __init__(
+        self,
+        pipeline: TickPipeline,
+        budget_s: float,
+        on_report: Callable[[TargetReport], None],
+        *,
+        nav: Callable[[int], NavState | None] | None = None,
+        lidars: Iterable[str] = (),
+        missing: Callable[[], Iterable[str]] | None = None,
+        sync_tolerance_s: float = 0.15,
+        ewma_alpha: float = 0.2,
+        executor: Executor | None = None,
+        policy: QualityPolicy = choose_quality,
+        dwell_ticks: int = 5,
+        max_consecutive_errors: int = 10,
+        ring: int = 32,
+        monotonic: Callable[[], float] = time.monotonic,
+        timer: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.pipeline = pipeline
+        self.levels: tuple[str, ...] = tuple(pipeline.quality_levels) or ("full",)
+        self.budget_s = budget_s
+        self._on_report = on_report
+        self._nav = nav
+        self._lidars = tuple(lidars)
+        self._missing = missing
+        self._tol_ns = int(sync_tolerance_s * 1e9)
+        self.alpha = ewma_alpha
+        self._own_executor = executor is None
+        self._executor = executor if executor is not None else WorkerThread()
+        self._policy = policy
+        self._dwell = max(1, dwell_ticks)
+        self._max_errors = max_consecutive_errors
+        self._mono = monotonic
+        self._timer = timer
+        self._pending: Latest[tuple[PointCloud, float]] = Latest()
+        self._pending_since: float | None = None
+        self._busy_since: float | None = None
+        self._clouds: dict[str, PointCloud] = {}
+        self.quality = 0
+        self.ewma: dict[str, float] = {}  # per stage and "total", over all ticks (seconds)
+        self._level_ewma: float | None = None  # total cost at the current level only
+        self._at_level = 0
+        self._errors_in_row = 0
+        self.counters: Counter[str] = Counter()
+        self.recent: deque[TickRecord] = deque(maxlen=ring)
+        self.last_tick_mono: float | None = None
+
+    # -- called on the event loop by the daemon -------------------------------------------
+
+    def on_master_frame(self, cloud: PointCloud) -> None:
+        """A master frame arrived: it becomes the pending tick, replacing an unstarted one."""
+        now = self._mono()
+        self.counters["frames"] += 1
+        if self._pending.peek() is None:
+            self._pending_since = now
+        self._pending.put((cloud, now))
+
+    def on_cloud(self, cloud: PointCloud) -> None:
+        """Another LiDAR's frame: kept as that sensor's latest, for the next bundle."""
+        self._clouds[cloud.sensor] = cloud
+
+    @property
+    def dropped(self) -> int:
+        return self._pending.dropped
+
+    def stalled(self, max_age_s: float) -> bool:
+        """True when work is waiting or running and nothing finished for ``max_age_s``.
+
+        A tick stuck in the worker, or frames piling up with no tick taking them, is a stall;
+        an idle scheduler with no frames to work on is not (a missing sensor is reported in
+        the status instead).
+        """
+        now = self._mono()
+        since = [t for t in (self._busy_since, self._pending_since) if t is not None]
+        if not since:
+            return False
+        last = self.last_tick_mono
+        return now - max(min(since), last if last is not None else -1e300) > max_age_s
+
+    # -- the supervised task ---------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Execute ticks for pending frames until cancelled."""
+        loop = asyncio.get_running_loop()
+        self._errors_in_row = 0
+        while True:
+            cloud, arrived = await self._pending.get()
+            self._pending_since = None
+            await self._tick(loop, cloud, arrived)
+
+    def _bundle(self, cloud: PointCloud) -> Bundle:
+        t = cloud.stamp_ns
+        clouds = {cloud.sensor: cloud}
+        missing = set(self._missing()) if self._missing is not None else set()
+        for name in self._lidars:
+            other = self._clouds.get(name)
+            if other is None or abs(other.stamp_ns - t) > self._tol_ns:
+                missing.add(name)
+        for name, other in self._clouds.items():
+            if name != cloud.sensor and abs(other.stamp_ns - t) <= self._tol_ns:
+                clouds[name] = other
+                missing.discard(name)
+        nav = self._nav(t) if self._nav is not None else None
+        return Bundle(t_ns=t, clouds=clouds, nav=nav, missing=tuple(sorted(missing)))
+
+    def _timed(self, bundle: Bundle, quality: int, clock: StageClock) -> tuple[TargetReport, float]:
+        t0 = self._timer()
+        report = self.pipeline.run_tick(bundle, quality, clock)
+        return report, self._timer() - t0
+
+    async def _tick(self, loop: asyncio.AbstractEventLoop, cloud: PointCloud,
+                    arrived: float) -> None:
+        seq = self.counters["ticks"] + self.counters["errors"]
+        q = self.quality
+        clock = StageClock()
+        self._busy_since = self._mono()
+        try:
+            bundle = self._bundle(cloud)
+            report, cost = await loop.run_in_executor(self._executor, self._timed, bundle, q,
+                                                      clock)
+        except Exception as exc:
+            self._errors_in_row += 1
+            self.counters["errors"] += 1
+            err = f"{type(exc).__name__}: {exc}"
+            self.recent.append(TickRecord(seq, cloud.stamp_ns, q, self.levels[q], 0.0,
+                                          dict(clock.costs), error=err))
+            if self._errors_in_row >= self._max_errors:
+                raise  # the supervisor restarts us; a persistent fault escalates
+            _LOG.warning("tick %d failed (%s); frame dropped", seq, err,
+                         exc_info=self._errors_in_row == 1)
+            return
+        finally:
+            self._busy_since = None
+        self._errors_in_row = 0
+        now = self._mono()
+        self.last_tick_mono = now
+        missed = cost > self.budget_s
+        self.counters["ticks"] += 1
+        self.counters["misses"] += missed
+        self._observe(clock.costs, cost)
+        self.recent.append(TickRecord(seq, bundle.t_ns, q, self.levels[q], cost,
+                                      dict(clock.costs), missed, len(report.targets),
+                                      bundle.missing))
+        self._adapt()
+        try:
+            self._on_report(report)
+        except Exception:  # a consumer's bug must not stop the ticks
+            self.counters["report_errors"] += 1
+            _LOG.exception("on_report failed")
+
+    def _observe(self, stages: Mapping[str, float], total: float) -> None:
+        a = self.alpha
+        for name, cost in (*stages.items(), ("total", total)):
+            old = self.ewma.get(name)
+            self.ewma[name] = cost if old is None else a * cost + (1 - a) * old
+        lv = self._level_ewma
+        self._level_ewma = total if lv is None else a * total + (1 - a) * lv
+        self._at_level += 1
+
+    def _adapt(self) -> None:
+        if self._at_level < self._dwell or self._level_ewma is None:
+            return
+        costs = {**self.ewma, "total": self._level_ewma}
+        new = self._policy(costs, self.budget_s, self.levels, self.quality)
+        new = min(max(int(new), 0), len(self.levels) - 1)
+        if new != self.quality:
+            _LOG.info("quality %s -> %s (cost %.1f ms, budget %.1f ms)",
+                      self.levels[self.quality], self.levels[new], self._level_ewma * 1e3,
+                      self.budget_s * 1e3)
+            self.quality = new
+            self.counters["quality_changes"] += 1
+            self._level_ewma = None
+            self._at_level = 0
+
+    def snapshot(self, recent: int = 10) -> dict[str, Any]:
+        """Counters, the current plan and the last ``recent`` ticks, for the status."""
+        return {
+            "budget_ms": round(self.budget_s * 1e3, 3),
+            "quality": self.quality,
+            "level": self.levels[self.quality],
+            "levels": list(self.levels),
+            "frames": self.counters["frames"],
+            "ticks": self.counters["ticks"],
+            "dropped": self.dropped,
+            "misses": self.counters["misses"],
+            "errors": self.counters["errors"],
+            "quality_changes": self.counters["quality_changes"],
+            "ewma_ms": {k: round(v * 1e3, 3) for k, v in self.ewma.items()},
+            "busy": self._busy_since is not None,
+            "recent": [r.to_dict() for r in list(self.recent)[-recent:]],
+        }
+
+    def close(self) -> None:
+        """Stop our worker thread (a tick still running is abandoned, not joined)."""
+        if self._own_executor:
+            self._executor.shutdown(wait=False, cancel_futures=True)

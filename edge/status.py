@@ -1,0 +1,139 @@
+"""The daemon's status: sensor health, the one-line summary, and the JSON status file.
+
+The status itself is a plain dict (JSON-ready) that the daemon assembles from its parts:
+
+    {"state", "uptime_s", "time_utc_ns", "master",
+     "sensors":  {name: {"state": starting|ok|missing, "age_s", "messages", "driver",
+                         "counters", "supervisor": {...}}},
+     "missing":  [names],
+     "pipeline": {"supervisor": {...}, "scheduler": {... "recent": [tick records]}},
+     "sinks":    {name: {"sink", "counters", "reports", "dropped", "supervisor": {...}}},
+     "nav": {...}, "targets": [{...}], "notify": {...}}
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import logging
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from edge.messages import Target, TargetReport
+
+_LOG = logging.getLogger(__name__)
+
+
+class SensorState(str, enum.Enum):
+    STARTING = "starting"  # not heard from yet, still within the timeout after start
+    OK = "ok"
+    MISSING = "missing"  # silent for longer than the timeout
+
+
+class SensorHealth:
+    """Tracks which sensors publish, from each driver's last publish time (monotonic)."""
+
+    def __init__(self, names: Iterable[str], timeout_s: float, started_mono: float) -> None:
+        self.timeout_s = timeout_s
+        self.started_mono = started_mono
+        self.states: dict[str, SensorState] = {n: SensorState.STARTING for n in names}
+        self.ages: dict[str, float | None] = {n: None for n in self.states}
+
+    def update(self, last_seen: Mapping[str, float | None], now: float) -> dict[str, SensorState]:
+        """Recompute every sensor's state; log each change."""
+        for name, old in self.states.items():
+            seen = last_seen.get(name)
+            age = None if seen is None else max(0.0, now - seen)
+            self.ages[name] = age
+            if age is not None and age <= self.timeout_s:
+                new = SensorState.OK
+            elif seen is None and now - self.started_mono <= self.timeout_s:
+                new = SensorState.STARTING
+            else:
+                new = SensorState.MISSING
+            if new is not old:
+                if new is SensorState.MISSING:
+                    _LOG.warning("sensor %s missing: nothing for %s", name,
+                                 "ever" if age is None else f"{age:.1f} s")
+                elif new is SensorState.OK and old is SensorState.MISSING:
+                    _LOG.info("sensor %s is back", name)
+                self.states[name] = new
+        return dict(self.states)
+
+    def missing(self) -> list[str]:
+        return [n for n, s in self.states.items() if s is SensorState.MISSING]
+
+
+def target_dict(t: Target) -> dict[str, Any]:
+    """A target as the status file and the CLI table show it (degrees for angles)."""
+    return {"id": t.track_id, "number": t.number, "status": t.status, "class": t.class_name,
+            "lat_deg": round(t.lat_deg, 7), "lon_deg": round(t.lon_deg, 7),
+            "range_m": round(t.range_m, 2),
+            "bearing_deg": round(math.degrees(t.bearing_rad) % 360.0, 2),
+            "course_deg": round(math.degrees(t.course_rad) % 360.0, 2),
+            "speed_mps": round(t.speed_mps, 2), "points": t.n_points, "t_ns": t.t_ns}
+
+
+def report_targets(report: TargetReport | None) -> list[dict[str, Any]]:
+    return [] if report is None else [target_dict(t) for t in report.targets]
+
+
+def summary_line(status: Mapping[str, Any]) -> str:
+    """One line for systemd's STATUS=, e.g.
+    ``ticks 1234, targets 5, lidar_bow ok, gnss ok, missing: none, drops 3, misses 0, q=full``.
+    """
+    sched = status.get("pipeline", {}).get("scheduler", {})
+    parts = [f"ticks {sched.get('ticks', 0)}", f"targets {len(status.get('targets', []))}"]
+    parts += [f"{name} {s.get('state', '?')}" for name, s in status.get("sensors", {}).items()]
+    missing = status.get("missing") or []
+    parts.append(f"missing: {', '.join(missing) if missing else 'none'}")
+    parts += [f"drops {sched.get('dropped', 0)}", f"misses {sched.get('misses', 0)}",
+              f"q={sched.get('level', '?')}"]
+    if status.get("state") not in (None, "running"):
+        parts.insert(0, str(status["state"]))
+    return ", ".join(parts)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return obj.tolist()
+    if isinstance(obj, (set, frozenset, tuple)):
+        return list(obj)
+    return repr(obj)
+
+
+def to_json(status: Mapping[str, Any]) -> str:
+    return json.dumps(_clean(status), indent=2, default=_jsonable)
+
+
+def _clean(obj: Any) -> Any:
+    """NaN and infinities become null: JSON has no spelling for them."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def write_status_file(path: str | Path, status: Mapping[str, Any]) -> None:
+    """Write ``status`` as JSON atomically: a temp file in the same folder, then rename.
+
+    A reader never sees a half-written file. Raises OSError (the caller logs it).
+    """
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(to_json(status) + "\n", encoding="utf-8")
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -1,0 +1,1 @@
+"""Built-in processing and output plugins (strategies, detectors, sinks), found via pluggy."""

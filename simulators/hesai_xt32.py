@@ -1,0 +1,298 @@
+"""A simulated Hesai Pandar XT32: ray-casts the world and sends real 1080-byte packets.
+
+Point-cloud protocol 6.1 (see shared/reference/lidar-formats.md section 2). One firing every
+50 us: 2000 firings per revolution at 600 rpm (0.18 deg), 1000 at 1200 rpm (0.36 deg). A
+single-return packet holds 8 firings, a dual-return packet 4 (block pairs share an
+azimuth: even block = last return, odd block = strongest). The packet time T is the start
+of the packet's last firing, so a decoder using
+``t = T + 5632 - 50000 * ((7 - b) // n_ret) + 368 + 1512 * c`` (ns) gets each point's
+simulated firing time back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from simulators.clock import SimClock
+from simulators.device import SimDevice, SimDeviceSpec, UdpSender
+from simulators.raycast import SPRAY, WATER, cast
+from simulators.world import World, attitude_matrix
+
+PACKET_SIZE = 1080
+FIRING_NS = 50_000
+RETURN_MODES = {"strongest": 0x37, "last": 0x38, "dual": 0x39}
+NOMINAL_ELEVATION = np.arange(15.0, -17.0, -1.0)  # channel 1 = +15 deg ... channel 32 = -16
+
+_UNIT = np.dtype([("distance", "<u2"), ("reflectivity", "u1"), ("reserved", "u1")])
+_BLOCK = np.dtype([("azimuth", "<u2"), ("units", _UNIT, (32,))])
+PACKET_DTYPE = np.dtype([
+    ("sop", "u1", (2,)), ("protocol", "u1", (2,)), ("reserved0", "u1", (2,)),
+    ("laser_num", "u1"), ("block_num", "u1"), ("first_block_return", "u1"),
+    ("dis_unit", "u1"), ("return_num", "u1"), ("flags", "u1"),
+    ("blocks", _BLOCK, (8,)),
+    ("reserved1", "u1", (9,)), ("shutdown", "u1"), ("return_mode", "u1"),
+    ("motor_speed", "<u2"), ("utc", "u1", (6,)), ("timestamp_us", "<u4"),
+    ("factory", "u1"), ("sequence", "<u4")])
+assert PACKET_DTYPE.itemsize == PACKET_SIZE
+
+
+def encode_packets(azimuths: npt.ArrayLike, distances_m: npt.ArrayLike,
+                   reflectivity: npt.ArrayLike, packet_times_ns: npt.ArrayLike,
+                   seq0: int = 0, return_mode: int = 0x37, rpm: int = 600) -> np.ndarray:
+    """Encode n packets; returns (n, 1080) uint8 (``bytes(row)`` is one UDP payload).
+
+    ``azimuths`` (n, 8) degrees per block; ``distances_m`` (n, 8, 32), 0 / nan / inf = no
+    return; ``reflectivity`` (n, 8, 32) 0..255; ``packet_times_ns`` (n,) UTC ns, whole
+    microseconds (finer parts are truncated, as the wire holds microseconds).
+    """
+    az = np.asarray(azimuths, dtype=np.float64)
+    n = az.shape[0]
+    dist = np.asarray(distances_m, dtype=np.float64).reshape(n, 8, 32)
+    raw = np.where(np.isfinite(dist) & (dist > 0), np.rint(dist / 0.004), 0.0)
+    times = np.asarray(packet_times_ns, dtype=np.int64).reshape(n)
+    dual = return_mode in (0x39, 0x3B, 0x3C)
+    p = np.zeros(n, dtype=PACKET_DTYPE)
+    p["sop"] = (0xEE, 0xFF)
+    p["protocol"] = (6, 1)
+    p["laser_num"], p["block_num"], p["dis_unit"], p["flags"] = 32, 8, 4, 0x01
+    p["first_block_return"] = 1 if dual else 0  # 1: the first block holds the last return
+    p["return_num"] = 2 if dual else 1
+    blocks = p["blocks"]
+    blocks["azimuth"] = np.rint(np.mod(az, 360.0) * 100).astype(np.int64) % 36000
+    units = blocks["units"]
+    units["distance"] = np.clip(raw, 0, 65535).astype(np.uint16)
+    units["reflectivity"] = np.clip(np.asarray(reflectivity), 0, 255).astype(np.uint8)
+    units["reserved"] = 0xFF  # what a real XT32 sends here (confidence on the XT32M)
+    p["return_mode"] = return_mode
+    p["motor_speed"] = rpm
+    secs = times // 1_000_000_000
+    p["timestamp_us"] = (times % 1_000_000_000) // 1000
+    dt = secs.astype("datetime64[s]")
+    days = dt.astype("datetime64[D]")
+    months = dt.astype("datetime64[M]")
+    years = dt.astype("datetime64[Y]")
+    sod = (dt - days).astype(np.int64)
+    p["utc"] = np.stack([years.astype(np.int64) + 70, (months - years).astype(np.int64) + 1,
+                         (days - months).astype(np.int64) + 1, sod // 3600, sod // 60 % 60,
+                         sod % 60], axis=-1)
+    p["factory"] = 0x42
+    p["sequence"] = (np.int64(seq0) + np.arange(n)) % (1 << 32)
+    return p.view(np.uint8).reshape(n, PACKET_SIZE)
+
+
+def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Hesai angle CSV (``Channel,Elevation,Azimuth``; BOM and CRLF allowed) -> 32 each."""
+    elev, azo = np.full(32, np.nan), np.full(32, np.nan)
+    text = Path(path).read_text(encoding="utf-8-sig")
+    for line in text.splitlines():
+        parts = line.strip().split(",")
+        if len(parts) != 3:
+            continue
+        try:
+            ch, e, a = int(parts[0]), float(parts[1]), float(parts[2])
+        except ValueError:
+            continue  # the header
+        if 1 <= ch <= 32:
+            elev[ch - 1], azo[ch - 1] = e, a
+    if np.isnan(elev).any():
+        raise ValueError(f"{path}: calibration must list channels 1..32")
+    return elev, azo
+
+
+class Xt32SimOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rpm: Literal[600, 1200] = 600
+    rate_hz: Literal[10, 20] | None = Field(None, description="alternative to rpm")
+    return_mode: Literal["strongest", "last", "dual"] = "strongest"
+    calibration: Path | None = Field(None, description="angle CSV; nominal angles if unset")
+    max_range_m: float = Field(200.0, gt=0, le=262.0)
+    range_noise_m: float = Field(0.02, ge=0)
+    seq0: int = Field(0, ge=0, lt=1 << 32)
+    source_port: int = Field(0, ge=0, le=65535)
+    burst_ms: float = Field(5.0, gt=0, le=100, description="packets are sent in bursts this long")
+    seed: int | None = None
+
+    @model_validator(mode="after")
+    def _rate(self) -> Xt32SimOptions:
+        if (self.rate_hz is not None and "rpm" in self.model_fields_set
+                and self.rpm != self.rate_hz * 60):
+            raise ValueError(f"rate_hz {self.rate_hz} disagrees with rpm {self.rpm}")
+        return self
+
+    @property
+    def effective_rpm(self) -> int:
+        return self.rate_hz * 60 if self.rate_hz is not None else self.rpm
+
+
+@dataclass(frozen=True)
+class Xt32Frame:
+    """One revolution: packets plus the ground truth behind them."""
+
+    rev: int
+    packets: np.ndarray  # (n, 1080) uint8
+    packet_times_ns: np.ndarray  # (n,) T of each packet
+    firing_ns: np.ndarray  # (F,) start of every firing
+    azimuth_deg: np.ndarray  # (F,) block azimuth of every firing
+    range_m: np.ndarray  # (F, 32) primary (last) return, inf = none
+    label: np.ndarray  # (F, 32) target index, WATER, SPRAY or NO_HIT for that return
+    render_s: float  # wall time spent ray casting and encoding
+
+
+class HesaiXt32Sim(SimDevice):
+    default_target = "127.0.0.1:2368"
+
+    def __init__(self, spec: SimDeviceSpec, world: World, clock: SimClock) -> None:
+        super().__init__(spec, world, clock)
+        o: Xt32SimOptions = spec.options  # type: ignore[assignment]
+        self.opts = o
+        if o.calibration is not None:
+            self.elevation, self.azimuth_offset = load_calibration(o.calibration)
+        else:
+            self.elevation, self.azimuth_offset = NOMINAL_ELEVATION.copy(), np.zeros(32)
+        self.rpm = o.effective_rpm
+        self.firings = 2000 if self.rpm == 600 else 1000
+        self.step_cdeg = 36000 // self.firings
+        self.period_ns = self.firings * FIRING_NS
+        self.mode = RETURN_MODES[o.return_mode]
+        self.fpp = 4 if o.return_mode == "dual" else 8  # firings per packet
+        self.t0 = -(-clock.start_ns // 1000) * 1000  # first firing, on a whole microsecond
+        self.seed = world.scenario.seed if o.seed is None else o.seed
+        self._rmount = spec.mount.rotation()
+        self._tmount = spec.mount.translation()
+        self._refl = world.reflectivity()
+        self.render_ms: list[float] = []
+
+    # --- rendering (pure; runs in a worker thread) --------------------------------------------
+    def render_frame(self, rev: int) -> Xt32Frame:
+        w0 = time.perf_counter()
+        F, C = self.firings, 32
+        k = np.arange(F)
+        fire = self.t0 + rev * self.period_ns + k * FIRING_NS
+        az_c = (k * self.step_cdeg) % 36000
+        alpha = np.radians(az_c[:, None] / 100.0 + self.azimuth_offset[None, :])
+        omega = np.radians(self.elevation)[None, :]
+        d_frd = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
+                                             np.cos(omega) * np.sin(alpha),
+                                             -np.sin(omega)), axis=-1)
+        st = self.world.own_state(fire)
+        r_att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+        origins = st["ned"] + r_att @ self._tmount
+        d_ned = np.matmul(d_frd @ self._rmount.T, np.transpose(r_att, (0, 2, 1)))
+        t_ref = int(fire[0])
+        dt = ((fire - t_ref)[:, None] + 6000 + 1512 * np.arange(C)[None, :]) / 1e9
+        scene = self.world.scene(t_ref)
+        hits = cast(np.repeat(origins, C, axis=0), d_ned.reshape(-1, 3), scene, dt.ravel(),
+                    max_range=self.opts.max_range_m)
+        rng_ = np.random.default_rng((self.seed, rev, 0x32))
+        rng, lab, cos_inc = hits.range.copy(), hits.label.copy(), hits.cos_inc
+        refl = np.zeros(rng.shape)
+        tgt = lab >= 0
+        refl[tgt] = self._refl[lab[tgt]] * (0.55 + 0.45 * cos_inc[tgt])
+        refl[tgt] += rng_.normal(0.0, 3.0, int(tgt.sum()))
+        refl[tgt] = np.clip(refl[tgt], 11, 255)
+        wat = np.flatnonzero(lab == WATER)
+        wp = self.world.scenario.water
+        p = wp.return_probability * np.clip(cos_inc[wat], 0, 1) ** wp.falloff
+        keep = rng_.random(wat.size) < p
+        lost = wat[~keep]
+        rng[lost], lab[lost] = np.inf, -1
+        refl[wat[keep]] = rng_.uniform(wp.intensity[0], wp.intensity[1], int(keep.sum()))
+        if self.opts.range_noise_m > 0:
+            has = np.isfinite(rng)
+            rng[has] += rng_.normal(0.0, self.opts.range_noise_m, int(has.sum()))
+        # spray: weak droplet returns near the ship, in front of whatever the ray hits
+        sp = self.world.scenario.spray
+        s_rng, s_refl = np.full(rng.shape, np.inf), np.zeros(rng.shape)
+        down = np.flatnonzero(d_ned.reshape(-1, 3)[:, 2] > 0.05)
+        if sp.points_per_frame and down.size:
+            pick = rng_.choice(down, size=min(sp.points_per_frame, down.size), replace=False)
+            r = rng_.uniform(1.0, sp.radius_m, pick.size)
+            ok = r < np.where(np.isfinite(rng[pick]), rng[pick] - 0.5, np.inf)
+            s_rng[pick[ok]] = r[ok]
+            s_refl[pick[ok]] = rng_.uniform(1.0, 10.0, int(ok.sum()))
+        has_p, has_s = np.isfinite(rng), np.isfinite(s_rng)
+        only_s = has_s & ~has_p
+        last_r, last_i = np.where(only_s, s_rng, rng), np.where(only_s, s_refl, refl)
+        last_lab = np.where(only_s, SPRAY, lab)
+        if self.opts.return_mode == "dual":
+            both = has_p & has_s
+            odd_r, odd_i = np.where(both, s_rng, last_r), np.where(both, s_refl, last_i)
+            dist = np.stack([last_r.reshape(F, C), odd_r.reshape(F, C)], axis=1)
+            refl_b = np.stack([last_i.reshape(F, C), odd_i.reshape(F, C)], axis=1)
+            az_b = np.repeat(az_c / 100.0, 2)
+        else:
+            if self.opts.return_mode == "strongest":
+                s_wins = has_s & (~has_p | (s_refl > refl))
+            else:
+                s_wins = only_s
+            dist = np.where(s_wins, s_rng, rng)
+            refl_b = np.where(s_wins, s_refl, refl)
+            az_b = az_c / 100.0
+        n_pk = F // self.fpp
+        dist = np.where(np.asarray(dist) <= self.opts.max_range_m, dist, np.inf)
+        times = fire[self.fpp - 1::self.fpp]
+        seq0 = (self.opts.seq0 + rev * n_pk) % (1 << 32)
+        packets = encode_packets(np.reshape(az_b, (n_pk, 8)), np.reshape(dist, (n_pk, 8, C)),
+                                 np.rint(np.reshape(refl_b, (n_pk, 8, C))), times, seq0,
+                                 self.mode, self.rpm)
+        return Xt32Frame(rev, packets, times, fire, az_c / 100.0, last_r.reshape(F, C),
+                         last_lab.reshape(F, C), time.perf_counter() - w0)
+
+    # --- the device ------------------------------------------------------------------------------
+    def first_rev(self) -> int:
+        return max(0, math.ceil((self.clock.now_ns() - self.t0) / self.period_ns))
+
+    async def run(self) -> None:
+        self.clock.join()
+        sender = UdpSender(self.address, self.counters, self.opts.source_port)
+        await sender.open()
+        rev = self.first_rev()
+        pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, rev))
+        try:
+            while True:
+                frame = await pending
+                self.render_ms = (self.render_ms + [frame.render_s * 1e3])[-50:]
+                rev += 1
+                pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, rev))
+                await self._send(frame, sender)
+                self.counters["frames"] += 1
+        finally:
+            pending.cancel()
+            sender.close()
+
+    async def _send(self, frame: Xt32Frame, sender: UdpSender) -> None:
+        ready = frame.packet_times_ns + 6000 + 1512 * 31  # the packet's last channel fired
+        burst = int(self.opts.burst_ms * 1e6)
+        edges = np.searchsorted(ready, np.arange(ready[0], ready[-1] + burst, burst), "right")
+        start = 0
+        for end in np.unique(edges):
+            if end <= start:
+                continue
+            await self.clock.sleep_until(int(ready[end - 1]))
+            sender.send(bytes(row) for row in frame.packets[start:end])
+            self.counters["packets"] += int(end - start)
+            start = int(end)
+        if start < len(ready):
+            await self.clock.sleep_until(int(ready[-1]))
+            sender.send(bytes(row) for row in frame.packets[start:])
+            self.counters["packets"] += len(ready) - start
+
+    def status(self) -> dict[str, object]:
+        out: dict[str, object] = dict(super().status())
+        if self.render_ms:
+            out["render_ms_mean"] = round(float(np.mean(self.render_ms)), 2)
+        return out
+
+
+def make_hesai_xt32(spec: SimDeviceSpec, world: World, clock: SimClock) -> HesaiXt32Sim:
+    return HesaiXt32Sim(spec, world, clock)

@@ -1,0 +1,53 @@
+# The built-in demo scenario: own ship entering a harbour near Trondheim at 2.5 m/s.
+# Positions are relative to the own ship at t = 0: {north, east} metres or {range, bearing_deg}
+# with a true bearing. Courses are true, clockwise from north. start_time defaults to now.
+seed: 7
+origin: {lat: 63.4400, lon: 10.4000}
+
+own_ship:
+  heading_deg: 90.0
+  speed_mps: 2.5
+  waves: {roll_amp_deg: 2.0, pitch_amp_deg: 1.0, heave_amp_m: 0.2, period_s: 6.0}
+
+targets:
+  - {id: buoy_red, class: buoy, position: {range: 30, bearing_deg: 125}, reflectivity: 120}
+  - id: motor_boat
+    class: motor_boat
+    position: {range: 60, bearing_deg: 45}
+    course_deg: 180.0          # crossing ahead, port to starboard
+    speed_mps: 4.0
+  - id: sailing_boat
+    class: sailing_boat
+    position: {range: 90, bearing_deg: 100}
+    course_deg: 70.0
+    speed_mps: 2.0
+  - id: ship
+    class: ship
+    position: {range: 140, bearing_deg: 65}
+    course_deg: 140.0          # oblique to our line of sight
+    speed_mps: 3.0
+  - id: quay
+    class: quay
+    position: {range: 110, bearing_deg: 165}
+    course_deg: 90.0           # the quay face runs east-west
+  - id: buoy_green
+    class: buoy
+    position: {range: 50, bearing_deg: 15}
+    size: {length: 2.0, width: 2.0, height: 3.5}
+    reflectivity: 110
+
+water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
+spray: {points_per_frame: 30, radius_m: 6.0}
+
+devices:
+  - name: lidar_bow
+    sim: hesai_xt32
+    target: "127.0.0.1:2368"
+    mount: {x: 2.0, z: -2.5}
+    rpm: 600
+    return_mode: strongest
+  - name: gnss
+    sim: nmea_gnss
+    target: "127.0.0.1:10111"
+    mount: {x: 0.0, z: -3.0}
+    rate_hz: 5

@@ -1,0 +1,382 @@
+"""The scenario world: own-ship track and motion, targets built from simple solids, truth.
+
+Kinematics run in a local tangent plane (NED, metres) around ``origin``, the own ship's
+position at t = 0; positions are turned into WGS84 through ECEF, exact for points of that
+plane (centimetres over many kilometres). Times are UTC integer nanoseconds; scenario time
+zero is ``World.start_ns``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from edge.config import Mount
+from simulators.raycast import Scene
+
+NS = 1_000_000_000
+_A = 6378137.0
+_F = 1.0 / 298.257223563
+_E2 = _F * (2.0 - _F)
+TargetClass = Literal["motor_boat", "sailing_boat", "ship", "buoy", "quay"]
+
+
+# --- WGS84 (kept local: the simulator must not lean on the code it tests) ---------------------
+
+def geodetic_to_ecef(lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike,
+                     h_m: npt.ArrayLike = 0.0) -> np.ndarray:
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
+    h = np.asarray(h_m, dtype=np.float64)
+    return np.stack(np.broadcast_arrays((n + h) * np.cos(lat) * np.cos(lon),
+                                        (n + h) * np.cos(lat) * np.sin(lon),
+                                        (n * (1.0 - _E2) + h) * np.sin(lat)), axis=-1)
+
+
+def ecef_to_geodetic(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Iterated latitude (converges to micrometres in 5 steps near the surface)."""
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - _E2))
+    for _ in range(5):
+        n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
+        h = p / np.cos(lat) - n
+        lat = np.arctan2(z, p * (1.0 - _E2 * n / (n + h)))
+    n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
+    return np.degrees(lat), np.degrees(np.arctan2(y, x)), p / np.cos(lat) - n
+
+
+class LocalFrame:
+    """NED tangent plane at (lat0, lon0, h0) <-> WGS84."""
+
+    def __init__(self, lat0: float, lon0: float, h0: float = 0.0) -> None:
+        self.lat0, self.lon0, self.h0 = lat0, lon0, h0
+        la, lo = math.radians(lat0), math.radians(lon0)
+        self._rot = np.array([  # rows: N, E, D unit vectors in ECEF
+            [-math.sin(la) * math.cos(lo), -math.sin(la) * math.sin(lo), math.cos(la)],
+            [-math.sin(lo), math.cos(lo), 0.0],
+            [-math.cos(la) * math.cos(lo), -math.cos(la) * math.sin(lo), -math.sin(la)]])
+        self._ecef0 = geodetic_to_ecef(lat0, lon0, h0)
+
+    def ned_to_geodetic(self, ned: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ecef = self._ecef0 + np.asarray(ned, dtype=np.float64) @ self._rot
+        return ecef_to_geodetic(ecef)
+
+    def geodetic_to_ned(self, lat: npt.ArrayLike, lon: npt.ArrayLike,
+                        h: npt.ArrayLike = 0.0) -> np.ndarray:
+        return (geodetic_to_ecef(lat, lon, h) - self._ecef0) @ self._rot.T
+
+
+# --- scenario models ---------------------------------------------------------------------------
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Origin(_Strict):
+    lat: float = Field(ge=-89.0, le=89.0)
+    lon: float = Field(ge=-180.0, le=180.0)
+    alt: float = Field(0.0, description="ellipsoidal height of the sea surface (m)")
+
+
+class Waves(_Strict):
+    roll_amp_deg: float = Field(0.0, ge=0, le=30)
+    pitch_amp_deg: float = Field(0.0, ge=0, le=20)
+    heave_amp_m: float = Field(0.0, ge=0, le=5)
+    period_s: float = Field(6.0, gt=0)
+
+
+class OwnShip(_Strict):
+    heading_deg: float = 0.0
+    speed_mps: float = Field(0.0, ge=0, le=30)
+    turn_rate_deg_s: float = Field(0.0, ge=-10, le=10)
+    waves: Waves = Waves()
+
+
+class NorthEast(_Strict):
+    north: float
+    east: float
+
+
+class RangeBearing(_Strict):
+    range: float = Field(gt=0)
+    bearing_deg: float = Field(description="true bearing from own ship at t=0, clockwise")
+
+
+class Size(_Strict):
+    length: float = Field(gt=0)
+    width: float = Field(gt=0)
+    height: float = Field(gt=0, description="highest point above the waterline")
+
+
+DEFAULT_SIZE: dict[str, tuple[float, float, float]] = {
+    "motor_boat": (8.0, 3.0, 2.8), "sailing_boat": (10.0, 3.2, 14.0),
+    "ship": (60.0, 12.0, 16.0), "buoy": (1.6, 1.6, 2.5), "quay": (80.0, 10.0, 1.6)}
+DEFAULT_REFLECTIVITY = {"motor_boat": 60.0, "sailing_boat": 50.0, "ship": 80.0,
+                        "buoy": 120.0, "quay": 40.0}
+
+
+class TargetSpec(_Strict):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    id: str
+    cls: TargetClass = Field(alias="class")
+    position: NorthEast | RangeBearing
+    course_deg: float = 0.0
+    speed_mps: float = Field(0.0, ge=0, le=40)
+    size: Size | None = None
+    reflectivity: float | None = Field(None, ge=11, le=255)
+
+    @model_validator(mode="after")
+    def _static_quay(self) -> TargetSpec:
+        if self.cls == "quay" and self.speed_mps != 0:
+            raise ValueError("a quay is static: speed_mps must be 0")
+        return self
+
+    def north_east(self) -> tuple[float, float]:
+        p = self.position
+        if isinstance(p, NorthEast):
+            return p.north, p.east
+        b = math.radians(p.bearing_deg)
+        return p.range * math.cos(b), p.range * math.sin(b)
+
+    def dims(self) -> tuple[float, float, float]:
+        s = self.size
+        return (s.length, s.width, s.height) if s else DEFAULT_SIZE[self.cls]
+
+
+class Water(_Strict):
+    return_probability: float = Field(0.5, ge=0, le=1, description="at steep incidence")
+    falloff: float = Field(1.5, ge=0, description="p = return_probability * sin(grazing)**falloff")
+    intensity: tuple[float, float] = (1.0, 8.0)
+    wave_height_m: float = Field(0.3, ge=0, description="crest to trough")
+    wavelength_m: float = Field(25.0, gt=0)
+    wave_direction_deg: float = 0.0
+
+    @field_validator("intensity")
+    @classmethod
+    def _low_high(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0 <= v[0] <= v[1] <= 255:
+            raise ValueError("intensity must be [low, high] with 0 <= low <= high <= 255")
+        return v
+
+
+class Spray(_Strict):
+    points_per_frame: int = Field(40, ge=0)
+    radius_m: float = Field(6.0, gt=0)
+
+
+class DeviceBlock(BaseModel):
+    """A simulated device: catalog name, where it sends, its mount; its options inline."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    sim: str
+    target: str | None = None
+    mount: Mount = Mount()
+    name: str | None = None
+
+
+class Scenario(_Strict):
+    start_time: datetime | None = None
+    duration_s: float | None = Field(None, gt=0)
+    seed: int = 0
+    origin: Origin
+    own_ship: OwnShip = OwnShip()
+    targets: list[TargetSpec] = []
+    water: Water = Water()
+    spray: Spray = Spray()
+    devices: list[DeviceBlock] = []
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> Scenario:
+        ids = [t.id for t in self.targets]
+        if len(ids) != len(set(ids)):
+            raise ValueError(f"target ids must be unique, got {ids}")
+        return self
+
+    def start_ns(self) -> int | None:
+        if self.start_time is None:
+            return None
+        st = self.start_time
+        st = st.replace(tzinfo=timezone.utc) if st.tzinfo is None else st.astimezone(timezone.utc)
+        return round(st.timestamp() * 1e6) * 1000  # whole microseconds, like the devices
+
+
+# --- shapes ------------------------------------------------------------------------------------
+
+# A part in the target frame (x along course, y to starboard, z down, origin at the waterline
+# centre). ("box", cx, cy, z_top, z_bottom, length, width) or ("cyl", cx, cy, z_top, z_bottom, r).
+Part = tuple[str, float, float, float, float, float, float]
+
+
+def shape(cls: str, length: float, width: float, height: float) -> list[Part]:
+    """Each class as a handful of boxes and vertical cylinders."""
+    L, W, H = length, width, height
+    if cls == "motor_boat":
+        f = 0.4 * H
+        return [("box", 0.0, 0.0, -f, 0.5, L, W),
+                ("box", -0.1 * L, 0.0, -H, -f, 0.4 * L, 0.8 * W)]
+    if cls == "sailing_boat":
+        f = min(1.2, 0.3 * H)
+        mast_x = 0.1 * L
+        return [("box", 0.0, 0.0, -f, 0.6, L, W),
+                ("cyl", mast_x, 0.0, -H, -f, max(0.06, 0.012 * L), 0.0),
+                ("box", mast_x - 0.2 * L, 0.0, -0.92 * H, -(f + 1.0), 0.38 * L, 0.06)]
+    if cls == "ship":
+        f = 0.35 * H
+        return [("box", 0.0, 0.0, -f, 3.0, L, W),
+                ("box", -0.3 * L, 0.0, -H, -f, 0.2 * L, 0.9 * W)]
+    if cls == "buoy":
+        return [("cyl", 0.0, 0.0, -H, 0.5, 0.5 * W, 0.0)]
+    if cls == "quay":
+        return [("box", 0.0, 0.0, -H, 2.0, L, W)]
+    raise ValueError(f"unknown target class {cls!r}")
+
+
+# --- the world ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ShipPose:
+    t_ns: int
+    ned: np.ndarray  # (3,) body origin in the tangent plane
+    lat: float
+    lon: float
+    alt: float
+    heading_rad: float
+    roll_rad: float
+    pitch_rad: float
+    heave_m: float
+    sog_mps: float
+    cog_rad: float
+
+
+def attitude_matrix(heading: npt.ArrayLike, pitch: npt.ArrayLike,
+                    roll: npt.ArrayLike) -> np.ndarray:
+    """Body FRD -> NED, (..., 3, 3); the vectorised form of edge.geo.rotation_zyx."""
+    cy, sy = np.cos(heading), np.sin(heading)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cr, sr = np.cos(roll), np.sin(roll)
+    m = np.stack(np.broadcast_arrays(
+        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+        sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+        -sp, cp * sr, cp * cr), axis=-1)
+    return m.reshape(m.shape[:-1] + (3, 3))
+
+
+class World:
+    """Scenario kinematics and ground truth at any UTC time (ns)."""
+
+    def __init__(self, scenario: Scenario, start_ns: int) -> None:
+        self.scenario = scenario
+        self.start_ns = int(start_ns)
+        o = scenario.origin
+        self.frame = LocalFrame(o.lat, o.lon, o.alt)
+        self.targets = scenario.targets
+        self._t0 = np.array([t.north_east() for t in self.targets]).reshape(-1, 2)
+        crs = np.radians([t.course_deg for t in self.targets])
+        spd = np.array([t.speed_mps for t in self.targets], dtype=np.float64)
+        self._tvel = np.stack([spd * np.cos(crs), spd * np.sin(crs)], axis=-1).reshape(-1, 2)
+        self._parts = [shape(t.cls, *t.dims()) for t in self.targets]
+
+    def seconds(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        return (np.asarray(t_ns, dtype=np.int64) - self.start_ns) / NS
+
+    # own ship
+    def own_state(self, t_ns: npt.ArrayLike) -> dict[str, np.ndarray]:
+        """Vectorised own-ship state: ned (...,3), heading, roll, pitch (rad), heave (m, up)."""
+        t = self.seconds(t_ns)
+        s = self.scenario.own_ship
+        psi0, v = math.radians(s.heading_deg), s.speed_mps
+        w = math.radians(s.turn_rate_deg_s)
+        psi = psi0 + w * t
+        if abs(w) < 1e-12:
+            n, e = v * t * math.cos(psi0), v * t * math.sin(psi0)
+        else:
+            n = v / w * (np.sin(psi) - math.sin(psi0))
+            e = v / w * (math.cos(psi0) - np.cos(psi))
+        wv = s.waves
+        ph = 2 * math.pi * t / wv.period_s
+        heave = wv.heave_amp_m * np.sin(ph + 1.0)
+        ned = np.stack(np.broadcast_arrays(n, e, -heave), axis=-1)
+        return {"ned": ned, "heading": np.mod(psi, 2 * math.pi),
+                "roll": np.radians(wv.roll_amp_deg) * np.sin(ph),
+                "pitch": np.radians(wv.pitch_amp_deg) * np.sin(ph + math.pi / 2),
+                "heave": heave}
+
+    def own_pose(self, t_ns: int) -> ShipPose:
+        st = self.own_state(t_ns)
+        lat, lon, h = self.frame.ned_to_geodetic(st["ned"])
+        s = self.scenario.own_ship
+        return ShipPose(int(t_ns), st["ned"], float(lat), float(lon), float(h),
+                        float(st["heading"]), float(st["roll"]), float(st["pitch"]),
+                        float(st["heave"]), s.speed_mps, float(st["heading"]))
+
+    def point_ned(self, t_ns: npt.ArrayLike, lever: npt.ArrayLike) -> np.ndarray:
+        """NED position of a point fixed on the vessel (body FRD ``lever``) at ``t_ns``."""
+        st = self.own_state(t_ns)
+        r = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+        return st["ned"] + r @ np.asarray(lever, dtype=np.float64)
+
+    # targets
+    def target_ned(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets, 2) north/east of every target's waterline centre."""
+        t = self.seconds(t_ns)[..., None, None]
+        return self._t0 + self._tvel * t
+
+    def scene(self, t_ns: int) -> Scene:
+        """Every target's solids in NED at ``t_ns``, with their velocities, for the ray caster."""
+        pos = self.target_ned(t_ns)
+        boxes: list[list[float]] = []
+        cyls: list[list[float]] = []
+        for i, (t, parts) in enumerate(zip(self.targets, self._parts, strict=True)):
+            c = math.radians(t.course_deg)
+            cc, sc = math.cos(c), math.sin(c)
+            vn, ve = self._tvel[i]
+            for kind, cx, cy, ztop, zbot, a, b in parts:
+                n = pos[i, 0] + cc * cx - sc * cy
+                e = pos[i, 1] + sc * cx + cc * cy
+                z, hz = (ztop + zbot) / 2, (zbot - ztop) / 2
+                if kind == "box":
+                    boxes.append([n, e, z, a / 2, b / 2, hz, c, vn, ve, i])
+                else:
+                    cyls.append([n, e, z, hz, a, vn, ve, i])
+        w = self.scenario.water
+        k = 2 * math.pi / w.wavelength_m
+        wd = math.radians(w.wave_direction_deg)
+        omega = math.sqrt(9.81 * k)  # deep-water waves
+        return Scene.build(np.array(boxes).reshape(-1, 10), np.array(cyls).reshape(-1, 8),
+                           t_ref_ns=int(t_ns), water=True, wave_amp=w.wave_height_m / 2,
+                           wave_k=(k * math.cos(wd), k * math.sin(wd)), wave_omega=omega,
+                           wave_phase=float(-omega * self.seconds(t_ns)) % (2 * math.pi))
+
+    def truth_records(self, t_ns: int) -> list[dict[str, Any]]:
+        """One dict per target: id, time, WGS84 position, class, and where it is from us."""
+        t_ns = int(t_ns)
+        pos = self.target_ned(t_ns)
+        own = self.own_state(t_ns)["ned"]
+        lat, lon, _ = self.frame.ned_to_geodetic(np.column_stack([pos, np.zeros(len(pos))]))
+        iso = datetime.fromtimestamp(t_ns // NS, timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
+        iso += f".{t_ns % NS // 1000:06d}Z"
+        out = []
+        for i, t in enumerate(self.targets):
+            dn, de = pos[i, 0] - own[0], pos[i, 1] - own[1]
+            L, W, H = t.dims()
+            out.append({
+                "id": t.id, "t_ns": t_ns, "t": iso, "lat": float(lat[i]), "lon": float(lon[i]),
+                "class": t.cls, "north_m": float(dn), "east_m": float(de),
+                "range_m": float(math.hypot(dn, de)),
+                "bearing_deg": float(math.degrees(math.atan2(de, dn)) % 360.0),
+                "course_deg": t.course_deg % 360.0, "speed_mps": t.speed_mps,
+                "length_m": L, "width_m": W, "height_m": H})
+        return out
+
+    def reflectivity(self) -> np.ndarray:
+        return np.array([t.reflectivity or DEFAULT_REFLECTIVITY[t.cls] for t in self.targets],
+                        dtype=np.float64)
