@@ -25,6 +25,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "plugins.lidar_strategy",
     "plugins.nmea_udp",
     "simulators.plugin",
+    "simulators.demo",
 )
 # Comma-separated entry-point names to skip, like TOX_DISABLED_EXTERNAL_PLUGINS.
 DISABLE_ENV = "EDGE_DISABLED_PLUGINS"
