@@ -53,7 +53,7 @@ class SensorHealth:
             elif seen is None and now - self.started_mono <= self.timeout_s:
                 new = SensorState.STARTING
             else:
-                new = SensorState.OK
+                new = SensorState.MISSING
             if new is not old:
                 if new is SensorState.MISSING:
                     _LOG.warning("sensor %s missing: nothing for %s", name,

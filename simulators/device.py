@@ -58,7 +58,7 @@ class SimDevice(ABC):
         """Send until cancelled."""
 
     def status(self) -> dict[str, Any]:
-        return {"sim": self.spec.sim, "target": "%s:%d" % self.address, **self.counters}
+        return {"sim": self.spec.sim, "target": f"{self.address[0]}:{self.address[1]}", **self.counters}
 
 
 class _Proto(asyncio.DatagramProtocol):

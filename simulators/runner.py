@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from edge.errors import ConfigError, ConfigProblem, UnknownNameError
 from edge.plugins import Catalog
+from edge.udp import parse_hostport
 from simulators.clock import NS, SimClock
 from simulators.device import SimDevice, SimDeviceSpec
 from simulators.world import Scenario, World
@@ -86,7 +87,6 @@ def device_specs(scenario: Scenario, catalog: Catalog[Any],
             problems.extend(_problems(err, ("devices", i)))
             continue
         if block.target is not None:
-            from edge.udp import parse_hostport
             try:
                 parse_hostport(block.target)
             except ValueError as err:

@@ -93,26 +93,40 @@ def test_encoder_layout_by_offsets() -> None:
     refl = np.full((n, 8, 32), 77)
     t = np.array([1709251199_999_950_000, 1709251200_000_000_000, 1709251200_000_400_000])
     pk = encode_packets(az, dist, refl, t, seq0=4294967294, return_mode=0x37, rpm=600)
-    assert pk.shape == (3, 1080) and pk.dtype == np.uint8
+    assert pk.shape == (3, 1080)
+    assert pk.dtype == np.uint8
     p0 = pk[0].tobytes()
-    assert p0[0:2] == b"\xee\xff" and p0[2:4] == b"\x06\x01" and p0[4:6] == b"\x00\x00"
+    assert p0[0:2] == b"\xee\xff"
+    assert p0[2:4] == b"\x06\x01"
+    assert p0[4:6] == b"\x00\x00"
     assert (p0[6], p0[7], p0[8], p0[9], p0[10], p0[11]) == (32, 8, 0, 4, 1, 1)
-    assert u16(p0, 12) == 0 and u16(p0, 12 + 130) == 18 and u16(p0, 12 + 7 * 130) == 126
-    assert u16(p0, 14) == 250 and p0[16] == 77 and p0[17] == 0xFF  # 1.0 m / 4 mm
+    assert u16(p0, 12) == 0
+    assert u16(p0, 12 + 130) == 18
+    assert u16(p0, 12 + 7 * 130) == 126
+    assert u16(p0, 14) == 250
+    assert p0[16] == 77
+    assert p0[17] == 0xFF
     assert u16(p0, 12 + 7 * 130 + 2 + 4 * 31) == round(123.456 / 0.004)
     assert u16(pk[1].tobytes(), 12 + 3 * 130 + 2 + 4 * 5) == 0  # inf: no return
-    assert u16(pk[2].tobytes(), 12) == 35990 and u16(pk[2].tobytes(), 12 + 130) == 8  # wraps
-    assert p0[1052:1061] == bytes(9) and p0[1061] == 0 and p0[1062] == 0x37
-    assert u16(p0, 1063) == 600 and p0[1075] == 0x42
-    assert tuple(p0[1065:1071]) == (124, 2, 29, 23, 59, 59) and u32(p0, 1071) == 999950
+    assert u16(pk[2].tobytes(), 12) == 35990
+    assert u16(pk[2].tobytes(), 12 + 130) == 8
+    assert p0[1052:1061] == bytes(9)
+    assert p0[1061] == 0
+    assert p0[1062] == 0x37
+    assert u16(p0, 1063) == 600
+    assert p0[1075] == 0x42
+    assert tuple(p0[1065:1071]) == (124, 2, 29, 23, 59, 59)
+    assert u32(p0, 1071) == 999950
     p1 = pk[1].tobytes()
-    assert tuple(p1[1065:1071]) == (124, 3, 1, 0, 0, 0) and u32(p1, 1071) == 0
+    assert tuple(p1[1065:1071]) == (124, 3, 1, 0, 0, 0)
+    assert u32(p1, 1071) == 0
     assert [u32(r.tobytes(), 1076) for r in pk] == [4294967294, 4294967295, 0]
 
 
 def test_constant_bytes_match_a_real_xt32_packet(shared: Path) -> None:
     real = read_pcap_udp(shared / "data" / PCAP)
-    assert len(real) == 2000 and {len(p) for p in real} == {1080}
+    assert len(real) == 2000
+    assert {len(p) for p in real} == {1080}
     r = real[0]
     for mode in ("strongest", "dual"):
         f = make({}, return_mode=mode, rpm=600).render_frame(0)
@@ -142,7 +156,9 @@ def test_frame_sizes_azimuths_sequence_and_times(mode: str, rpm: int, n_packets:
     if mode == "dual":
         assert np.array_equal(d["az"][:, 0::2], d["az"][:, 1::2])
         az = az[0::2]
-    assert az[0] == 0 and np.all(np.diff(az) == step) and az[-1] == 36000 - step
+    assert az[0] == 0
+    assert np.all(np.diff(az) == step)
+    assert az[-1] == 36000 - step
     seq = [u32(p.tobytes(), 1076) for p in np.concatenate([f0.packets, f1.packets])]
     assert seq == list(range(2 * n_packets))
     # decoded per-point times are the simulated firing times, to the nanosecond
@@ -151,7 +167,8 @@ def test_frame_sizes_azimuths_sequence_and_times(mode: str, rpm: int, n_packets:
     t_first_channel = d["t"][:, ::n_ret, 0].ravel()
     assert np.array_equal(t_first_channel, fires + 6000)
     assert np.all(d["T"] % 1000 == 0)
-    assert fires[0] >= T0 and fires[0] - T0 < 1000
+    assert fires[0] >= T0
+    assert fires[0] - T0 < 1000
     assert np.all(np.diff(fires) == 50_000)
     assert int(np.diff(d["T"])[0]) == 50_000 * 8 // n_ret
 
@@ -235,8 +252,10 @@ def test_dual_return_even_last_odd_strongest() -> None:
     last, odd = d["raw"][:, 0::2], d["raw"][:, 1::2]
     differ = last != odd
     assert differ.sum() > 100  # spray droplets in front of the quay deck
-    assert np.all(odd[differ] < last[differ]) and np.all(odd[differ] > 0)
-    assert np.all(d["refl"][:, 1::2][differ] <= 10) and np.all(d["refl"][:, 0::2][differ] >= 11)
+    assert np.all(odd[differ] < last[differ])
+    assert np.all(odd[differ] > 0)
+    assert np.all(d["refl"][:, 1::2][differ] <= 10)
+    assert np.all(d["refl"][:, 0::2][differ] >= 11)
     only_spray = (f.label == SPRAY).reshape(last.shape)
     assert np.array_equal(last[only_spray], odd[only_spray])
 
@@ -289,7 +308,8 @@ def test_device_delivers_packets_over_udp(udp_port: int) -> None:
         status = asyncio.run(main())
     finally:
         rx.close()
-    assert 500 <= len(got) <= 625 and status["packets"] == len(got)
+    assert 500 <= len(got) <= 625
+    assert status["packets"] == len(got)
     assert {len(p) for p in got} == {1080}
     seq = [u32(p, 1076) for p in got]
     assert seq == list(range(len(got)))

@@ -51,7 +51,8 @@ def test_geodetic_matches_pymap3d() -> None:
         rlat, rlon, rh = pymap3d.ned2geodetic(n, e, d, -33.9, 151.2, 0.0)
         ref = frame.geodetic_to_ned(rlat, rlon, rh)
         assert np.allclose(frame.geodetic_to_ned(lat, lon, h), ref, atol=0.01)
-        assert abs(float(lat) - rlat) < 1e-7 and abs(float(lon) - rlon) < 1e-7
+        assert abs(float(lat) - rlat) < 1e-7
+        assert abs(float(lon) - rlon) < 1e-7
 
 
 # --- kinematics and truth ----------------------------------------------------------------------
@@ -63,18 +64,23 @@ def test_target_moving_north_is_20_m_further_after_10_s() -> None:
     assert r1["north_m"] - r0["north_m"] == pytest.approx(20.0, abs=1e-9)
     assert r1["east_m"] == pytest.approx(7.0)
     ned = w.frame.geodetic_to_ned(r1["lat"], r1["lon"], 0.0)
-    assert ned[0] == pytest.approx(25.0, abs=1e-3) and ned[1] == pytest.approx(7.0, abs=1e-3)
-    assert r1["class"] == "motor_boat" and r1["id"] == "a" and r1["t_ns"] == T0 + 10 * NS
+    assert ned[0] == pytest.approx(25.0, abs=1e-3)
+    assert ned[1] == pytest.approx(7.0, abs=1e-3)
+    assert r1["class"] == "motor_boat"
+    assert r1["id"] == "a"
+    assert r1["t_ns"] == T0 + 10 * NS
 
 
 def test_range_bearing_and_relative_truth() -> None:
     w = world(own_ship={"heading_deg": 90, "speed_mps": 3.0},
               targets=[{"id": "b", "class": "buoy", "position": {"range": 50, "bearing_deg": 30}}])
     r = w.truth_records(T0)[0]
-    assert r["range_m"] == pytest.approx(50.0) and r["bearing_deg"] == pytest.approx(30.0)
+    assert r["range_m"] == pytest.approx(50.0)
+    assert r["bearing_deg"] == pytest.approx(30.0)
     later = w.truth_records(T0 + 4 * NS)[0]  # we moved 12 m east, the buoy did not move
     assert later["east_m"] == pytest.approx(r["east_m"] - 12.0)
-    assert later["t"].endswith("Z") and later["t"].startswith("2025-06-15T")
+    assert later["t"].endswith("Z")
+    assert later["t"].startswith("2025-06-15T")
 
 
 def test_turning_own_ship_closes_a_circle() -> None:
@@ -128,7 +134,8 @@ def test_builtin_harbour_scenario() -> None:
     specs = device_specs(sc, catalog())
     assert [(s.sim, s.target) for s in specs] == [("hesai_xt32", "127.0.0.1:2368"),
                                                   ("nmea_gnss", "127.0.0.1:10111")]
-    assert specs[0].mount.x == 2.0 and specs[0].mount.z == -2.5
+    assert specs[0].mount.x == 2.0
+    assert specs[0].mount.z == -2.5
     recs = World(sc, T0).truth_records(T0)
     assert len(recs) >= 5
     assert all(20 <= r["range_m"] <= 150 for r in recs)
@@ -141,8 +148,10 @@ def test_ray_box_face_distance_exact() -> None:
     o = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     d = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     t, cos_inc = ray_box(o, d, centre=[12.0, 0.0, 0.0], half=[2.0, 1.0, 1.0])
-    assert t[0] == pytest.approx(10.0) and cos_inc[0] == pytest.approx(1.0)
-    assert np.isinf(t[1]) and np.isinf(t[2])
+    assert t[0] == pytest.approx(10.0)
+    assert cos_inc[0] == pytest.approx(1.0)
+    assert np.isinf(t[1])
+    assert np.isinf(t[2])
     # yawed 90 deg: the box's half width now lies along north
     t, _ = ray_box(o[:1], d[:1], centre=[12.0, 0.0, 0.0], half=[2.0, 1.0, 1.0],
                    yaw=math.pi / 2)
@@ -153,7 +162,8 @@ def test_ray_cylinder() -> None:
     o = np.zeros((2, 3))
     d = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     t, cos_inc = ray_vcylinder(o, d, centre=[20.0, 0.0, 0.0], half_height=2.0, radius=0.5)
-    assert t[0] == pytest.approx(19.5) and cos_inc[0] == pytest.approx(1.0)
+    assert t[0] == pytest.approx(19.5)
+    assert cos_inc[0] == pytest.approx(1.0)
     assert np.isinf(t[1])
     down = np.array([[0.0, 0.0, 1.0]])
     t, _ = ray_vcylinder(np.array([[20.0, 0.2, -10.0]]), down, [20.0, 0.0, 0.0], 2.0, 0.5)
@@ -164,7 +174,8 @@ def test_water_plane_at_minus_10_deg_from_2_5_m() -> None:
     e = math.radians(10.0)
     d = np.array([[math.cos(e), 0.0, math.sin(e)], [1.0, 0.0, 0.0]])
     hits = cast([0.0, 0.0, -2.5], d, Scene.build())
-    assert hits.label[0] == WATER and hits.label[1] == NO_HIT
+    assert hits.label[0] == WATER
+    assert hits.label[1] == NO_HIT
     assert hits.range[0] * math.cos(e) == pytest.approx(2.5 / math.tan(e))
 
 
@@ -219,7 +230,8 @@ def test_fast_clock_wakes_tasks_in_time_order() -> None:
 
     asyncio.run(main())
     times = [t for _, t in log]
-    assert times == sorted(times) and len(log) == 14
+    assert times == sorted(times)
+    assert len(log) == 14
     assert log[-1] == ("a", T0 + 300_000_000)
 
 
@@ -246,7 +258,8 @@ def test_run_scenario_writes_truth_and_stops(tmp_path) -> None:
     assert status["sim_time_s"] == pytest.approx(2.0)
     assert status["devices"]["nmea_gnss#0"]["epochs"] == 20
     recs = [json.loads(line) for line in truth.read_text().splitlines()]
-    assert len(recs) == 11 and {r["id"] for r in recs} == {"b"}  # t = 0, 0.2, ... 2.0
+    assert len(recs) == 11
+    assert {r["id"] for r in recs} == {"b"}
     assert recs[1]["t_ns"] - recs[0]["t_ns"] == NS // 5
 
 

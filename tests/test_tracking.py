@@ -26,11 +26,11 @@ def test_numbers_are_stable_and_motion_is_estimated():
         t = k * 100_000_000
         out = tr.update(t, OWN, [det(50 + 0.2 * k, 0), det(0, 80 - 0.3 * k)])
         for target in out:
-            seen.setdefault(round(target.bearing_rad, 1), set()).add(target.number)
+            seen.setdefault(math.cos(target.bearing_rad) > 0.7, set()).add(target.number)
     assert len(seen) == 2 and all(len(v) == 1 for v in seen.values())
-    first = [t for t in out if abs(t.bearing_rad) < 0.1][0]
+    first = [t for t in out if math.cos(t.bearing_rad) > 0.99][0]
     assert math.isclose(first.speed_mps, 2.0, rel_tol=0.15)
-    assert abs(first.course_rad) < 0.1 or abs(first.course_rad - 2 * math.pi) < 0.1
+    assert math.cos(first.course_rad) > 0.99
     assert math.isclose(first.range_m, 50 + 0.2 * 19, abs_tol=0.05)
 
 

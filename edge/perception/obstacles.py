@@ -17,8 +17,29 @@ class ClusterShape:
     n_points: int
 
 
+_ANGLES = np.radians(np.arange(0.0, 90.0, 1.0))
+_DIRS = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)])  # (2, K) candidate long axes
+
+
+def l_shape_heading(xy: np.ndarray, d0: float = 0.05) -> float:
+    """Orientation of the rectangle that best explains the points as box edges.
+
+    The closeness criterion of Zhang et al. (2017), "Efficient L-shape fitting for vehicle
+    detection using laser scanners": for each candidate angle, every point scores by how
+    near it lies to the nearest rectangle edge; one matrix product tries all 90 angles. The
+    minimum-area rectangle would do for a complete outline, but a LiDAR sees an L (two faces)
+    and the smallest rectangle around an L is often tilted off the hull.
+    """
+    c1 = xy @ _DIRS  # (N, K) along the axis
+    c2 = xy @ np.stack([-_DIRS[1], _DIRS[0]])  # (N, K) across it
+    d1 = np.minimum(c1.max(axis=0) - c1, c1 - c1.min(axis=0))
+    d2 = np.minimum(c2.max(axis=0) - c2, c2 - c2.min(axis=0))
+    score = (1.0 / np.maximum(np.minimum(d1, d2), d0)).sum(axis=0)
+    return float(_ANGLES[int(np.argmax(score))])
+
+
 def measure_cluster(xyz: np.ndarray, weights: np.ndarray | None = None) -> ClusterShape:
-    """The cluster's oriented box comes from PCA of its horizontal spread.
+    """Centroid, nearest point, and the box fitted to the cluster's horizontal footprint.
 
     The centre of that box is a better estimate of where the obstacle is than the centroid
     of its points: a LiDAR sees only the near faces, which pull the centroid towards us,
@@ -29,18 +50,16 @@ def measure_cluster(xyz: np.ndarray, weights: np.ndarray | None = None) -> Clust
     centroid = (p * w[:, None]).sum(axis=0) / w.sum()
     nearest = p[np.argmin(p[:, 0] ** 2 + p[:, 1] ** 2)]
     xy = p[:, :2] - centroid[:2]
-    if len(p) >= 3:
-        cov = (xy * w[:, None]).T @ xy / w.sum()
-        _, vecs = np.linalg.eigh(cov)
-        axis = vecs[:, 1]  # largest eigenvalue: the long axis
-    else:
-        axis = np.array([1.0, 0.0])
+    theta = l_shape_heading(xy) if len(p) >= 3 else 0.0
+    axis = np.array([np.cos(theta), np.sin(theta)])
     perp = np.array([-axis[1], axis[0]])
     u, v = xy @ axis, xy @ perp
     u0, u1, v0, v1 = u.min(), u.max(), v.min(), v.max()
     centre_xy = centroid[:2] + axis * (u0 + u1) / 2 + perp * (v0 + v1) / 2
+    length, width = u1 - u0, v1 - v0
+    if width > length:
+        length, width, theta = width, length, theta + np.pi / 2
     z0, z1 = p[:, 2].min(), p[:, 2].max()
     centre = np.array([centre_xy[0], centre_xy[1], (z0 + z1) / 2])
-    extent = np.array([u1 - u0, v1 - v0, z1 - z0])
-    return ClusterShape(centroid, nearest, centre, extent,
-                        float(np.arctan2(axis[1], axis[0])), int(w.sum()))
+    return ClusterShape(centroid, nearest, centre, np.array([length, width, z1 - z0]),
+                        float((theta + np.pi / 2) % np.pi - np.pi / 2), int(w.sum()))
