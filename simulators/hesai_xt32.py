@@ -272,6 +272,8 @@ class HesaiXt32Sim(SimDevice):
 
     async def _send(self, frame: Xt32Frame, sender: UdpSender) -> None:
         ready = frame.packet_times_ns + 6000 + 1512 * 31  # the packet's last channel fired
+        if self.clock.now_ns() - int(ready[0]) > self.period_ns:
+            self.counters["late_frames"] += 1  # rendering does not keep up with this speed
         burst = int(self.opts.burst_ms * 1e6)
         edges = np.searchsorted(ready, np.arange(ready[0], ready[-1] + burst, burst), "right")
         start = 0

@@ -83,6 +83,16 @@ def test_range_bearing_and_relative_truth() -> None:
     assert later["t"].startswith("2025-06-15T")
 
 
+def test_own_pose_starts_at_the_origin_and_follows_the_track() -> None:
+    w = world(own_ship={"heading_deg": 45, "speed_mps": 2.0})
+    p0, p1 = w.own_pose(T0), w.own_pose(T0 + 100 * NS)
+    assert (p0.lat, p0.lon) == (pytest.approx(63.44, abs=1e-12), pytest.approx(10.40, abs=1e-12))
+    ned = w.frame.geodetic_to_ned(p1.lat, p1.lon, p1.alt)
+    assert ned[:2] == pytest.approx([200 / math.sqrt(2)] * 2, abs=1e-3)
+    assert math.degrees(p1.heading_rad) == pytest.approx(45.0)
+    assert p1.sog_mps == 2.0
+
+
 def test_turning_own_ship_closes_a_circle() -> None:
     w = world(own_ship={"heading_deg": 0, "speed_mps": 2.0, "turn_rate_deg_s": 3.0})
     st = w.own_state(np.array([T0, T0 + 120 * NS, T0 + 60 * NS]))  # 360 deg takes 120 s
