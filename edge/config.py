@@ -91,6 +91,7 @@ class LidarPerceptionConfig(StrictModel):
     water_intensity_max: float = Field(10.0, ge=0)
     water_band_m: float = Field(0.6, ge=0, description="half-height of the band around sea level")
     below_water_m: float = Field(1.0, ge=0, description="points this far under the sea are dropped")
+    spray_radius_m: float = Field(10.0, ge=0, description="weak returns this close are spray")
     cluster: ClusterConfig = ClusterConfig()
 
     @model_validator(mode="after")
@@ -127,6 +128,7 @@ class TrackerConfig(StrictModel):
     gate_m: float = Field(8.0, gt=0, description="association distance")
     max_age_s: float = Field(3.0, gt=0, description="a track unseen this long is lost")
     confirm_hits: int = Field(2, ge=1)
+    fragment_m: float = Field(8.0, ge=0, description="a new detection this near a track is part of it")
 
 
 class SupervisorConfig(StrictModel):

@@ -237,7 +237,7 @@ class PcapReader:
             return self._ipv6(data[off:])
         return self._skip("non_ip")
 
-    def _skip(self, reason: str) -> None:
+    def _skip(self, reason: str) -> tuple[int, int, bytes] | None:
         self.counters[reason] += 1
         return None
 
@@ -362,7 +362,7 @@ def read_udp(source: str | Path | BinaryIO, dst_port: int | None = None) -> Iter
 
 
 def _ipv4_checksum(header: bytes) -> int:
-    total = sum(struct.unpack(f">{len(header) // 2}H", header))
+    total = int(sum(struct.unpack(f">{len(header) // 2}H", header)))
     while total > 0xFFFF:
         total = (total & 0xFFFF) + (total >> 16)
     return ~total & 0xFFFF

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from edge.config import TrackerConfig
-from edge.geo import geodetic_to_ned, range_bearing
+from edge.geo import geodetic_to_ned, ned_to_geodetic, range_bearing
 from edge.messages import NavState, Target
 
 _NS = 1e-9
@@ -48,9 +48,10 @@ class _Track:
 class NearestTracker:
     """Gated nearest-neighbour association; lost tracks are reported once with status L."""
 
-    def __init__(self, cfg: TrackerConfig, velocity_alpha: float = 0.3) -> None:
+    def __init__(self, cfg: TrackerConfig, alpha: float = 0.5, beta: float = 0.03,
+                 huber_m: float = 1.5) -> None:
         self.cfg = cfg
-        self.alpha = velocity_alpha
+        self.alpha, self.beta, self.huber_m = alpha, beta, huber_m
         self._tracks: list[_Track] = []
         self._next_id = 1
 
@@ -92,12 +93,20 @@ class NearestTracker:
                 self._correct(self._tracks[r], t_ns, det_ne[c], detections[c], lat0, lon0)
                 matched_det.add(int(c))
 
+        # A detection near an existing track (or one started this frame) is a fragment of
+        # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target.
+        occupied = [*pred_ne]
         for i, det in enumerate(detections):
-            if i not in matched_det:
-                self._tracks.append(_Track(self._next_id, self._free_number(), det.lat_deg,
-                                           det.lon_deg, t_ns, np.zeros(2), 1, det.n_points,
-                                           det.class_name))
-                self._next_id += 1
+            if i in matched_det:
+                continue
+            if occupied and np.min(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)) \
+                    < self.cfg.fragment_m:
+                continue
+            occupied.append(det_ne[i])
+            self._tracks.append(_Track(self._next_id, self._free_number(), det.lat_deg,
+                                       det.lon_deg, t_ns, np.zeros(2), 1, det.n_points,
+                                       det.class_name))
+            self._next_id += 1
 
         out: list[Target] = []
         alive: list[_Track] = []
@@ -109,28 +118,49 @@ class NearestTracker:
                 continue
             alive.append(tr)
             if tr.hits >= self.cfg.confirm_hits:
-                out.append(self._target(tr, own, status="T"))
+                out.append(self._target(tr, own, status="T", t_ns=t_ns))
         self._tracks = alive
         return out
 
     def _correct(self, tr: _Track, t_ns: int, ne: np.ndarray, det: GeoDetection,
                  lat0: float, lon0: float) -> None:
+        """Alpha-beta filter: cluster centres jitter by a metre between frames (a sail seen,
+        then a hull), so position and velocity are smoothed rather than differentiated."""
         dt = (t_ns - tr.t_ns) * _NS
+        prev = np.asarray(geodetic_to_ned(np.array([tr.lat]), np.array([tr.lon]),
+                                          np.zeros(1), lat0, lon0, 0.0))[0, :2]
+        pred = prev + tr.vel_ne * max(dt, 0.0)
+        resid = ne - pred
+        norm = float(np.hypot(*resid))
+        if norm > self.huber_m:  # bounded influence: one split cluster cannot yank a track
+            resid = resid * (self.huber_m / norm)
+        a, b = (1.0, 0.0) if tr.hits == 1 and dt <= 0 else (self.alpha, self.beta)
+        est = pred + a * resid
         if dt > 0:
-            prev = np.asarray(geodetic_to_ned(np.array([tr.lat]), np.array([tr.lon]),
-                                              np.zeros(1), lat0, lon0, 0.0))[0, :2]
-            tr.vel_ne = (1 - self.alpha) * tr.vel_ne + self.alpha * (ne - prev) / dt
-        tr.lat, tr.lon, tr.t_ns = det.lat_deg, det.lon_deg, t_ns
+            if tr.hits == 1:  # the second sighting gives the first velocity
+                tr.vel_ne = (ne - prev) / dt * 0.5
+            else:
+                tr.vel_ne = tr.vel_ne + b * resid / dt
+        la, lo, _ = ned_to_geodetic(np.array([[est[0], est[1], 0.0]]), lat0, lon0, 0.0)
+        tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
         tr.hits += 1
         tr.n_points = det.n_points
         tr.class_name = det.class_name
 
-    def _target(self, tr: _Track, own: NavState, status: str) -> Target:
-        rng, brg = range_bearing(own.lat_deg, own.lon_deg, tr.lat, tr.lon)
+    def _target(self, tr: _Track, own: NavState, status: str, t_ns: int | None = None
+                ) -> Target:
+        """The track as a target; one not seen this frame is dead-reckoned to ``t_ns``."""
+        lat, lon, t = tr.lat, tr.lon, tr.t_ns
+        if t_ns is not None and t_ns > tr.t_ns:
+            dt = (t_ns - tr.t_ns) * _NS
+            ned = np.array([[tr.vel_ne[0] * dt, tr.vel_ne[1] * dt, 0.0]])
+            la, lo, _ = ned_to_geodetic(ned, tr.lat, tr.lon, 0.0)
+            lat, lon, t = float(la[0]), float(lo[0]), t_ns
+        rng, brg = range_bearing(own.lat_deg, own.lon_deg, lat, lon)
         vn, ve = float(tr.vel_ne[0]), float(tr.vel_ne[1])
         return Target(
-            track_id=tr.track_id, number=tr.number, t_ns=tr.t_ns, lat_deg=tr.lat,
-            lon_deg=tr.lon, range_m=float(rng), bearing_rad=float(brg),
+            track_id=tr.track_id, number=tr.number, t_ns=t, lat_deg=lat,
+            lon_deg=lon, range_m=float(rng), bearing_rad=float(brg),
             course_rad=math.atan2(ve, vn) % (2 * math.pi), speed_mps=math.hypot(vn, ve),
             class_name=tr.class_name, status=status, n_points=tr.n_points)
 

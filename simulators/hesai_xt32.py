@@ -210,16 +210,8 @@ class HesaiXt32Sim(SimDevice):
         if self.opts.range_noise_m > 0:
             has = np.isfinite(rng)
             rng[has] += rng_.normal(0.0, self.opts.range_noise_m, int(has.sum()))
-        # spray: weak droplet returns near the ship, in front of whatever the ray hits
-        sp = self.world.scenario.spray
-        s_rng, s_refl = np.full(rng.shape, np.inf), np.zeros(rng.shape)
-        down = np.flatnonzero(d_ned.reshape(-1, 3)[:, 2] > 0.05)
-        if sp.points_per_frame and down.size:
-            pick = rng_.choice(down, size=min(sp.points_per_frame, down.size), replace=False)
-            r = rng_.uniform(1.0, sp.radius_m, pick.size)
-            ok = r < np.where(np.isfinite(rng[pick]), rng[pick] - 0.5, np.inf)
-            s_rng[pick[ok]] = r[ok]
-            s_refl[pick[ok]] = rng_.uniform(1.0, 10.0, int(ok.sum()))
+        s_rng, s_refl = self._spray(np.repeat(origins[:, 2], C), d_ned.reshape(-1, 3)[:, 2],
+                                    rng, rng_)
         has_p, has_s = np.isfinite(rng), np.isfinite(s_rng)
         only_s = has_s & ~has_p
         last_r, last_i = np.where(only_s, s_rng, rng), np.where(only_s, s_refl, refl)
@@ -247,6 +239,26 @@ class HesaiXt32Sim(SimDevice):
                                  self.mode, self.rpm)
         return Xt32Frame(rev, packets, times, fire, az_c / 100.0, last_r.reshape(F, C),
                          last_lab.reshape(F, C), time.perf_counter() - w0)
+
+    def _spray(self, o_down: np.ndarray, d_down: np.ndarray, surface: np.ndarray,
+               rng_: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Weak droplet returns within the spray band over the sea near the sensor, in front
+        of whatever each ray hits; (range or inf, reflectivity) per ray."""
+        sp = self.world.scenario.spray
+        s_rng, s_refl = np.full(surface.shape, np.inf), np.zeros(surface.shape)
+        if not sp.points_per_frame:
+            return s_rng, s_refl
+        with np.errstate(divide="ignore", invalid="ignore"):
+            horiz = np.sqrt(np.maximum(1.0 - d_down * d_down, 1e-12))
+            r_lo = np.maximum(0.5, (-o_down - sp.height_m) / d_down)
+            r_hi = np.minimum.reduce([-o_down / d_down, sp.radius_m / horiz, surface - 0.3])
+        cand = np.flatnonzero((d_down > 0.01) & (r_lo < r_hi))
+        if cand.size == 0:
+            return s_rng, s_refl
+        pick = rng_.choice(cand, size=min(sp.points_per_frame, cand.size), replace=False)
+        s_rng[pick] = rng_.uniform(r_lo[pick], r_hi[pick])
+        s_refl[pick] = rng_.uniform(sp.intensity[0], sp.intensity[1], pick.size)
+        return s_rng, s_refl
 
     # --- the device ------------------------------------------------------------------------------
     def first_rev(self) -> int:

@@ -152,15 +152,36 @@ def ray_water(o: np.ndarray, d: np.ndarray, scene: Scene,
     return np.where(t0 > _EPS, t0, np.inf)
 
 
-def _cull(o: np.ndarray, d: np.ndarray, centre: np.ndarray, radius: float,
-          shift: np.ndarray | None) -> np.ndarray:
-    """Indices of rays that pass within ``radius`` of ``centre`` (ahead of their origin)."""
-    q = centre - o
-    if shift is not None:
-        q = q + shift
-    tq = np.einsum("ij,ij->i", q, d)
-    miss2 = np.einsum("ij,ij->i", q, q) - tq * tq
-    return np.flatnonzero((miss2 <= radius * radius) & (tq > -radius))
+class _Culler:
+    """Which rays can meet a bounding sphere: a cheap test of each ray's horizontal bearing
+    against the sphere's (widened by how far the origins and the target move), then the exact
+    sphere test on the few rays left."""
+
+    def __init__(self, o: np.ndarray, d: np.ndarray, dts: np.ndarray) -> None:
+        self.o, self.d, self.dts = o, d, dts
+        self.bearing = np.arctan2(d[:, 1], d[:, 0])
+        self.o_ref = o[0, :2]
+        self.spread = float(np.sqrt(np.max(np.sum((o[:, :2] - self.o_ref) ** 2, axis=1))))
+        self.dt_max = float(np.max(np.abs(dts))) if len(dts) else 0.0
+
+    def __call__(self, centre: np.ndarray, radius: float, vel: np.ndarray | None) -> np.ndarray:
+        speed = float(np.hypot(vel[0], vel[1])) if vel is not None else 0.0
+        wide = radius + self.spread + speed * self.dt_max
+        ch = centre[:2] - self.o_ref
+        dist = float(np.hypot(ch[0], ch[1]))
+        if dist > wide * 1.001:
+            half = np.arcsin(wide / dist)
+            off = np.abs(np.mod(self.bearing - np.arctan2(ch[1], ch[0]) + np.pi, 2 * np.pi)
+                         - np.pi)
+            idx = np.flatnonzero(off <= half)
+        else:
+            idx = np.arange(len(self.d))
+        q = centre - self.o[idx]
+        if vel is not None:
+            q += self.dts[idx, None] * vel
+        tq = np.einsum("ij,ij->i", q, self.d[idx])
+        miss2 = np.einsum("ij,ij->i", q, q) - tq * tq
+        return idx[(miss2 <= radius * radius) & (tq > -radius)]
 
 
 def cast(origins: npt.ArrayLike, dirs: npt.ArrayLike, scene: Scene,
@@ -180,15 +201,16 @@ def cast(origins: npt.ArrayLike, dirs: npt.ArrayLike, scene: Scene,
         w = tw < best
         best[w], label[w], cos_inc[w] = tw[w], WATER, d[w, 2]
     nb = len(scene.boxes)
-    for lab, centre, radius, vel, rows in scene.groups():
-        moving = bool(np.any(vel))
-        shift = dts[:, None] * vel if moving and dt is not None else None
-        idx = _cull(o, d, centre, float(radius), shift)
+    groups = scene.groups()
+    cull = _Culler(o, d, dts) if groups else None
+    for lab, centre, radius, vel, rows in groups:
+        v = vel if np.any(vel) and dt is not None else None
+        idx = cull(centre, float(radius), v)  # type: ignore[misc]
         if idx.size == 0:
             continue
         os_, ds = o[idx], d[idx]
-        if shift is not None:
-            os_ = os_ - shift[idx]
+        if v is not None:
+            os_ = os_ - dts[idx, None] * v
         b_sub, c_sub = best[idx], cos_inc[idx]
         p_sub, hit_any = prim[idx], np.zeros(idx.size, dtype=bool)
         for r in rows:

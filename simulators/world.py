@@ -151,6 +151,12 @@ class TargetSpec(_Strict):
         return (s.length, s.width, s.height) if s else DEFAULT_SIZE[self.cls]
 
 
+def _low_high(cls: type, v: tuple[float, float]) -> tuple[float, float]:
+    if not 0 <= v[0] <= v[1] <= 255:
+        raise ValueError("intensity must be [low, high] with 0 <= low <= high <= 255")
+    return v
+
+
 class Water(_Strict):
     return_probability: float = Field(0.5, ge=0, le=1, description="at steep incidence")
     falloff: float = Field(1.5, ge=0, description="p = return_probability * sin(grazing)**falloff")
@@ -159,17 +165,18 @@ class Water(_Strict):
     wavelength_m: float = Field(25.0, gt=0)
     wave_direction_deg: float = 0.0
 
-    @field_validator("intensity")
-    @classmethod
-    def _low_high(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if not 0 <= v[0] <= v[1] <= 255:
-            raise ValueError("intensity must be [low, high] with 0 <= low <= high <= 255")
-        return v
+    _intensity = field_validator("intensity")(_low_high)
 
 
 class Spray(_Strict):
+    """Droplets over the sea within ``radius_m`` (horizontal) of the sensor and ``height_m``
+    of the surface: weak returns in front of whatever the ray would hit."""
+
     points_per_frame: int = Field(40, ge=0)
-    radius_m: float = Field(6.0, gt=0)
+    radius_m: float = Field(10.0, gt=0)
+    height_m: float = Field(0.8, gt=0)
+    intensity: tuple[float, float] = (1.0, 8.0)
+    _intensity = field_validator("intensity")(_low_high)
 
 
 class DeviceBlock(BaseModel):

@@ -9,6 +9,7 @@ sensors:
   lidar_bow:
     driver: hesai_xt32
     listen: "0.0.0.0:2368"
+    max_range_m: 200.0
     mount: {x: 2.1, y: 0.0, z: -1.8}
   gnss:
     driver: nmea_gnss

@@ -7,6 +7,7 @@ is checked against the file formats, not against our own writer.
 from __future__ import annotations
 
 import io
+import itertools
 import struct
 
 import pytest
@@ -117,7 +118,7 @@ def test_real_xt32_capture(shared):
     assert {(p.src_port, p.dst_port) for p in packets} == {(10000, 2368)}
     sec, usec = struct.unpack_from("<II", raw, 24)
     assert packets[0].t_ns == sec * 10**9 + usec * 1000
-    assert all(b.t_ns >= a.t_ns for a, b in zip(packets, packets[1:]))
+    assert all(b.t_ns >= a.t_ns for a, b in itertools.pairwise(packets))
     # The payload is the bytes after the 42-byte Ethernet/IPv4/UDP headers of record 0.
     assert packets[0].payload == raw[24 + 16 + 42: 24 + 16 + 42 + 1080]
     assert packets[0].payload[:4] == b"\xee\xff\x06\x01"
@@ -130,7 +131,8 @@ def test_real_capture_truncated_mid_record(shared):
     assert len(packets) == 1999
     assert reader.counters["truncated"] == 1
     packets, reader = read(raw[:24 + 16 + 42 + 1080 + 8])  # one record + half a record header
-    assert len(packets) == 1 and reader.counters["truncated"] == 1
+    assert len(packets) == 1
+    assert reader.counters["truncated"] == 1
 
 
 def test_read_udp_filters_port(shared, tmp_path):
@@ -293,7 +295,8 @@ def test_pcapng_truncated_block_stops_cleanly():
 
 def test_pcapng_packet_for_unknown_interface_is_counted():
     packets, reader = read(shb() + epb(3, 1, ether(ipv4(udp(1, 2, b"a")))))
-    assert packets == [] and reader.counters["bad_interface"] == 1
+    assert packets == []
+    assert reader.counters["bad_interface"] == 1
 
 
 # -- not a capture ------------------------------------------------------------------------
@@ -312,4 +315,5 @@ def test_pcapng_bad_byte_order_magic_raises():
 
 def test_header_only_file_is_truncated_not_an_error():
     packets, reader = read(classic([])[:10])
-    assert packets == [] and reader.counters["truncated"] == 1
+    assert packets == []
+    assert reader.counters["truncated"] == 1

@@ -243,18 +243,18 @@ def test_calibration_csv_is_used(shared: Path) -> None:
 
 def test_dual_return_even_last_odd_strongest() -> None:
     dev = make({"targets": [{"id": "q", "class": "quay", "position": {"north": 0, "east": 0},
-                             "size": {"length": 14, "width": 14, "height": 1.0}}],
-                "spray": {"points_per_frame": 4000, "radius_m": 5.0},
+                             "size": {"length": 30, "width": 30, "height": 0.3}}],
+                "spray": {"points_per_frame": 4000, "radius_m": 15.0},
                 "water": {"return_probability": 0.0}},
                return_mode="dual", range_noise_m=0.0)
     f = dev.render_frame(0)
     d = decode(f.packets, dev.elevation, dev.azimuth_offset)
     last, odd = d["raw"][:, 0::2], d["raw"][:, 1::2]
     differ = last != odd
-    assert differ.sum() > 100  # spray droplets in front of the quay deck
+    assert differ.sum() > 100  # spray droplets in front of a low deck around the ship
     assert np.all(odd[differ] < last[differ])
     assert np.all(odd[differ] > 0)
-    assert np.all(d["refl"][:, 1::2][differ] <= 10)
+    assert np.all(d["refl"][:, 1::2][differ] <= 8)
     assert np.all(d["refl"][:, 0::2][differ] >= 11)
     only_spray = (f.label == SPRAY).reshape(last.shape)
     assert np.array_equal(last[only_spray], odd[only_spray])
@@ -262,8 +262,8 @@ def test_dual_return_even_last_odd_strongest() -> None:
 
 def test_strongest_mode_keeps_the_target_behind_spray() -> None:
     kw = {"targets": [{"id": "q", "class": "quay", "position": {"north": 0, "east": 0},
-                       "size": {"length": 14, "width": 14, "height": 1.0}}],
-          "spray": {"points_per_frame": 4000, "radius_m": 5.0},
+                       "size": {"length": 30, "width": 30, "height": 0.3}}],
+          "spray": {"points_per_frame": 4000, "radius_m": 15.0},
           "water": {"return_probability": 0.0}}
     strong = decode(make(kw, return_mode="strongest", range_noise_m=0.0).render_frame(0).packets,
                     np.zeros(32), np.zeros(32))

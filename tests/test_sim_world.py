@@ -122,6 +122,8 @@ def test_waves_move_roll_pitch_heave() -> None:
     ({"origin": {"lat": 1, "lon": 2}, "targets": [
         {"id": "x", "class": "submarine", "position": {"north": 1, "east": 2}}]},
      "targets.0.class"),
+    ({"origin": {"lat": 1, "lon": 2}, "spray": {"intensity": [9, 2]}}, "spray.intensity"),
+    ({"origin": {"lat": 1, "lon": 2}, "water": {"intensity": [1, 300]}}, "water.intensity"),
 ])
 def test_bad_scenarios_name_the_key(data: dict, path: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -199,29 +201,37 @@ def test_moving_target_is_hit_where_it_is_at_the_ray_time() -> None:
 
 def test_culling_does_not_change_the_answer() -> None:
     w = world(targets=[
-        {"id": "s", "class": "ship", "position": {"range": 60, "bearing_deg": 10}},
+        {"id": "s", "class": "ship", "position": {"range": 60, "bearing_deg": 10},
+         "course_deg": 100, "speed_mps": 6},
         {"id": "y", "class": "sailing_boat", "position": {"range": 25, "bearing_deg": 60},
-         "course_deg": 45},
+         "course_deg": 45, "speed_mps": 9},
         {"id": "b", "class": "buoy", "position": {"range": 12, "bearing_deg": 170}}])
     scene = w.scene(T0)
     rng = np.random.default_rng(3)
-    d = rng.normal(size=(20000, 3)) * [1, 1, 0.2]
+    n = 20000
+    d = rng.normal(size=(n, 3)) * [1, 1, 0.2]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o = np.array([0.0, 0.0, -2.5])
-    hits = cast(o, d, scene)
-    brute = np.full(len(d), np.inf)
-    for row in scene.boxes:
-        brute = np.minimum(brute, ray_box(np.broadcast_to(o, d.shape), d, row[:3], row[3:6],
-                                          row[6])[0])
-    for row in scene.cylinders:
-        brute = np.minimum(brute, ray_vcylinder(np.broadcast_to(o, d.shape), d, row[:3], row[3],
-                                                row[4])[0])
+    o = np.array([0.0, 0.0, -2.5]) + rng.uniform(-1.5, 1.5, (n, 3)) * [1, 1, 0.1]
+    dt = rng.uniform(0.0, 0.5, n)  # targets move up to 4.5 m while the rays are cast
+    hits = cast(o, d, scene, dt)
+    brute = np.full(n, np.inf)
+    brute_label = np.full(n, -1)
+    solids = [(row, row[7:9], int(row[9]), ray_box, (row[:3], row[3:6], row[6]))
+              for row in scene.boxes]
+    solids += [(row, row[5:7], int(row[7]), ray_vcylinder, (row[:3], row[3], row[4]))
+               for row in scene.cylinders]
+    for _row, vel, lab, fn, args in solids:
+        shifted = o - dt[:, None] * [vel[0], vel[1], 0.0]
+        t = fn(shifted, d, *args)[0]
+        brute_label = np.where(t < brute, lab, brute_label)
+        brute = np.minimum(brute, t)
     tgt = hits.label >= 0
     assert tgt.sum() > 500
     assert np.allclose(hits.range[tgt], brute[tgt])
     # every brute-force hit nearer than the sea is found, with its target label
     nearer = brute < np.where(hits.label == WATER, hits.range, np.inf)
     assert np.array_equal(nearer, tgt)
+    assert np.array_equal(hits.label[tgt], brute_label[tgt])
 
 
 # --- clock and runner --------------------------------------------------------------------------

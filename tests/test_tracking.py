@@ -22,7 +22,7 @@ def det(n, e):
 def test_numbers_are_stable_and_motion_is_estimated():
     tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     seen = {}
-    for k in range(20):
+    for k in range(80):
         t = k * 100_000_000
         out = tr.update(t, OWN, [det(50 + 0.2 * k, 0), det(0, 80 - 0.3 * k)])
         for target in out:
@@ -31,7 +31,7 @@ def test_numbers_are_stable_and_motion_is_estimated():
     first = [t for t in out if math.cos(t.bearing_rad) > 0.99][0]
     assert math.isclose(first.speed_mps, 2.0, rel_tol=0.15)
     assert math.cos(first.course_rad) > 0.99
-    assert math.isclose(first.range_m, 50 + 0.2 * 19, abs_tol=0.05)
+    assert math.isclose(first.range_m, 50 + 0.2 * 79, abs_tol=0.3)
 
 
 def test_unconfirmed_tracks_are_not_reported_and_lost_once():

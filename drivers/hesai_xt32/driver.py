@@ -24,9 +24,8 @@ from drivers.hesai_xt32.protocol import (
     DEFAULT_MAX_RANGE_M,
     DEFAULT_MIN_RANGE_M,
     FULL_TURN,
-    block_azimuths,
-    check_packet,
     decode_packets,
+    inspect_packet,
 )
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
@@ -132,11 +131,10 @@ class FrameAssembler:
         """Take one UDP payload; return the rotation it completes, if any."""
         counters = self.counters
         counters["packets"] += 1
-        reason = check_packet(payload)
+        reason, _, last_az, seq = inspect_packet(payload)
         if reason is not None:
             counters[f"rejected_{reason}"] += 1
             return None
-        seq = int.from_bytes(payload[1076:1080], "little")
         if self._last_seq is not None:
             gap = (seq - self._last_seq - 1) & 0xFFFFFFFF
             if gap == 0xFFFFFFFF:  # the same sequence number again
@@ -149,17 +147,12 @@ class FrameAssembler:
                 self._complete = False
         self._last_seq = seq
 
+        # The head turns < 3 deg per packet, so a drop of more than half a turn from the last
+        # block before this packet to its last block means the cut was crossed here.
         prev_az = self._last_az
-        azimuths = block_azimuths(payload)
-        crossed = False
-        if prev_az is not None:
-            rel_prev = (prev_az - self._cut) % FULL_TURN
-            for az in azimuths:
-                rel = (az - self._cut) % FULL_TURN
-                if rel < rel_prev - FULL_TURN // 2:
-                    crossed = True
-                rel_prev = rel
-        self._last_az = azimuths[-1]
+        crossed = (prev_az is not None and (last_az - self._cut) % FULL_TURN
+                   < (prev_az - self._cut) % FULL_TURN - FULL_TURN // 2)
+        self._last_az = last_az
         if not self._payloads:
             self._start_prev_az = prev_az
         self._payloads.append(payload)
@@ -181,7 +174,7 @@ class FrameAssembler:
         """The open rotation so far, as an incomplete frame (None when nothing is buffered)."""
         if not self._payloads:
             return None
-        frame = self._emit(complete=False, only_turn=None)
+        frame = self._emit(complete=False, only_turn=-1)
         self._payloads = []
         self._from_crossing = False
         self._complete = True
@@ -191,7 +184,8 @@ class FrameAssembler:
         pts = decode_packets(b"".join(self._payloads), self.calibration,
                              prev_azimuth=self._start_prev_az, only_turn=only_turn,
                              **self._decode_args)  # type: ignore[arg-type]
-        sensor_ns = int(pts.packet_time_ns[-1])
+        times = pts.packet_time_ns
+        sensor_ns = int(times[-1]) if len(times) else self._last_rx_ns
         verdict = judge_sensor_clock(sensor_ns, self._last_rx_ns, self._tolerance_s)
         t_ns = pts.t_ns
         if verdict.quality == TimeQuality.HOST:
@@ -201,7 +195,7 @@ class FrameAssembler:
                 _LOG.warning("%s: sensor clock %.0f s from host time; using host receive time",
                              self.sensor, (sensor_ns - self._last_rx_ns) / 1e9)
                 self._host_clock_logged = True
-        stamp = int(t_ns.min()) if len(t_ns) else int(pts.packet_time_ns[0]) + verdict.offset_ns
+        stamp = int(t_ns.min()) if len(t_ns) else sensor_ns + verdict.offset_ns
         frame_id = self._frame_id
         self._frame_id += 1
         self.counters["frames"] += 1
@@ -283,11 +277,11 @@ class Xt32Driver(Driver):
                           rcvbuf_clamped=report.clamped)
         try:
             while True:
-                done, _ = await asyncio.wait({failed}, timeout=1.0)
-                if done:
-                    failed.result()
                 drops = kernel_drops(sock)
                 if drops is not None:
                     self.counters["kernel_drops"] = drops
+                done, _ = await asyncio.wait({failed}, timeout=1.0)
+                if done:
+                    failed.result()
         finally:
             transport.close()

@@ -15,7 +15,7 @@ import struct
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -117,7 +117,7 @@ def parse_header(payload: bytes) -> Xt32Header:
 
 def block_azimuths(payload: bytes) -> tuple[int, ...]:
     """The 8 block azimuths (0.01 deg) of one packet."""
-    return _BLOCK_AZ.unpack_from(payload, 12)  # type: ignore[return-value]
+    return _BLOCK_AZ.unpack_from(payload, 12)
 
 
 def packet_time_ns(utc: tuple[int, ...] | bytes, timestamp_us: int) -> int:
@@ -133,30 +133,50 @@ def packet_time_ns(utc: tuple[int, ...] | bytes, timestamp_us: int) -> int:
     return secs * 1_000_000_000 + timestamp_us * 1000
 
 
-def check_packet(payload: bytes) -> str | None:
-    """Why a single packet would be rejected (a key of REASONS), or None when it is valid."""
+# What the frame assembler needs from one packet: (reason or None, first block azimuth,
+# last block azimuth, UDP sequence). A plain tuple: a NamedTuple costs more than the unpack.
+PacketCheck = tuple[str | None, int, int, int]
+
+_MODES = frozenset(RETURN_MODES)
+_DUALS = frozenset(DUAL_MODES)
+# prefix, lasers, blocks, dis_unit, return_num, 8 azimuths, mode, utc[6], µs, sequence
+_FIELDS = struct.Struct("<4s2xBBxBBx" + "H128x" * N_BLOCKS + "10xB2x6BIxI")
+assert _FIELDS.size == PACKET_SIZE
+
+
+def inspect_packet(payload: bytes) -> PacketCheck:
+    """Validate one packet (the scalar twin of :func:`validate_packets`) and pick its
+    first/last block azimuth and UDP sequence number."""
     n = len(payload)
     if n != PACKET_SIZE:
-        return "short" if n < PACKET_SIZE else "long"
-    if payload[:2] != PREFIX[:2]:
-        return "bad_sop"
-    if payload[2:4] != PREFIX[2:]:
-        return "bad_version"
-    if payload[6] != N_CHANNELS or payload[7] != N_BLOCKS:
-        return "bad_layout"
-    mode = payload[1062]
-    if not _MODE_KNOWN[mode] or payload[10] != (2 if _MODE_DUAL[mode] else 1):
-        return "bad_return_mode"
-    if payload[9] == 0:
-        return "bad_dis_unit"
-    if max(block_azimuths(payload)) >= FULL_TURN:
-        return "bad_azimuth"
-    y, mo, d, h, mi, s = payload[1065:1071]
-    us = int.from_bytes(payload[1071:1075], "little")
-    if us >= 1_000_000 or (y != 0 and not (1 <= mo <= 12 and 1 <= d <= 31 and h < 24
-                                          and mi < 60 and s < 61)):
-        return "bad_time"
-    return None
+        return ("short" if n < PACKET_SIZE else "long", 0, 0, 0)
+    f = _FIELDS.unpack(payload)
+    mode = f[13]
+    if (f[0] == PREFIX and f[1] == N_CHANNELS and f[2] == N_BLOCKS and f[3]
+            and mode in _MODES and f[4] == (2 if mode in _DUALS else 1)
+            and max(f[5:13]) < FULL_TURN and f[20] < 1_000_000
+            and (f[14] == 0 or (1 <= f[15] <= 12 and 1 <= f[16] <= 31 and f[17] < 24
+                                and f[18] < 60 and f[19] < 61))):
+        return None, f[5], f[12], f[21]  # the common case, in one test
+    prefix, lasers, blocks, dis, n_ret, *az, mode, y, mo, d, h, mi, s, us, seq = f
+    if prefix != PREFIX:
+        reason = "bad_sop" if prefix[:2] != PREFIX[:2] else "bad_version"
+    elif lasers != N_CHANNELS or blocks != N_BLOCKS:
+        reason = "bad_layout"
+    elif mode not in _MODES or n_ret != (2 if mode in _DUALS else 1):
+        reason = "bad_return_mode"
+    elif dis == 0:
+        reason = "bad_dis_unit"
+    elif max(az) >= FULL_TURN:
+        reason = "bad_azimuth"
+    else:
+        reason = "bad_time"
+    return reason, az[0], az[-1], seq
+
+
+def check_packet(payload: bytes) -> str | None:
+    """Why a single packet would be rejected (a key of REASONS), or None when it is valid."""
+    return inspect_packet(payload)[0]
 
 
 def as_bytes(buf: bytes | bytearray | memoryview | np.ndarray) -> npt.NDArray[np.uint8]:
@@ -180,7 +200,7 @@ def validate_packets(pk: np.ndarray) -> npt.NDArray[np.uint8]:
     """Per-packet rejection code (0 = valid), the vectorised twin of :func:`check_packet`."""
     reasons = np.zeros(len(pk), dtype=np.uint8)
 
-    def mark(bad: np.ndarray, name: str) -> None:
+    def mark(bad: Any, name: str) -> None:
         reasons[(reasons == 0) & bad] = _CODE[name]
 
     sop = pk["sop"]
@@ -249,7 +269,7 @@ class Xt32Points:
 
     @property
     def accepted(self) -> npt.NDArray[np.bool_]:
-        return self.reasons == 0
+        return np.asarray(self.reasons == 0)
 
     def rejected_counts(self) -> dict[str, int]:
         codes = np.bincount(self.reasons, minlength=len(REASONS))
@@ -276,7 +296,7 @@ class _Scratch(threading.local):
     """Per-thread reusable buffers for decode temporaries.
 
     Fresh multi-megabyte temporaries cost page faults on every call (glibc hands freed heap
-    tops back to the kernel); reusing them roughly halves the decode time of a rotation.
+    tops back to the kernel); reusing them takes about a quarter off a rotation's decode.
     """
 
     def __init__(self) -> None:
@@ -300,7 +320,8 @@ def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     if total == 0:
         return np.zeros(0, dtype=np.intp)
     shift = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
-    return np.arange(total) + shift
+    out: np.ndarray = np.arange(total) + shift
+    return out
 
 
 def decode_packets(

@@ -53,6 +53,17 @@ def water_mask(
     return (near_sea & weak) | under
 
 
+def spray_mask(xyz: np.ndarray, intensity: np.ndarray, radius_m: float,
+               intensity_max: float) -> Mask:
+    """Weak returns close to the vessel: spray, rain and droplets on the window.
+
+    Hulls, buoys and quays return strongly at short range; a weak echo within a few metres
+    is almost always water in the air.
+    """
+    r2 = xyz[:, 0].astype(np.float64) ** 2 + xyz[:, 1].astype(np.float64) ** 2
+    return (r2 <= radius_m * radius_m) & (intensity < intensity_max)
+
+
 def azimuth_window_mask(xyz: np.ndarray, centre_deg: float, width_deg: float) -> Mask:
     """Points within an azimuth window of the body frame (0 = bow, clockwise)."""
     az = np.arctan2(xyz[:, 1], xyz[:, 0])

@@ -9,7 +9,7 @@ import numpy as np
 from edge.config import LidarPerceptionConfig, Mount, VesselConfig
 from edge.geo import transform_points
 from edge.messages import Detection, NavState, PointCloud
-from edge.perception.filters import box_mask, range_mask, water_mask
+from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
 from edge.perception.grid_clusters import grid_labels
 from edge.perception.obstacles import measure_cluster
 from edge.perception.voxel import voxel_downsample
@@ -43,6 +43,7 @@ def detect_obstacles(
         pitch = nav.pitch_rad if nav is not None else 0.0
         keep &= ~water_mask(xyz, intensity, vessel.waterline_z, cfg.water_band_m,
                             cfg.water_intensity_max, cfg.below_water_m, roll, pitch)
+        keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
         xyz, intensity = xyz[keep], intensity[keep]
     with clock.stage("voxel"):
         vox = voxel_downsample(xyz, intensity, cfg.voxel_m * voxel_scale)

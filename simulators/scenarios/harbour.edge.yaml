@@ -9,6 +9,7 @@ sensors:
   lidar_bow:
     driver: hesai_xt32
     listen: "127.0.0.1:2368"
+    max_range_m: 200.0      # past the 120 m spec: large, reflective hulls still return
     mount: {x: 2.0, y: 0.0, z: -2.5}
   gnss:
     driver: nmea_gnss

@@ -37,7 +37,7 @@ targets:
     reflectivity: 110
 
 water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
-spray: {points_per_frame: 30, radius_m: 6.0}
+spray: {points_per_frame: 30, radius_m: 10.0, height_m: 0.8}   # bow-wave droplets
 
 devices:
   - name: lidar_bow
