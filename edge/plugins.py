@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -86,8 +86,8 @@ class Catalog(Generic[F]):
     def __contains__(self, name: object) -> bool:
         return name in self._entries
 
-    def __iter__(self) -> Iterable[Entry[F]]:  # type: ignore[override]
-        return iter(self._entries[n] for n in self.names())
+    def __iter__(self) -> Iterator[Entry[F]]:
+        return iter([self._entries[n] for n in self.names()])
 
 
 @dataclass
@@ -103,7 +103,7 @@ class Registry:
 
 
 def _plugin_name(pm: pluggy.PluginManager, plugin: object) -> str:
-    return pm.get_name(plugin) or getattr(plugin, "__name__", repr(plugin))
+    return str(pm.get_name(plugin) or getattr(plugin, "__name__", repr(plugin)))
 
 
 def build_registry(

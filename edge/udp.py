@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,7 +52,9 @@ def set_rcvbuf(sock: socket.socket, size: int) -> BufferReport:
     """Ask for a receive buffer, read back what was granted, warn when rmem_max clamped it."""
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
     granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-    clamped = granted < size  # Linux reports double the usable size when not clamped
+    # Linux doubles the request for its bookkeeping and reports the doubled value, so a
+    # request it honoured reads back as 2 * size; anything less was clamped by rmem_max.
+    clamped = granted < (2 * size if sys.platform.startswith("linux") else size)
     if clamped:
         _LOG.warning(
             "UDP receive buffer clamped to %d bytes (asked %d); raise net.core.rmem_max",

@@ -200,7 +200,8 @@ def test_every_target_reaches_the_plotter_within_3_m(harness):
                 assert float(ttm.data[1]) * NM == pytest.approx(rng, abs=2.0)
                 d = (float(ttm.data[2]) - math.degrees(brg) + 180) % 360 - 180
                 assert abs(d) < 2.0
-                assert ttm.data[3] == "T" and ttm.data[9] == "N"
+                assert ttm.data[3] == "T"
+                assert ttm.data[9] == "N"
                 ttm_checked += 1
 
     report = {tid: (len(e), round(float(np.max(e)), 2)) for tid, e in errors.items()}

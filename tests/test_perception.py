@@ -42,7 +42,8 @@ def test_voxel_centroids_and_counts():
 def test_voxel_size_zero_is_identity():
     xyz = RNG.normal(size=(50, 3)).astype(np.float32)
     v = voxel_downsample(xyz, np.ones(50, np.float32), 0.0)
-    assert v.xyz.shape == (50, 3) and (v.count == 1).all()
+    assert v.xyz.shape == (50, 3)
+    assert (v.count == 1).all()
 
 
 def test_two_boxes_three_metres_apart_give_two_clusters():
@@ -51,7 +52,8 @@ def test_two_boxes_three_metres_apart_give_two_clusters():
     xyz = np.concatenate([a, b])
     labels = grid_labels(xyz[:, :2], 1.0, min_points=5)
     assert labels.max() == 1
-    assert len(set(labels[: len(a)])) == 1 and len(set(labels[len(a):])) == 1
+    assert len(set(labels[: len(a)])) == 1
+    assert len(set(labels[len(a):])) == 1
     assert labels[0] != labels[-1]
 
 

@@ -68,7 +68,8 @@ def test_entry_point_plugin_usable_from_config(installed_plugin):
         task.cancel()
 
     asyncio.run(briefly())
-    assert got and abs(got[0].heading_rad - 1.5707963) < 1e-6
+    assert got
+    assert abs(got[0].heading_rad - 1.5707963) < 1e-6
 
 
 def test_blocked_entry_point_is_not_loaded(installed_plugin, monkeypatch):

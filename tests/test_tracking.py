@@ -27,7 +27,8 @@ def test_numbers_are_stable_and_motion_is_estimated():
         out = tr.update(t, OWN, [det(50 + 0.2 * k, 0), det(0, 80 - 0.3 * k)])
         for target in out:
             seen.setdefault(math.cos(target.bearing_rad) > 0.7, set()).add(target.number)
-    assert len(seen) == 2 and all(len(v) == 1 for v in seen.values())
+    assert len(seen) == 2
+    assert all(len(v) == 1 for v in seen.values())
     first = [t for t in out if math.cos(t.bearing_rad) > 0.99][0]
     assert math.isclose(first.speed_mps, 2.0, rel_tol=0.15)
     assert math.cos(first.course_rad) > 0.99
