@@ -37,7 +37,7 @@ class EdgeSpecs:
 
     @hookspec
     def edge_register_simulators(self, catalog: Catalog[Any]) -> None:
-        """Add simulated devices: ``factory(options, world, clock) -> SimDevice``."""
+        """Add simulated devices: ``factory(spec: SimDeviceSpec, world, clock) -> SimDevice``."""
 
     @hookspec
     def edge_register_commands(self, catalog: Catalog[Any]) -> None:
