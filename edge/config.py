@@ -227,22 +227,18 @@ def _dotted(prefix: tuple[str | int, ...], loc: tuple[str | int, ...]) -> str:
     return ".".join(str(p) for p in (*prefix, *loc))
 
 
-def _problems(err: ValidationError, prefix: tuple[str | int, ...] = ()) -> list[ConfigProblem]:
+def problems_from(err: ValidationError, prefix: tuple[str | int, ...] = ()
+                  ) -> list[ConfigProblem]:
+    """Every error of a pydantic ValidationError as a ConfigProblem with its key path."""
     out = []
     for e in err.errors(include_url=False):
-        loc = tuple(e["loc"])
-        value = e.get("input")
+        path = _dotted(prefix, tuple(e["loc"])) or "<top>"
         if e["type"] == "missing":
-            value = None
-            expected = "a value (this key is required)"
+            out.append(ConfigProblem(path, None, "a value (this key is required)"))
         elif e["type"] == "extra_forbidden":
-            expected = "no such key (unknown key)"
+            out.append(ConfigProblem(path, e.get("input"), "no such key (unknown key)"))
         else:
-            expected = e["msg"]
-            ctx = e.get("ctx") or {}
-            if "expected" in ctx:
-                expected = f"{e['msg']}"
-        out.append(ConfigProblem(_dotted(prefix, loc), value, expected))
+            out.append(ConfigProblem(path, e.get("input"), e["msg"]))
     return out
 
 
@@ -253,7 +249,7 @@ def _validate_options(
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        problems.extend(_problems(err, prefix))
+        problems.extend(problems_from(err, prefix))
         return None
 
 
@@ -280,7 +276,7 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
     try:
         raw = RawConfig.model_validate(data)
     except ValidationError as err:
-        problems.extend(_problems(err))
+        problems.extend(problems_from(err))
 
     sensors: dict[str, SensorSpec] = {}
     for name, block_data in _section(data, "sensors", dict).items():
@@ -349,8 +345,8 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
     return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master)
 
 
-def load_config(path: str | Path, registry: Registry) -> Config:
-    """Read and validate a YAML configuration file."""
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's document; an unreadable file or bad YAML is a ConfigError."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -358,9 +354,13 @@ def load_config(path: str | Path, registry: Registry) -> Config:
         raise ConfigError([ConfigProblem("<file>", str(p), f"a readable file ({err.strerror})")],
                           str(p)) from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown place"
         raise ConfigError([ConfigProblem("<yaml>", where, f"valid YAML ({err})")], str(p)) from None
-    return validate_config(data, registry, source=str(p))
+
+
+def load_config(path: str | Path, registry: Registry) -> Config:
+    """Read and validate a YAML configuration file."""
+    return validate_config(read_yaml(path), registry, source=str(path))

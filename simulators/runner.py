@@ -9,9 +9,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import ValidationError
 
+from edge.config import problems_from, read_yaml
 from edge.errors import ConfigError, ConfigProblem, UnknownNameError
 from edge.plugins import Catalog
 from edge.udp import parse_hostport
@@ -21,19 +21,6 @@ from simulators.world import Scenario, World
 
 _LOG = logging.getLogger(__name__)
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-
-
-def _problems(err: ValidationError, prefix: tuple[str | int, ...] = ()) -> list[ConfigProblem]:
-    out = []
-    for e in err.errors(include_url=False):
-        path = ".".join(str(p) for p in (*prefix, *e["loc"])) or "<top>"
-        if e["type"] == "missing":
-            out.append(ConfigProblem(path, None, "a value (this key is required)"))
-        elif e["type"] == "extra_forbidden":
-            out.append(ConfigProblem(path, e.get("input"), "no such key (unknown key)"))
-        else:
-            out.append(ConfigProblem(path, e.get("input"), e["msg"]))
-    return out
 
 
 def resolve_scenario(name_or_path: str | Path) -> Path:
@@ -50,22 +37,13 @@ def parse_scenario(data: Any, source: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_problems(err), source) from None
+        raise ConfigError(problems_from(err), source) from None
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML file (or a built-in scenario name)."""
     p = resolve_scenario(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError([ConfigProblem("<file>", str(p), f"a readable file ({err.strerror})")],
-                          str(p)) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError([ConfigProblem("<yaml>", str(p), f"valid YAML ({err})")],
-                          str(p)) from None
+    data = read_yaml(p)
     return parse_scenario(data, str(p))
 
 
@@ -84,7 +62,7 @@ def device_specs(scenario: Scenario, catalog: Catalog[Any],
         try:
             opts = entry.options.model_validate(dict(block.model_extra or {}))
         except ValidationError as err:
-            problems.extend(_problems(err, ("devices", i)))
+            problems.extend(problems_from(err, ("devices", i)))
             continue
         if block.target is not None:
             try:
