@@ -48,6 +48,13 @@ class BufferReport:
     clamped: bool
 
 
+def _rmem_max() -> str:
+    try:
+        return Path("/proc/sys/net/core/rmem_max").read_text().strip()
+    except OSError:
+        return "unknown"
+
+
 def set_rcvbuf(sock: socket.socket, size: int) -> BufferReport:
     """Ask for a receive buffer, read back what was granted, warn when rmem_max clamped it."""
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
@@ -56,9 +63,9 @@ def set_rcvbuf(sock: socket.socket, size: int) -> BufferReport:
     # request it honoured reads back as 2 * size; anything less was clamped by rmem_max.
     clamped = granted < (2 * size if sys.platform.startswith("linux") else size)
     if clamped:
-        _LOG.warning(
-            "UDP receive buffer clamped to %d bytes (asked %d); raise net.core.rmem_max",
-            granted, size)
+        _LOG.warning("UDP receive buffer: asked for %d bytes, the kernel granted %d usable "
+                     "(net.core.rmem_max = %s); raise net.core.rmem_max", size,
+                     granted // 2 if sys.platform.startswith("linux") else granted, _rmem_max())
     return BufferReport(size, granted, clamped)
 
 
