@@ -28,3 +28,16 @@ def free_udp_port() -> int:
 @pytest.fixture
 def udp_port() -> int:
     return free_udp_port()
+
+
+def drain_into(rx: socket.socket, got: list[bytes]):
+    """A loop reader callback that moves every waiting datagram of ``rx`` into ``got``."""
+
+    def drain() -> None:
+        while True:
+            try:
+                got.append(rx.recv(65535))
+            except BlockingIOError:
+                return
+
+    return drain

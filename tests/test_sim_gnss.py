@@ -24,6 +24,7 @@ from simulators.nmea_gnss import (
 )
 from simulators.runner import parse_scenario
 from simulators.world import World
+from tests.conftest import drain_into
 
 T0 = 1_750_000_000 * NS
 
@@ -117,12 +118,7 @@ def test_device_delivers_sentences_over_udp(udp_port: int) -> None:
         dev = make({"speed_mps": 2.0}, target=f"127.0.0.1:{udp_port}", speed=20.0, rate_hz=10)
         loop = asyncio.get_running_loop()
 
-        def drain() -> None:
-            while True:
-                try:
-                    got.append(rx.recv(2048))
-                except BlockingIOError:
-                    return
+        drain = drain_into(rx, got)
         loop.add_reader(rx.fileno(), drain)
         task = asyncio.ensure_future(dev.run())
         await dev.clock.sleep_until(T0 + 2 * NS)  # 0.1 s of wall time at speed 20

@@ -19,6 +19,7 @@ from simulators.hesai_xt32 import HesaiXt32Sim, Xt32SimOptions, encode_packets
 from simulators.raycast import SPRAY
 from simulators.runner import parse_scenario
 from simulators.world import World
+from tests.conftest import drain_into
 
 T0 = 1_750_000_000 * NS + 123_000  # not on a whole millisecond on purpose
 PCAP = Path("hesai/nebula_xt32_dual/xt32_dual_4scans.pcap")
@@ -288,12 +289,7 @@ def test_device_delivers_packets_over_udp(udp_port: int) -> None:
                                          dev.opts), dev.world, SimClock(T0, speed=0))
         loop = asyncio.get_running_loop()
 
-        def drain() -> None:
-            while True:
-                try:
-                    got.append(rx.recv(2048))
-                except BlockingIOError:
-                    return
+        drain = drain_into(rx, got)
         loop.add_reader(rx.fileno(), drain)
         task = asyncio.ensure_future(dev.run())
         await dev.clock.sleep_until(T0 + 250_000_000)
