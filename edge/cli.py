@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from edge.config import load_config
+from edge.config import Config, load_config
 from edge.errors import ConfigError, PluginError
 from edge.plugins import Registry, build_registry
 
@@ -17,11 +17,18 @@ EXIT_CONFIG = 2
 Handler = Callable[[argparse.Namespace], int]
 
 
-def _check_config(args: argparse.Namespace, registry: Registry) -> int:
+def _load(path: str, registry: Registry) -> Config | None:
+    """The validated configuration, or None after printing every problem."""
     try:
-        cfg = load_config(args.file, registry)
+        return load_config(path, registry)
     except ConfigError as err:
         print(err, file=sys.stderr)
+        return None
+
+
+def _check_config(args: argparse.Namespace, registry: Registry) -> int:
+    cfg = _load(args.file, registry)
+    if cfg is None:
         return EXIT_CONFIG
     sensors = ", ".join(f"{n} ({s.driver})" for n, s in cfg.sensors.items())
     sinks = ", ".join(o.sink for o in cfg.outputs) or "none"
@@ -33,12 +40,8 @@ def _check_config(args: argparse.Namespace, registry: Registry) -> int:
 def _run(args: argparse.Namespace, registry: Registry) -> int:
     from edge.daemon import run_daemon
 
-    try:
-        cfg = load_config(args.config, registry)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return EXIT_CONFIG
-    return run_daemon(cfg, registry)
+    cfg = _load(args.config, registry)
+    return EXIT_CONFIG if cfg is None else run_daemon(cfg, registry)
 
 
 def _plugins(args: argparse.Namespace, registry: Registry) -> int:
