@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from edge.outputs.nmea import format_lat, format_lon, sentence
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
 from simulators.world import World
@@ -22,31 +23,7 @@ from simulators.world import World
 NS = 1_000_000_000
 KNOTS_PER_MPS = 3600.0 / 1852.0
 Sentence = Literal["GGA", "RMC", "ZDA", "HDT"]
-
-
-def checksum(body: str) -> str:
-    """XOR of every character between ``$`` and ``*``, as two upper-case hex digits."""
-    c = 0
-    for ch in body.encode("ascii"):
-        c ^= ch
-    return f"{c:02X}"
-
-
-def sentence(body: str) -> str:
-    """``$body*hh\\r\\n`` (``body`` without the ``$``)."""
-    return f"${body}*{checksum(body)}\r\n"
-
-
-def fmt_lat(lat: float) -> tuple[str, str]:
-    um = round(abs(lat) * 60e6)  # micro-minutes
-    deg, rem = divmod(um, 60_000_000)
-    return f"{deg:02d}{rem // 1_000_000:02d}.{rem % 1_000_000:06d}", "N" if lat >= 0 else "S"
-
-
-def fmt_lon(lon: float) -> tuple[str, str]:
-    um = round(abs(lon) * 60e6)
-    deg, rem = divmod(um, 60_000_000)
-    return f"{deg:03d}{rem // 1_000_000:02d}.{rem % 1_000_000:06d}", "E" if lon >= 0 else "W"
+LATLON_DECIMALS = 6  # decimals of minutes: about 2 mm
 
 
 def fmt_time(t_ns: int) -> tuple[str, datetime]:
@@ -110,8 +87,8 @@ class NmeaGnssSim(SimDevice):
         o = self.opts
         lat, lon, h, sog, cog = self.antenna(t_ns)
         hms, dt = fmt_time(t_ns)
-        la, ns = fmt_lat(lat)
-        lo, ew = fmt_lon(lon)
+        la, ns = format_lat(lat, LATLON_DECIMALS)
+        lo, ew = format_lon(lon, LATLON_DECIMALS)
         heading = math.degrees(float(self.world.own_state(t_ns)["heading"])) % 360.0
         out = []
         for s in o.sentences:
@@ -126,7 +103,7 @@ class NmeaGnssSim(SimDevice):
                 body = f"{o.talker}ZDA,{hms},{dt:%d},{dt:%m},{dt:%Y},00,00"
             else:
                 body = f"{o.heading_talker}HDT,{heading:.2f},T"
-            out.append(sentence(body))
+            out.append(sentence(body) + "\r\n")
         return out
 
     async def run(self) -> None:

@@ -12,16 +12,10 @@ import pynmea2
 import pytest
 
 from edge.config import Mount
+from edge.outputs.nmea import checksum, format_lat, format_lon, sentence
 from simulators.clock import NS, SimClock
 from simulators.device import SimDeviceSpec
-from simulators.nmea_gnss import (
-    NmeaGnssSim,
-    NmeaGnssSimOptions,
-    checksum,
-    fmt_lat,
-    fmt_lon,
-    sentence,
-)
+from simulators.nmea_gnss import LATLON_DECIMALS, NmeaGnssSim, NmeaGnssSimOptions
 from simulators.runner import parse_scenario
 from simulators.world import World
 from tests.conftest import drain_into
@@ -43,7 +37,15 @@ def test_checksum_known_answer() -> None:
     # the crafted example from marine-outputs.md
     assert checksum("HCHDT,85.5,T") == "11"
     assert sentence("GPZDA,120000.00,01,06,2025,00,00") == \
-        "$GPZDA,120000.00,01,06,2025,00,00*67\r\n"
+        "$GPZDA,120000.00,01,06,2025,00,00*67"
+
+
+def fmt_lat(lat: float) -> tuple[str, str]:
+    return format_lat(lat, LATLON_DECIMALS)
+
+
+def fmt_lon(lon: float) -> tuple[str, str]:
+    return format_lon(lon, LATLON_DECIMALS)
 
 
 def test_lat_lon_fields() -> None:
