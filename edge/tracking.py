@@ -73,14 +73,16 @@ class NearestTracker:
                                   np.array([d.lon_deg for d in detections]),
                                   np.zeros(len(detections)), lat0, lon0, alt0)
             det_ne = np.asarray(ned)[:, :2]
-        pred_ne = np.zeros((len(self._tracks), 2))
+        track_ne = np.zeros((len(self._tracks), 2))
+        pred_ne = track_ne
         if self._tracks:
             ned = geodetic_to_ned(np.array([t.lat for t in self._tracks]),
                                   np.array([t.lon for t in self._tracks]),
                                   np.zeros(len(self._tracks)), lat0, lon0, alt0)
-            dt = np.array([(t_ns - t.t_ns) * _NS for t in self._tracks])
+            dt = np.array([max((t_ns - t.t_ns) * _NS, 0.0) for t in self._tracks])
             vel = np.array([t.vel_ne for t in self._tracks])
-            pred_ne = np.asarray(ned)[:, :2] + vel * dt[:, None]
+            track_ne = np.asarray(ned)[:, :2]
+            pred_ne = track_ne + vel * dt[:, None]
 
         matched_det: set[int] = set()
         if len(self._tracks) and len(detections):
@@ -90,7 +92,8 @@ class NearestTracker:
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] >= _BIG:
                     continue
-                self._correct(self._tracks[r], t_ns, det_ne[c], detections[c], lat0, lon0)
+                self._correct(self._tracks[r], t_ns, track_ne[r], pred_ne[r], det_ne[c],
+                              detections[c], lat0, lon0)
                 matched_det.add(int(c))
 
         # A detection near an existing track (or one started this frame) is a fragment of
@@ -122,25 +125,25 @@ class NearestTracker:
         self._tracks = alive
         return out
 
-    def _correct(self, tr: _Track, t_ns: int, ne: np.ndarray, det: GeoDetection,
-                 lat0: float, lon0: float) -> None:
+    def _correct(self, tr: _Track, t_ns: int, prev: np.ndarray, pred: np.ndarray,
+                 ne: np.ndarray, det: GeoDetection, lat0: float, lon0: float) -> None:
         """Alpha-beta filter: cluster centres jitter by a metre between frames (a sail seen,
-        then a hull), so position and velocity are smoothed rather than differentiated."""
+        then a hull), so position and velocity are smoothed rather than differentiated.
+
+        ``prev`` and ``pred`` are the track's last and predicted positions, ``ne`` the
+        detection, all north/east from own ship.
+        """
         dt = (t_ns - tr.t_ns) * _NS
-        prev = np.asarray(geodetic_to_ned(np.array([tr.lat]), np.array([tr.lon]),
-                                          np.zeros(1), lat0, lon0, 0.0))[0, :2]
-        pred = prev + tr.vel_ne * max(dt, 0.0)
         resid = ne - pred
         norm = float(np.hypot(*resid))
         if norm > self.huber_m:  # bounded influence: one split cluster cannot yank a track
             resid = resid * (self.huber_m / norm)
-        a, b = (1.0, 0.0) if tr.hits == 1 and dt <= 0 else (self.alpha, self.beta)
-        est = pred + a * resid
+        est = pred + self.alpha * resid
         if dt > 0:
             if tr.hits == 1:  # the second sighting gives the first velocity
                 tr.vel_ne = (ne - prev) / dt * 0.5
             else:
-                tr.vel_ne = tr.vel_ne + b * resid / dt
+                tr.vel_ne = tr.vel_ne + self.beta * resid / dt
         la, lo, _ = ned_to_geodetic(np.array([[est[0], est[1], 0.0]]), lat0, lon0, 0.0)
         tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
         tr.hits += 1

@@ -52,17 +52,14 @@ def detect_obstacles(
                              cfg.cluster.min_points)
     with clock.stage("measure"):
         detections = []
-        if labels.size and labels.max() >= 0:
-            order = np.argsort(labels, kind="stable")
-            sl = labels[order]
-            first = np.searchsorted(sl, 0)
-            bounds = np.flatnonzero(np.r_[True, sl[first + 1:] != sl[first:-1], True]) + first
-            for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-                idx = order[a:b]
-                shape = measure_cluster(vox.xyz[idx], vox.count[idx])
-                if shape.extent[:2].max() > cfg.cluster.max_extent_m:
-                    continue
-                detections.append(Detection(
-                    t_ns=t_ns, sensor=sensor, position=shape.centre, centroid=shape.centroid,
-                    nearest=shape.nearest, extent=shape.extent, n_points=shape.n_points))
+        order = np.argsort(labels, kind="stable")
+        order = order[labels[order] >= 0]  # -1: points in clusters too small to keep
+        sl = labels[order]
+        for idx in np.split(order, np.flatnonzero(np.diff(sl)) + 1) if order.size else []:
+            shape = measure_cluster(vox.xyz[idx], vox.count[idx])
+            if shape.extent[:2].max() > cfg.cluster.max_extent_m:
+                continue
+            detections.append(Detection(
+                t_ns=t_ns, sensor=sensor, position=shape.centre, centroid=shape.centroid,
+                nearest=shape.nearest, extent=shape.extent, n_points=shape.n_points))
     return detections
