@@ -85,25 +85,21 @@ class FrameAssembler:
         self,
         sensor: str,
         calibration: Xt32Calibration,
+        options: Xt32Options | None = None,
         *,
-        min_range_m: float = DEFAULT_MIN_RANGE_M,
-        max_range_m: float = DEFAULT_MAX_RANGE_M,
-        dual_return_distance_threshold_m: float = 0.0,
-        firetime_correction: bool = False,
-        cut_azimuth_deg: float = 0.0,
-        clock_tolerance_s: float = 86400.0,
         counters: Counter[str] | None = None,
         max_packets: int = 4000,
     ) -> None:
+        o = options if options is not None else Xt32Options()
         self.sensor = sensor
         self.calibration = calibration
         self.counters: Counter[str] = counters if counters is not None else Counter()
         self._decode_args = dict(
-            min_range_m=min_range_m, max_range_m=max_range_m,
-            dual_return_distance_threshold_m=dual_return_distance_threshold_m,
-            firetime_correction=firetime_correction, cut_azimuth_deg=cut_azimuth_deg)
-        self._cut = int(round(cut_azimuth_deg * 100)) % FULL_TURN
-        self._tolerance_s = clock_tolerance_s
+            min_range_m=o.min_range_m, max_range_m=o.max_range_m,
+            dual_return_distance_threshold_m=o.dual_return_distance_threshold_m,
+            firetime_correction=o.firetime_correction, cut_azimuth_deg=o.cut_azimuth_deg)
+        self._cut = int(round(o.cut_azimuth_deg * 100)) % FULL_TURN
+        self._tolerance_s = o.clock_tolerance_s
         self._max_packets = max_packets
         self._payloads: list[bytes] = []
         self._last_rx_ns = 0
@@ -119,13 +115,9 @@ class FrameAssembler:
     def from_options(cls, sensor: str, options: Xt32Options,
                      calibration: Xt32Calibration | None = None,
                      counters: Counter[str] | None = None) -> FrameAssembler:
+        """An assembler with the calibration the options name (nominal when none)."""
         calib = calibration or Xt32Calibration.load(options.calibration, options.firetimes)
-        return cls(sensor, calib, min_range_m=options.min_range_m,
-                   max_range_m=options.max_range_m,
-                   dual_return_distance_threshold_m=options.dual_return_distance_threshold_m,
-                   firetime_correction=options.firetime_correction,
-                   cut_azimuth_deg=options.cut_azimuth_deg,
-                   clock_tolerance_s=options.clock_tolerance_s, counters=counters)
+        return cls(sensor, calib, options, counters=counters)
 
     def feed(self, payload: bytes, host_rx_ns: int) -> PointCloud | None:
         """Take one UDP payload; return the rotation it completes, if any."""
