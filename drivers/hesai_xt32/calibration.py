@@ -10,6 +10,7 @@ Without a file the nominal values shipped with the Hesai SDK (in ``drivers/data`
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -101,51 +102,48 @@ def _is_header(first_field: str) -> bool:
     return not first_field.strip().lstrip("+-").isdigit()
 
 
-def parse_angles(text: str, source: str = "<text>") -> tuple[np.ndarray, np.ndarray]:
-    """(elevation_deg, azimuth_offset_deg), each (32,) float64 indexed by 0-based channel."""
-    el = np.zeros(N_CHANNELS)
-    az = np.zeros(N_CHANNELS)
+def _channel_rows(text: str, source: str, keep: Callable[[list[str]], bool]
+                  ) -> Iterator[tuple[int, int, list[str]]]:
+    """(line number, 0-based channel, fields) of each data line; the header line is skipped,
+    lines ``keep`` rejects are ignored, and every channel must appear exactly once."""
     seen: set[int] = set()
     header_done = False
     for lineno, line in enumerate(_lines(text), start=1):
         fields = [f.strip() for f in line.split(",")]
-        if len(fields) != 3:
-            continue  # nebula skips any line without exactly 3 fields
+        if not keep(fields):
+            continue
         if not header_done and _is_header(fields[0]):
             header_done = True
             continue
         header_done = True
-        ch = _channel(fields[0], source, lineno, seen)
+        yield lineno, _channel(fields[0], source, lineno, seen) - 1, fields
+    _check_complete(seen, source)
+
+
+def parse_angles(text: str, source: str = "<text>") -> tuple[np.ndarray, np.ndarray]:
+    """(elevation_deg, azimuth_offset_deg), each (32,) float64 indexed by 0-based channel."""
+    el = np.zeros(N_CHANNELS)
+    az = np.zeros(N_CHANNELS)
+    # nebula skips any line without exactly 3 fields
+    for lineno, ch, fields in _channel_rows(text, source, lambda f: len(f) == 3):
         e = _number(fields[1], source, lineno, "elevation")
         a = _number(fields[2], source, lineno, "azimuth offset")
         if not -90.0 <= e <= 90.0:
             raise CalibrationError(f"{source}, line {lineno}: elevation {e} outside -90..90 deg")
         if not -180.0 <= a <= 180.0:
             raise CalibrationError(f"{source}, line {lineno}: azimuth offset {a} outside ±180 deg")
-        el[ch - 1], az[ch - 1] = e, a
-    _check_complete(seen, source)
+        el[ch], az[ch] = e, a
     return el, az
 
 
 def parse_firetimes(text: str, source: str = "<text>") -> np.ndarray:
     """Firing time of each channel in µs, (32,) float64 indexed by 0-based channel."""
     ft = np.zeros(N_CHANNELS)
-    seen: set[int] = set()
-    header_done = False
-    for lineno, line in enumerate(_lines(text), start=1):
-        fields = [f.strip() for f in line.split(",")]
-        if len(fields) < 2 or not fields[0]:
-            continue
-        if not header_done and _is_header(fields[0]):
-            header_done = True
-            continue
-        header_done = True
-        ch = _channel(fields[0], source, lineno, seen)
+    for lineno, ch, fields in _channel_rows(text, source, lambda f: len(f) >= 2 and f[0] != ""):
         t = _number(fields[1], source, lineno, "fire time")
         if not 0.0 <= t < 1000.0:
             raise CalibrationError(f"{source}, line {lineno}: fire time {t} µs outside 0..1000")
-        ft[ch - 1] = t
-    _check_complete(seen, source)
+        ft[ch] = t
     return ft
 
 
