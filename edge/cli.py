@@ -86,6 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_CONFIG
     parser, handlers = build_parser(registry)
     args: Any = parser.parse_args(argv)
+    args.registry = registry  # commands from plugins use it rather than building their own
     logging.basicConfig(level=args.log_level,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return handlers[args.command](args)

@@ -72,7 +72,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from edge.daemon import Daemon
     from edge.plugins import build_registry
 
-    registry = build_registry()
+    registry = getattr(args, "registry", None) or build_registry()
     config = load_config(DEMO_CONFIG, registry)
     sim = _start_simulator(args.seconds, args.truth)
     last_print = [0.0]
