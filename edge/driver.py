@@ -6,12 +6,27 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from edge.config import SensorSpec
 from edge.messages import Message
 
 Publish = Callable[[Message], None]
+# (sensor name, stream name, raw payload, host receive time ns): what a recorder receives.
+Tap = Callable[[str, str, bytes, int], None]
+
+
+class Decoder(Protocol):
+    """Raw device bytes -> messages, with no I/O: what live drivers and replay share.
+
+    ``stream`` names which of the device's streams the bytes came from (``Driver.streams``),
+    e.g. "lidar" and "imu" for an Ouster, "points" and "gps" for a Hesai, "nmea" for a GNSS.
+    Malformed input is counted and dropped, never raised.
+    """
+
+    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
+        """Messages completed by this payload (often none)."""
+        ...
 
 
 class Driver(ABC):
@@ -22,8 +37,11 @@ class Driver(ABC):
     never raises: it is counted in ``counters`` and dropped.
     """
 
+    streams: tuple[str, ...] = ("data",)
+
     def __init__(self, spec: SensorSpec) -> None:
         self.spec = spec
+        self.tap: Tap | None = None  # set by the daemon while recording
         self.counters: Counter[str] = Counter()
         self.last_message_mono: float | None = None  # time.monotonic() of the last publish
         self.notes: dict[str, Any] = {}  # one-off facts for the status (e.g. granted rcvbuf)
@@ -35,6 +53,15 @@ class Driver(ABC):
     @abstractmethod
     async def run(self, publish: Publish) -> None:
         """Read the device forever, calling ``publish`` for every decoded message."""
+
+    def make_decoder(self) -> Decoder:
+        """A fresh decoder for this sensor's raw streams (replay feeds recordings into it)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot replay recordings")
+
+    def raw(self, stream: str, payload: bytes, rx_ns: int) -> None:
+        """Drivers call this for every raw datagram or chunk they receive, before decoding."""
+        if self.tap is not None:
+            self.tap(self.name, stream, payload, rx_ns)
 
     def mark_published(self) -> None:
         self.last_message_mono = time.monotonic()
