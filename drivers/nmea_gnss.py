@@ -342,29 +342,62 @@ class NmeaStreamParser:
         out.append(Attitude(self.sensor, t, math.radians(deg % 360.0), time_quality=q))
 
 
+class NmeaDecoder:
+    """The driver's Decoder: stream "nmea", one UDP datagram or one serial read a payload.
+
+    A datagram is a whole unit (an unterminated last sentence is flushed); serial reads
+    are pieces of one byte stream, so a sentence may span several.
+    """
+
+    def __init__(self, parser: NmeaStreamParser, datagrams: bool) -> None:
+        self.parser = parser
+        self.datagrams = datagrams
+
+    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
+        counters = self.parser.counters
+        if stream != "nmea":
+            counters["unknown_stream"] += 1
+            return []
+        counters["bytes"] += len(payload)
+        return self.parser.feed(payload, rx_ns, final=self.datagrams)
+
+
 class NmeaGnssDriver(Driver):
     """Publishes what an NMEA 0183 receiver says, from UDP or a serial port."""
+
+    streams = ("nmea",)
 
     def __init__(self, spec: SensorSpec) -> None:
         super().__init__(spec)
         opts = spec.options
         assert isinstance(opts, NmeaGnssOptions)
         self.options = opts
-        self.parser = NmeaStreamParser(spec.name, self.counters,
-                                       require_checksum=opts.require_checksum,
-                                       talkers=opts.talkers,
-                                       clock_tolerance_s=opts.clock_tolerance_s)
+        self.decoder = self.make_decoder()
+
+    def make_decoder(self) -> NmeaDecoder:
+        """A fresh parser (counting into this driver's counters) for this receiver's link."""
+        opts = self.options
+        parser = NmeaStreamParser(self.name, self.counters,
+                                  require_checksum=opts.require_checksum,
+                                  talkers=opts.talkers,
+                                  clock_tolerance_s=opts.clock_tolerance_s)
+        return NmeaDecoder(parser, datagrams=opts.listen is not None)
+
+    @property
+    def parser(self) -> NmeaStreamParser:
+        return self.decoder.parser
 
     async def run(self, publish: Publish) -> None:
+        self.decoder = self.make_decoder()  # a restart starts from a clean stream
         if self.options.listen is not None:
             await self._run_udp(publish, self.options.listen)
         else:
             assert self.options.port is not None
             await self._run_serial(publish, self.options.port)
 
-    def _deliver(self, data: bytes, host_rx_ns: int, publish: Publish, final: bool) -> None:
-        self.counters["bytes"] += len(data)
-        for msg in self.parser.feed(data, host_rx_ns, final=final):
+    def _deliver(self, data: bytes, host_rx_ns: int, publish: Publish) -> None:
+        self.raw("nmea", data, host_rx_ns)
+        for msg in self.decoder.feed("nmea", data, host_rx_ns):
             publish(msg)
             self.mark_published()
 
@@ -376,7 +409,7 @@ class NmeaGnssDriver(Driver):
 
         try:
             transport, _sock, report = await open_receiver(
-                host, port, lambda data, t: self._deliver(data, t, publish, True), on_error,
+                host, port, lambda data, t: self._deliver(data, t, publish), on_error,
                 rcvbuf=64 * 1024)
         except OSError as err:
             raise DeviceOpenError(f"{self.name}: cannot listen on {listen}: {err}") from err
@@ -406,7 +439,7 @@ class NmeaGnssDriver(Driver):
                     failed.set_exception(DriverError(f"{self.name}: {port}: {err}"))
                 return
             if data:
-                self._deliver(data, time.time_ns(), publish, False)
+                self._deliver(data, time.time_ns(), publish)
 
         self.notes["port"] = port
         loop.add_reader(fd, on_readable)

@@ -1,16 +1,23 @@
-"""The ``edge`` command line: run, check-config, plugins, and the commands plugins add."""
+"""The ``edge`` command line: run, check-config, plugins, record, replay, and plugins' commands."""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
+import json
 import logging
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
-from edge.config import Config, load_config
+from edge.config import Config, load_config, validate_config
 from edge.errors import ConfigError, PluginError
+from edge.messages import Message, PointCloud, TargetReport
 from edge.plugins import Registry, build_registry
+from edge.status import report_targets
 
 EXIT_CONFIG = 2
 
@@ -44,6 +51,149 @@ def _run(args: argparse.Namespace, registry: Registry) -> int:
     return EXIT_CONFIG if cfg is None else run_daemon(cfg, registry)
 
 
+class _ReportLog:
+    """``--targets``: every TargetReport as one JSON line."""
+
+    def __init__(self, path: str | None) -> None:
+        self._f = open(path, "w", encoding="utf-8") if path else None  # noqa: SIM115
+
+    def __call__(self, report: TargetReport) -> None:
+        if self._f is not None:
+            own = dataclasses.asdict(report.own) if report.own is not None else None
+            self._f.write(json.dumps({"t_ns": report.t_ns, "own": own,
+                                      "targets": report_targets(report)}) + "\n")
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+
+
+def _daemon_main(daemon: Any, seconds: float | None = None) -> int:
+    from edge.daemon import EXIT_INTERRUPTED
+
+    async def main() -> int:
+        if seconds is not None:
+            asyncio.get_running_loop().call_later(seconds, daemon.request_shutdown,
+                                                  "time is up")
+        return int(await daemon.run(handle_signals=True))
+
+    try:
+        return asyncio.run(main())
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+def _record(args: argparse.Namespace, registry: Registry) -> int:
+    from edge.daemon import Daemon
+
+    cfg = _load(args.config, registry)
+    if cfg is None:
+        return EXIT_CONFIG
+    rec = cfg.raw.recording.model_copy(update={"enabled": True, "dir": Path(args.output)})
+    cfg = dataclasses.replace(cfg, raw=cfg.raw.model_copy(update={"recording": rec}))
+    log = _ReportLog(args.targets)
+    try:
+        daemon = Daemon(cfg, registry, on_report=log)
+        code = _daemon_main(daemon, args.seconds)
+    finally:
+        log.close()
+    if daemon.recorder is not None:
+        st = daemon.recorder.status()
+        print(f"recorded {st['counters'].get('messages', 0)} packets "
+              f"({st['counters'].get('dropped', 0)} dropped) to "
+              f"{', '.join(st['files']) or 'no file'} in {st['dir']}")
+    return code
+
+
+def _replay_config(args: argparse.Namespace, registry: Registry, files: list[Path],
+                   workdir: Path) -> Config | None:
+    """-c, else the recording's own, else one sensor from --driver (pcaps)."""
+    from edge.replay import config_from_recording
+
+    if args.config is not None:
+        cfg = _load(args.config, registry)
+        if cfg is not None and args.no_outputs:
+            cfg = dataclasses.replace(cfg, outputs=[])
+        return cfg
+    try:
+        cfg = config_from_recording(files, registry, workdir, outputs=not args.no_outputs)
+        if cfg is not None:
+            return cfg
+        if args.driver is None:
+            print("edge replay: this file holds no configuration; give -c CONFIG "
+                  "(or, for one LiDAR's capture, --driver NAME [--metadata FILE])",
+                  file=sys.stderr)
+            return None
+        block: dict[str, Any] = {"driver": args.driver}
+        if args.metadata is not None:
+            fields = registry.drivers.get(args.driver).options.model_fields
+            key = next((k for k in ("metadata", "calibration") if k in fields), None)
+            if key is None:
+                print(f"edge replay: driver {args.driver} takes no metadata file",
+                      file=sys.stderr)
+                return None
+            block[key] = args.metadata
+        return validate_config({"sensors": {args.driver: block}}, registry,
+                               source="--driver")
+    except (ConfigError, PluginError) as err:
+        print(err, file=sys.stderr)
+        return None
+
+
+def _replay(args: argparse.Namespace, registry: Registry) -> int:
+    from edge.daemon import Daemon
+    from edge.pointcloud_io import write_cloud
+    from edge.replay import ReplaySource, expand
+
+    files = expand(args.files)
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing or not files:
+        print(f"edge replay: no such file: {', '.join(missing) or ' '.join(args.files)}",
+              file=sys.stderr)
+        return EXIT_CONFIG
+    saved = [0]
+
+    def save(msg: Message) -> None:
+        if not isinstance(msg, PointCloud):
+            return
+        path = Path(pattern.format(n=saved[0], sensor=msg.sensor, frame_id=msg.frame_id,
+                                   stamp_ns=msg.stamp_ns))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_cloud(path, msg, extra=args.extra_fields)
+        saved[0] += 1
+
+    pattern = args.save or ""
+    if args.save is not None:
+        if Path(pattern).suffix.lower() not in (".pcd", ".ply"):
+            print("edge replay: --save needs a .pcd or .ply file name", file=sys.stderr)
+            return EXIT_CONFIG
+        if "{" not in pattern:
+            p = Path(pattern)
+            pattern = str(p.with_name(p.stem + "_{n:05d}" + p.suffix))
+    with tempfile.TemporaryDirectory(prefix="edge-replay-") as tmp:
+        cfg = _replay_config(args, registry, files, Path(tmp))
+        if cfg is None:
+            return EXIT_CONFIG
+        source = ReplaySource(files, speed=None if args.fast else args.speed,
+                              on_message=save if args.save else None, sensors=args.sensor)
+        log = _ReportLog(args.targets)
+        try:
+            code = _daemon_main(Daemon(cfg, registry, replay=source, on_report=log))
+        finally:
+            log.close()
+    c = source.counters
+    print(f"replayed {c['packets']} packets from {c['files']} file(s): {c['messages']} "
+          f"messages" + (f", {saved[0]} frames saved" if args.save else "")
+          + (f"; {c['truncated']} file(s) cut short, read up to the cut"
+             if c["truncated"] else ""))
+    unmapped = {k[len("unmapped_port_"):]: v for k, v in c.items()
+                if k.startswith("unmapped_port_")}
+    if unmapped:
+        print("datagrams to ports no sensor listens on (set the sensors' listen ports with "
+              "-c): " + ", ".join(f"{port} ({n})" for port, n in sorted(unmapped.items())))
+    return code
+
+
 def _plugins(args: argparse.Namespace, registry: Registry) -> int:
     for title, catalog in (("drivers", registry.drivers), ("strategies", registry.strategies),
                            ("sinks", registry.sinks), ("simulators", registry.simulators),
@@ -65,6 +215,34 @@ def build_parser(registry: Registry) -> tuple[argparse.ArgumentParser, dict[str,
     p = sub.add_parser("run", help="run the daemon with a configuration file")
     p.add_argument("-c", "--config", required=True, help="YAML configuration file")
     handlers["run"] = lambda a: _run(a, registry)
+
+    p = sub.add_parser("record", help="run the daemon and record every sensor's raw packets")
+    p.add_argument("-c", "--config", required=True, help="YAML configuration file")
+    p.add_argument("-o", "--output", required=True, help="directory for the MCAP files")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    p.add_argument("--targets", default=None, help="also write every TargetReport as JSONL")
+    handlers["record"] = lambda a: _record(a, registry)
+
+    p = sub.add_parser("replay", help="replay a recording or a pcap through the pipeline")
+    p.add_argument("files", nargs="+", help="MCAP files, a directory of them, or pcap/pcapng")
+    p.add_argument("-c", "--config", default=None,
+                   help="configuration (default: the one stored in the recording)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="playback rate (1 = recorded)")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible, no frame lost")
+    p.add_argument("--save", default=None, metavar="PATTERN",
+                   help="write each decoded frame, e.g. out/frame_{n:05d}.pcd (or .ply); "
+                        "fields {n} {sensor} {frame_id} {stamp_ns}")
+    p.add_argument("--extra-fields", action="store_true",
+                   help="--save also writes t (ns after the frame stamp) and channel")
+    p.add_argument("--sensor", action="append", default=None,
+                   help="replay only this sensor (repeatable)")
+    p.add_argument("--driver", default=None, help="for a pcap without -c: the driver to use")
+    p.add_argument("--metadata", default=None,
+                   help="with --driver: the sensor's metadata / calibration file")
+    p.add_argument("--targets", default=None, help="write every TargetReport as JSONL")
+    p.add_argument("--no-outputs", action="store_true", help="run without the configured sinks")
+    handlers["replay"] = lambda a: _replay(a, registry)
 
     p = sub.add_parser("check-config", help="validate a configuration file (exit 2 if invalid)")
     p.add_argument("file")

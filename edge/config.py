@@ -145,6 +145,21 @@ class StatusConfig(StrictModel):
     sensor_timeout_s: float = Field(1.0, gt=0, description="a sensor silent this long is missing")
 
 
+class RecordingConfig(StrictModel):
+    """Raw sensor streams to MCAP files (``edge record``, ``edge replay``)."""
+
+    enabled: bool = False
+    dir: Path = Field(Path("recordings"), description="directory the MCAP files go to")
+    rotate_mb: float = Field(512.0, gt=0, description="start a new file past this size")
+    rotate_s: float = Field(600.0, gt=0, description="start a new file after this long")
+    chunk_kib: int = Field(128, ge=4, le=65536, description="MCAP chunk size")
+    compression: Literal["none", "lz4", "zstd"] = "lz4"
+    flush_s: float = Field(1.0, gt=0, description="close the open chunk at least this often: "
+                                                  "what a crash can lose")
+    fsync_s: float = Field(5.0, ge=0, description="fsync the file this often; 0 never")
+    queue_mib: float = Field(64.0, gt=0, description="buffer before packets are dropped")
+
+
 class SensorBlock(BaseModel):
     """A sensor: driver name, mount, and the driver's own options inline."""
 
@@ -176,6 +191,7 @@ class RawConfig(StrictModel):
     scheduler: SchedulerConfig = SchedulerConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     status: StatusConfig = StatusConfig()
+    recording: RecordingConfig = RecordingConfig()
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,11 @@ Message routing, on the event loop: a PointCloud from the master sensor starts a
 from another LiDAR becomes that sensor's latest frame for the next bundle; GnssFix, Velocity
 and Attitude go into the NavHistory.
 
+Recording: with ``recording.enabled`` (or a :class:`edge.recording.Recorder` passed in)
+every driver's ``tap`` feeds the recorder, which writes on its own thread. Replay: with a
+:class:`edge.replay.ReplaySource` the drivers are built but not run; the source feeds their
+decoders and publishes into the same routing, and the daemon stops (exit 0) when it is done.
+
 systemd: ``READY=1`` once the tasks run, ``STATUS=`` (the one-line summary) every status
 interval, ``STOPPING=1`` at shutdown. ``WATCHDOG=1`` goes out every ``WATCHDOG_USEC/2`` only
 while the pipeline is not stalled: a tick stuck in the worker thread, or frames waiting with
@@ -30,7 +35,7 @@ import signal
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +49,10 @@ from edge.sdnotify import Notifier
 from edge.sink import Sink
 from edge.status import SensorHealth, report_targets, summary_line, write_status_file
 from edge.supervisor import Supervised
+
+if TYPE_CHECKING:
+    from edge.recording import Recorder
+    from edge.replay import ReplaySource
 
 _LOG = logging.getLogger(__name__)
 
@@ -72,6 +81,8 @@ class Daemon:
         on_report: ReportHook | None = None,
         nav_factory: Callable[[np.ndarray], Any] | None = None,
         stop_timeout_s: float = 5.0,
+        recorder: Recorder | None = None,
+        replay: ReplaySource | None = None,
     ) -> None:
         self.config = config
         self.registry = registry
@@ -80,6 +91,9 @@ class Daemon:
         self._on_report_hook = on_report
         self._nav_factory = nav_factory
         self.stop_timeout_s = stop_timeout_s
+        self.recorder = recorder
+        self.replay = replay
+        self.publishers: dict[str, Callable[[Message], None]] = {}
         self.state = "created"
         self.escalation: str | None = None
         self.counters: Counter[str] = Counter()
@@ -109,9 +123,18 @@ class Daemon:
         for name, spec in cfg.sensors.items():
             drv: Driver = reg.drivers.get(spec.driver).factory(spec)
             self.drivers[name] = drv
-            publish = self._publisher(name, drv)
-            self.children[f"sensor:{name}"] = Supervised(
-                f"sensor:{name}", functools.partial(drv.run, publish), policy)
+            publish = self.publishers[name] = self._publisher(name, drv)
+            if self.replay is None:
+                self.children[f"sensor:{name}"] = Supervised(
+                    f"sensor:{name}", functools.partial(drv.run, publish), policy)
+        if self.recorder is None and self.replay is None and cfg.raw.recording.enabled:
+            from edge.recording import Recorder
+
+            self.recorder = Recorder.from_config(
+                cfg, channels={n: d.streams for n, d in self.drivers.items()})
+        if self.recorder is not None:
+            for drv in self.drivers.values():
+                drv.tap = self.recorder.tap
         for sspec in cfg.outputs:
             sink: Sink = reg.sinks.get(sspec.sink).factory(sspec)
             channel: Latest[TargetReport] = Latest()
@@ -220,6 +243,8 @@ class Daemon:
             self._stop.set()
         try:
             self.build()
+            if self.recorder is not None:
+                self.recorder.start()
         except Exception as err:
             _LOG.error("cannot start: %s", err, exc_info=True)
             self.state = "failed"
@@ -230,11 +255,16 @@ class Daemon:
         signals = self._install_signals(loop) if handle_signals else []
         tasks: dict[asyncio.Task[None], Supervised] = {}
         aux: list[asyncio.Task[Any]] = []
+        replay: asyncio.Task[None] | None = None
         code = EXIT_OK
         try:
             self.state = "starting"
             for child in self.children.values():
                 tasks[asyncio.create_task(child.run(), name=child.name)] = child
+            if self.replay is not None:
+                replay = asyncio.create_task(
+                    self.replay.run(self.drivers, self.publishers, self._settle), name="replay")
+                aux.append(replay)
             await asyncio.sleep(0)  # let every task start before we say so
             self.state = "running"
             self.notifier.ready(summary_line(self.status()))
@@ -246,9 +276,13 @@ class Daemon:
                       len(self.sinks), self.config.master)
             stop = asyncio.create_task(self._stop.wait(), name="stop")
             aux.append(stop)
-            done, _ = await asyncio.wait([*tasks, stop], return_when=asyncio.FIRST_COMPLETED)
+            waits = [*tasks, stop, *([replay] if replay is not None else [])]
+            done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             for task in done:
                 if task is stop:
+                    continue
+                if task is replay and not task.cancelled() and task.exception() is None:
+                    _LOG.info("replay done; stopping")
                     continue
                 code = EXIT_ESCALATION
                 why = None if task.cancelled() else task.exception()
@@ -277,8 +311,22 @@ class Daemon:
                 task.exception()  # retrieved: it was logged by its supervisor
         if self.scheduler is not None:
             self.scheduler.close()
+        if self.recorder is not None:  # finish the file: index and summary, fsynced
+            await asyncio.get_running_loop().run_in_executor(None, self.recorder.close)
         self.state = "failed" if code else "stopped"
         self._write(self.status())
+
+    async def _settle(self) -> None:
+        """Until the pipeline has taken every master frame published so far (fast replay)."""
+        sc = self.scheduler
+        pipeline = self.children.get("pipeline")
+        while sc is not None:
+            c = sc.counters
+            if c["frames"] <= c["ticks"] + c["errors"] + sc.dropped:
+                return
+            if pipeline is not None and pipeline.state.value == "failed":
+                return
+            await asyncio.sleep(0.002)
 
     async def _status_loop(self) -> None:
         interval = self.config.raw.status.interval_s
@@ -340,8 +388,10 @@ class Daemon:
             sensors[name] = {
                 "state": states[name].value if name in states else "starting",
                 "age_s": None if age is None else round(age, 3),
-                "messages": self._messages[name], **info,
-                "supervisor": self.children[f"sensor:{name}"].snapshot()}
+                "messages": self._messages[name], **info}
+            child = self.children.get(f"sensor:{name}")
+            if child is not None:
+                sensors[name]["supervisor"] = child.snapshot()
         sinks = {name: {"sink": sink.spec.sink, "counters": dict(sink.counters),
                         "reports": ch.put_count, "dropped": ch.dropped,
                         "supervisor": self.children[f"sink:{name}"].snapshot()}
@@ -363,6 +413,8 @@ class Daemon:
             "targets": report_targets(self.last_report),
             "escalation": self.escalation,
             "counters": dict(self.counters),
+            **({"recording": self.recorder.status()} if self.recorder is not None else {}),
+            **({"replay": self.replay.status()} if self.replay is not None else {}),
             "notify": {"enabled": self.notifier.enabled, "sent": self.notifier.sent,
                        "failed": self.notifier.failed},
         }

@@ -7,11 +7,18 @@ azimuth: even block = last return, odd block = strongest). The packet time T is 
 of the packet's last firing, so a decoder using
 ``t = T + 5632 - 50000 * ((7 - b) // n_ret) + 368 + 1512 * c`` (ns) gets each point's
 simulated firing time back.
+
+Like the real sensor it also sends a 512-byte GPS packet every second (a $GPRMC of the
+own ship and the PPS lock flag) to ``gps_target``, and answers PTC commands on TCP
+(``ptc_listen``; port 0 picks a free one, shown in the status): the calibration file,
+config, status, and the spin-rate, return-mode, clock-source, sync-angle, standby and
+destination setters. New settings take effect at the next revolution the simulator renders.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from dataclasses import dataclass
@@ -20,14 +27,23 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from edge.udp import parse_hostport
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
+from simulators.hesai_xt32_control import (
+    PtcServer,
+    Xt32Control,
+    calibration_csv,
+    parse_listen,
+    send_gps_packets,
+)
 from simulators.raycast import SPRAY, WATER, cast
 from simulators.world import World, attitude_matrix
 
 PACKET_SIZE = 1080
+NS = 1_000_000_000
 FIRING_NS = 50_000
 RETURN_MODES = {"strongest": 0x37, "last": 0x38, "dual": 0x39}
 NOMINAL_ELEVATION = np.arange(15.0, -17.0, -1.0)  # channel 1 = +15 deg ... channel 32 = -16
@@ -121,6 +137,25 @@ class Xt32SimOptions(BaseModel):
     source_port: int = Field(0, ge=0, le=65535)
     burst_ms: float = Field(5.0, gt=0, le=100, description="packets are sent in bursts this long")
     seed: int | None = None
+    gps_target: str | None = Field("127.0.0.1:10110",
+                                   description="where the 1 Hz GPS packets go; null: none")
+    gps_locked: bool = Field(True, description="the PPS lock flag the GPS packets carry")
+    ptc_listen: str | None = Field("127.0.0.1:0", description="PTC (TCP) server address; "
+                                                              "port 0 = a free port; null: none")
+
+    @field_validator("gps_target")
+    @classmethod
+    def _hostport(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_hostport(v)
+        return v
+
+    @field_validator("ptc_listen")
+    @classmethod
+    def _listen(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_listen(v)
+        return v
 
     @model_validator(mode="after")
     def _rate(self) -> Xt32SimOptions:
@@ -159,25 +194,64 @@ class HesaiXt32Sim(SimDevice):
             self.elevation, self.azimuth_offset = load_calibration(o.calibration)
         else:
             self.elevation, self.azimuth_offset = NOMINAL_ELEVATION.copy(), np.zeros(32)
-        self.rpm = o.effective_rpm
-        self.firings = 2000 if self.rpm == 600 else 1000
-        self.step_cdeg = 36000 // self.firings
-        self.period_ns = self.firings * FIRING_NS
-        self.mode = RETURN_MODES[o.return_mode]
-        self.fpp = 4 if o.return_mode == "dual" else 8  # firings per packet
+        self._set_geometry(o.effective_rpm, o.return_mode)
         self.t0 = -(-clock.start_ns // 1000) * 1000  # first firing, on a whole microsecond
+        # Revolution rev starts at t_base + (rev - rev_base) * period_ns; its first packet has
+        # sequence number seq_base + (rev - rev_base) * packets per revolution. A settings
+        # change moves the bases to the revolution it takes effect at.
+        self._rev_base, self._t_base, self._seq_base = 0, self.t0, o.seq0
+        self.standby = False
+        tgt = self.address
+        gps = parse_hostport(o.gps_target) if o.gps_target else (tgt[0], 10110)
+        calib = (o.calibration.read_bytes() if o.calibration is not None else
+                 calibration_csv(list(self.elevation), list(self.azimuth_offset)).encode())
+        self.control = Xt32Control(self.rpm, self.return_mode, calib, (tgt[0], tgt[1], gps[1]),
+                                   self._status_fields)
+        self.ptc: PtcServer | None = None
         self.seed = world.scenario.seed if o.seed is None else o.seed
         self._rmount = spec.mount.rotation()
         self._tmount = spec.mount.translation()
         self._refl = world.reflectivity()
         self.render_ms: list[float] = []
 
+    def _set_geometry(self, rpm: int, return_mode: str) -> None:
+        self.rpm = rpm
+        self.return_mode = return_mode
+        self.firings = 2000 if rpm == 600 else 1000
+        self.step_cdeg = 36000 // self.firings
+        self.period_ns = self.firings * FIRING_NS
+        self.mode = RETURN_MODES[return_mode]
+        self.fpp = 4 if return_mode == "dual" else 8  # firings per packet
+
+    @property
+    def packets_per_rev(self) -> int:
+        return self.firings // self.fpp
+
+    def rev_start_ns(self, rev: int) -> int:
+        return self._t_base + (rev - self._rev_base) * self.period_ns
+
+    def _apply_settings(self, rev: int) -> None:
+        """Settings asked for over PTC take effect from revolution ``rev`` (not rendered yet)."""
+        c = self.control
+        if (c.rpm, c.return_mode, c.standby) == (self.rpm, self.return_mode, self.standby):
+            return
+        t_next = self.rev_start_ns(rev)
+        seq_next = self._seq_base + (rev - self._rev_base) * self.packets_per_rev
+        self.standby = c.standby
+        self._set_geometry(c.rpm, c.return_mode)
+        self._rev_base, self._t_base, self._seq_base = rev, t_next, seq_next
+
+    def _status_fields(self) -> tuple[int, int, bool, bool]:
+        up = max(0, (self.clock.now_ns() - self.clock.start_ns) // NS)
+        return (int(up), 0 if self.standby else self.rpm, self.opts.gps_locked,
+                self.opts.gps_target is not None)
+
     # --- rendering (pure; runs in a worker thread) --------------------------------------------
     def render_frame(self, rev: int) -> Xt32Frame:
         w0 = time.perf_counter()
         F, C = self.firings, 32
         k = np.arange(F)
-        fire = self.t0 + rev * self.period_ns + k * FIRING_NS
+        fire = self.rev_start_ns(rev) + k * FIRING_NS
         az_c = (k * self.step_cdeg) % 36000
         alpha = np.radians(az_c[:, None] / 100.0 + self.azimuth_offset[None, :])
         omega = np.radians(self.elevation)[None, :]
@@ -216,14 +290,14 @@ class HesaiXt32Sim(SimDevice):
         only_s = has_s & ~has_p
         last_r, last_i = np.where(only_s, s_rng, rng), np.where(only_s, s_refl, refl)
         last_lab = np.where(only_s, SPRAY, lab)
-        if self.opts.return_mode == "dual":
+        if self.return_mode == "dual":
             both = has_p & has_s
             odd_r, odd_i = np.where(both, s_rng, last_r), np.where(both, s_refl, last_i)
             dist = np.stack([last_r.reshape(F, C), odd_r.reshape(F, C)], axis=1)
             refl_b = np.stack([last_i.reshape(F, C), odd_i.reshape(F, C)], axis=1)
             az_b = np.repeat(az_c / 100.0, 2)
         else:
-            if self.opts.return_mode == "strongest":
+            if self.return_mode == "strongest":
                 s_wins = has_s & (~has_p | (s_refl > refl))
             else:
                 s_wins = only_s
@@ -233,7 +307,7 @@ class HesaiXt32Sim(SimDevice):
         n_pk = F // self.fpp
         dist = np.where(np.asarray(dist) <= self.opts.max_range_m, dist, np.inf)
         times = fire[self.fpp - 1::self.fpp]
-        seq0 = (self.opts.seq0 + rev * n_pk) % (1 << 32)
+        seq0 = (self._seq_base + (rev - self._rev_base) * n_pk) % (1 << 32)
         packets = encode_packets(np.reshape(az_b, (n_pk, 8)), np.reshape(dist, (n_pk, 8, C)),
                                  np.rint(np.reshape(refl_b, (n_pk, 8, C))), times, seq0,
                                  self.mode, self.rpm)
@@ -268,18 +342,40 @@ class HesaiXt32Sim(SimDevice):
         self.clock.join()
         sender = UdpSender(self.address, self.counters, self.opts.source_port)
         await sender.open()
+        aux: list[asyncio.Future[None]] = []
+        if self.opts.ptc_listen is not None:
+            self.ptc = PtcServer(self.control.command, self.counters)
+            await self.ptc.start(*parse_listen(self.opts.ptc_listen))
+        if self.opts.gps_target is not None:
+            aux.append(asyncio.ensure_future(send_gps_packets(
+                self.world, self.clock, parse_hostport(self.opts.gps_target),
+                lambda: self.opts.gps_locked, self.counters)))
         rev = self.first_rev()
-        pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, rev))
+        pending: asyncio.Future[Xt32Frame] | None = asyncio.ensure_future(
+            asyncio.to_thread(self.render_frame, rev))
         try:
             while True:
-                frame = await pending
-                self.render_ms = (self.render_ms + [frame.render_s * 1e3])[-50:]
+                frame = await pending if pending is not None else None
+                if frame is None:  # standby: the head does not send this revolution
+                    await self.clock.sleep_until(self.rev_start_ns(rev + 1))
                 rev += 1
-                pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, rev))
-                await self._send(frame, sender)
-                self.counters["frames"] += 1
+                self._apply_settings(rev)
+                pending = None if self.standby else asyncio.ensure_future(
+                    asyncio.to_thread(self.render_frame, rev))
+                if frame is not None:
+                    self.render_ms = (self.render_ms + [frame.render_s * 1e3])[-50:]
+                    await self._send(frame, sender)
+                    self.counters["frames"] += 1
         finally:
-            pending.cancel()
+            if pending is not None:
+                pending.cancel()
+            for task in aux:
+                task.cancel()
+            for task in aux:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            if self.ptc is not None:
+                await self.ptc.close()
             sender.close()
 
     async def _send(self, frame: Xt32Frame, sender: UdpSender) -> None:
@@ -303,6 +399,9 @@ class HesaiXt32Sim(SimDevice):
 
     def status(self) -> dict[str, object]:
         out: dict[str, object] = dict(super().status())
+        out.update(rpm=self.rpm, return_mode=self.return_mode, standby=self.standby)
+        if self.ptc is not None and self.ptc.address is not None:
+            out["ptc"] = f"{self.ptc.address[0]}:{self.ptc.address[1]}"
         if self.render_ms:
             out["render_ms_mean"] = round(float(np.mean(self.render_ms)), 2)
         return out

@@ -16,6 +16,7 @@ from edge.errors import ConfigError, PluginError
 from edge.hookspecs import hookimpl
 from simulators.hesai_xt32 import Xt32SimOptions, make_hesai_xt32
 from simulators.nmea_gnss import NmeaGnssSimOptions, make_nmea_gnss
+from simulators.ouster import OusterSimOptions, make_ouster
 
 _LOG = logging.getLogger(__name__)
 
@@ -26,6 +27,8 @@ def edge_register_simulators(catalog: Any) -> None:
                 summary="Hesai Pandar XT32, point-cloud protocol 6.1 over UDP")
     catalog.add("nmea_gnss", make_nmea_gnss, options=NmeaGnssSimOptions,
                 summary="GNSS receiver: GGA, RMC, ZDA, HDT over UDP")
+    catalog.add("ouster", make_ouster, options=OusterSimOptions,
+                summary="Ouster OS1/OS2: lidar and IMU packets over UDP, HTTP API on loopback")
 
 
 @hookimpl

@@ -1,40 +1,43 @@
-"""Hesai Pandar XT32 driver: UDP packets -> one PointCloud per rotation.
+"""Hesai Pandar XT32 driver: UDP point-cloud and GPS packets -> one PointCloud per rotation.
 
-The :class:`FrameAssembler` checks each packet cheaply, keeps the raw payloads of the open
-rotation and, when the azimuth crosses the cut angle, decodes the whole rotation in one
-vectorised call (``protocol.decode_packets``). It is pure and synchronous, so the UDP driver
-and the pcap replay share it. A rotation's decode takes a few milliseconds, so it runs on the
-event loop; the 8 MiB socket buffer holds far more than the packets that arrive meanwhile.
+Decoding lives in :mod:`drivers.hesai_xt32.assembler` (``Xt32Decoder``), shared by this live
+driver, :func:`replay_pcap` and ``edge replay``; every datagram goes through ``Driver.raw``
+first so a recorder can tap it. A rotation's decode takes a few milliseconds, so it runs on
+the event loop; the 8 MiB socket buffer holds far more than the packets that arrive meanwhile.
+
+With ``ptc_host`` set the driver reads the sensor's own calibration (unless a file is
+configured), configuration and status over PTC (TCP 9347) at start; any failure there is
+logged and the configured or nominal calibration is used. The GPS port is auxiliary: when it
+cannot be bound the point cloud still flows and the bind is retried.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
+import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import BinaryIO, ClassVar
+from typing import BinaryIO, ClassVar, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration
-from drivers.hesai_xt32.protocol import (
-    DEFAULT_MAX_RANGE_M,
-    DEFAULT_MIN_RANGE_M,
-    FULL_TURN,
-    decode_packets,
-    inspect_packet,
-)
+from drivers.hesai_xt32.assembler import FrameAssembler, FrameStats, Xt32Decoder
+from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration, parse_angles
+from drivers.hesai_xt32.gps import DEFAULT_GPS_PORT
+from drivers.hesai_xt32.protocol import DEFAULT_MAX_RANGE_M, DEFAULT_MIN_RANGE_M
+from drivers.hesai_xt32.ptc import PTC_PORT, RETURN_MODE_CODES, read_sensor_info, return_mode_name
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
-from edge.messages import Frame, PointCloud, TimeQuality
+from edge.messages import PointCloud
 from edge.pcap import read_udp
-from edge.timebase import judge_sensor_clock
 from edge.udp import DEFAULT_RCVBUF, kernel_drops, open_receiver, parse_hostport, validate_hostport
 
+__all__ = ["FrameAssembler", "FrameStats", "Xt32Decoder", "Xt32Driver", "Xt32Options",
+           "replay_pcap"]
 _LOG = logging.getLogger(__name__)
 DEFAULT_PORT = 2368
 
@@ -55,11 +58,33 @@ class Xt32Options(BaseModel):
     rcvbuf_bytes: int = Field(DEFAULT_RCVBUF, ge=65536)
     clock_tolerance_s: float = Field(86400.0, gt=0)
     cut_azimuth_deg: float = Field(0.0, ge=0, lt=360)
+    gps_listen: str | None = Field("0.0.0.0:10110",
+                                   description="local address:port of the GPS/PPS packets; "
+                                               "null disables")
+    ptc_host: str | None = Field(None, description="sensor address: read calibration, config "
+                                                   "and status over PTC (TCP) at start")
+    ptc_port: int = Field(PTC_PORT, ge=1, le=65535)
+    ptc_timeout_s: float = Field(3.0, gt=0, le=60)
+    rpm: Literal[600, 1200] | None = Field(None, description="expected spin rate; a sensor "
+                                                             "that differs is reported")
+    return_mode: str | None = Field(None, description="expected return mode (strongest, last, "
+                                                      "dual, ...); a sensor that differs is "
+                                                      "reported")
 
     @field_validator("listen")
     @classmethod
     def _listen(cls, value: str) -> str:
         return validate_hostport(value)
+
+    @field_validator("gps_listen")
+    @classmethod
+    def _gps_listen(cls, value: str | None) -> str | None:
+        return None if value is None else validate_hostport(value)
+
+    @field_validator("return_mode")
+    @classmethod
+    def _return_mode(cls, value: str | None) -> str | None:
+        return None if value is None else return_mode_name(value)
 
     @model_validator(mode="after")
     def _check(self) -> Xt32Options:
@@ -73,133 +98,6 @@ class Xt32Options(BaseModel):
         return self
 
 
-class FrameAssembler:
-    """Packets in, one PointCloud per rotation out; malformed packets are counted, not raised.
-
-    A rotation ends at the packet whose block azimuth crosses ``cut_azimuth_deg``. That
-    packet is decoded with the rotation it closes and again with the one it opens: each
-    point goes to the rotation its corrected azimuth falls in, as in nebula.
-    """
-
-    def __init__(
-        self,
-        sensor: str,
-        calibration: Xt32Calibration,
-        options: Xt32Options | None = None,
-        *,
-        counters: Counter[str] | None = None,
-        max_packets: int = 4000,
-    ) -> None:
-        o = options if options is not None else Xt32Options()
-        self.sensor = sensor
-        self.calibration = calibration
-        self.counters: Counter[str] = counters if counters is not None else Counter()
-        self._decode_args = dict(
-            min_range_m=o.min_range_m, max_range_m=o.max_range_m,
-            dual_return_distance_threshold_m=o.dual_return_distance_threshold_m,
-            firetime_correction=o.firetime_correction, cut_azimuth_deg=o.cut_azimuth_deg)
-        self._cut = int(round(o.cut_azimuth_deg * 100)) % FULL_TURN
-        self._tolerance_s = o.clock_tolerance_s
-        self._max_packets = max_packets
-        self._payloads: list[bytes] = []
-        self._last_rx_ns = 0
-        self._start_prev_az: int | None = None  # block azimuth before the buffer's first packet
-        self._from_crossing = False  # the buffer starts at a cut crossing (a whole rotation)
-        self._complete = True
-        self._last_az: int | None = None
-        self._last_seq: int | None = None
-        self._frame_id = 0
-        self._host_clock_logged = False
-
-    @classmethod
-    def from_options(cls, sensor: str, options: Xt32Options,
-                     calibration: Xt32Calibration | None = None,
-                     counters: Counter[str] | None = None) -> FrameAssembler:
-        """An assembler with the calibration the options name (nominal when none)."""
-        calib = calibration or Xt32Calibration.load(options.calibration, options.firetimes)
-        return cls(sensor, calib, options, counters=counters)
-
-    def feed(self, payload: bytes, host_rx_ns: int) -> PointCloud | None:
-        """Take one UDP payload; return the rotation it completes, if any."""
-        counters = self.counters
-        counters["packets"] += 1
-        reason, _, last_az, seq = inspect_packet(payload)
-        if reason is not None:
-            counters[f"rejected_{reason}"] += 1
-            return None
-        if self._last_seq is not None:
-            gap = (seq - self._last_seq - 1) & 0xFFFFFFFF
-            if gap == 0xFFFFFFFF:  # the same sequence number again
-                counters["duplicates"] += 1
-                return None
-            if gap:
-                counters["sequence_gaps"] += 1
-                if gap < 0x80000000:
-                    counters["packets_lost"] += gap
-                self._complete = False
-        self._last_seq = seq
-
-        # The head turns < 3 deg per packet, so a drop of more than half a turn from the last
-        # block before this packet to its last block means the cut was crossed here.
-        prev_az = self._last_az
-        crossed = (prev_az is not None and (last_az - self._cut) % FULL_TURN
-                   < (prev_az - self._cut) % FULL_TURN - FULL_TURN // 2)
-        self._last_az = last_az
-        if not self._payloads:
-            self._start_prev_az = prev_az
-        self._payloads.append(payload)
-        self._last_rx_ns = host_rx_ns
-
-        if crossed:
-            frame = self._emit(complete=self._complete and self._from_crossing)
-            self._payloads = [payload]
-            self._start_prev_az = prev_az
-            self._from_crossing = True
-            self._complete = True
-            return frame
-        if len(self._payloads) >= self._max_packets:
-            counters["rotation_overflows"] += 1
-            return self.flush()
-        return None
-
-    def flush(self) -> PointCloud | None:
-        """The open rotation so far, as an incomplete frame (None when nothing is buffered)."""
-        if not self._payloads:
-            return None
-        frame = self._emit(complete=False, only_turn=-1)
-        self._payloads = []
-        self._from_crossing = False
-        self._complete = True
-        return frame
-
-    def _emit(self, complete: bool, only_turn: int | None = -2) -> PointCloud:
-        pts = decode_packets(b"".join(self._payloads), self.calibration,
-                             prev_azimuth=self._start_prev_az, only_turn=only_turn,
-                             **self._decode_args)  # type: ignore[arg-type]
-        times = pts.packet_time_ns
-        sensor_ns = int(times[-1]) if len(times) else self._last_rx_ns
-        verdict = judge_sensor_clock(sensor_ns, self._last_rx_ns, self._tolerance_s)
-        t_ns = pts.t_ns
-        if verdict.quality == TimeQuality.HOST:
-            t_ns += verdict.offset_ns
-            self.counters["clock_host_frames"] += 1
-            if not self._host_clock_logged:
-                _LOG.warning("%s: sensor clock %.0f s from host time; using host receive time",
-                             self.sensor, (sensor_ns - self._last_rx_ns) / 1e9)
-                self._host_clock_logged = True
-        stamp = int(t_ns.min()) if len(t_ns) else sensor_ns + verdict.offset_ns
-        frame_id = self._frame_id
-        self._frame_id += 1
-        self.counters["frames"] += 1
-        if not complete:
-            self.counters["frames_incomplete"] += 1
-        return PointCloud(
-            sensor=self.sensor, stamp_ns=stamp, xyz=pts.xyz, t_ns=t_ns,
-            intensity=pts.reflectivity.astype(np.float32), channel=pts.channel,
-            return_id=pts.return_id, frame=Frame.SENSOR, time_quality=verdict.quality,
-            frame_id=frame_id, complete=complete)
-
-
 def replay_pcap(
     source: str | Path | BinaryIO,
     options: Xt32Options | None = None,
@@ -210,24 +108,30 @@ def replay_pcap(
     counters: Counter[str] | None = None,
     include_partial: bool = False,
 ) -> Iterator[PointCloud]:
-    """Frames from a capture: the datagrams to ``port`` (default: the listen port, 2368)
-    go through the same assembler as live traffic, with the capture time as receive time."""
+    """Frames from a capture: the datagrams to ``port`` (default: the listen port, 2368) and
+    to the GPS port go through the same decoder as live traffic, with the capture time as
+    receive time."""
     options = options or Xt32Options()
     if port is None:
         port = parse_hostport(options.listen, DEFAULT_PORT)[1]
-    assembler = FrameAssembler.from_options(sensor, options, calibration, counters)
-    for pkt in read_udp(source, dst_port=port):
-        frame = assembler.feed(pkt.payload, pkt.t_ns)
-        if frame is not None:
-            yield frame
+    gps_port = (parse_hostport(options.gps_listen, DEFAULT_GPS_PORT)[1]
+                if options.gps_listen is not None else None)
+    calib = calibration or Xt32Calibration.load(options.calibration, options.firetimes)
+    decoder = Xt32Decoder(sensor, options, calib, counters)
+    for pkt in read_udp(source):
+        stream = "points" if pkt.dst_port == port else "gps" if pkt.dst_port == gps_port else ""
+        if stream:
+            for msg in decoder.feed(stream, pkt.payload, pkt.t_ns):
+                assert isinstance(msg, PointCloud)
+                yield msg
     if include_partial:
-        last = assembler.flush()
-        if last is not None:
-            yield last
+        yield from decoder.flush()
 
 
 class Xt32Driver(Driver):
-    """Listens for XT32 point-cloud packets and publishes one PointCloud per rotation."""
+    """Listens for XT32 point-cloud and GPS packets; publishes one PointCloud per rotation."""
+
+    streams = ("points", "gps")
 
     def __init__(self, spec: SensorSpec) -> None:
         super().__init__(spec)
@@ -236,39 +140,123 @@ class Xt32Driver(Driver):
         self.options: Xt32Options = spec.options
         self.calibration = Xt32Calibration.load(self.options.calibration, self.options.firetimes)
         self.notes["calibration"] = self.calibration.source
+        self._decoder: Xt32Decoder | None = None
+        self._ptc_rpm: int | None = None
+
+    @property
+    def expected_period_s(self) -> float:
+        """Seconds per rotation (60 / rpm): a sensor silent this long has stopped sending."""
+        if self._decoder is not None and self._decoder.rpm is not None:
+            return self._decoder.period_s
+        return 60.0 / (self._ptc_rpm or self.options.rpm or 600)
+
+    def make_decoder(self) -> Xt32Decoder:
+        """A fresh decoder (own counters and notes) with this sensor's calibration."""
+        return Xt32Decoder(self.name, self.options, self.calibration)
+
+    async def _read_ptc(self, host: str, decoder: Xt32Decoder) -> None:
+        """Calibration (when no file is configured), config and status over PTC; runs beside
+        the receivers so that a sensor whose PTC port is down still delivers points."""
+        o = self.options
+        info = await read_sensor_info(host, o.ptc_port, o.ptc_timeout_s,
+                                      calibration=o.calibration is None)
+        if info.calibration_csv is not None:
+            source = f"ptc://{host}:{o.ptc_port}"
+            try:
+                el, az = parse_angles(info.calibration_csv, source)
+                self.calibration = Xt32Calibration(el, az, self.calibration.firetime_us, source)
+                decoder.assembler.calibration = self.calibration
+            except CalibrationError as err:
+                info.errors["calibration"] = str(err)
+        for what, err in info.errors.items():
+            _LOG.warning("%s: PTC %s failed (%s); using %s calibration", self.name, what, err,
+                         self.calibration.source)
+        self.notes["calibration"] = self.calibration.source
+        if info.errors:
+            self.notes["ptc_errors"] = dict(info.errors)
+        if info.config is not None:
+            cfg = info.config
+            self.notes["ptc_config"] = dataclasses.asdict(cfg)
+            self._ptc_rpm = cfg.spin_rate if cfg.spin_rate in (600, 1200) else None
+            if cfg.return_mode in RETURN_MODE_CODES:
+                decoder.check_sensor_config(cfg.return_mode, cfg.spin_rate)
+        if info.status is not None:
+            self.notes["ptc_status"] = dataclasses.asdict(info.status)
+
+    async def _ptc_task(self, host: str, decoder: Xt32Decoder) -> None:
+        try:
+            await self._read_ptc(host, decoder)
+        except Exception:  # PTC is auxiliary: a bug here must not stop the point cloud
+            self.counters["internal_errors"] += 1
+            _LOG.exception("%s: reading the sensor over PTC failed", self.name)
 
     async def run(self, publish: Publish) -> None:
         opts = self.options
-        host, port = parse_hostport(opts.listen, DEFAULT_PORT)
-        assembler = FrameAssembler.from_options(self.name, opts, self.calibration, self.counters)
+        decoder = Xt32Decoder(self.name, opts, self.calibration, self.counters, self.notes)
+        self._decoder = decoder
         loop = asyncio.get_running_loop()
         failed: asyncio.Future[None] = loop.create_future()
 
-        def on_datagram(data: bytes, host_rx_ns: int) -> None:
-            try:
-                frame = assembler.feed(data, host_rx_ns)
-            except Exception:  # a decoder bug must not take the daemon down
-                self.counters["internal_errors"] += 1
-                _LOG.exception("%s: packet handling failed", self.name)
-                return
-            if frame is not None:
-                publish(frame)
-                self.mark_published()
+        def receiver(stream: str) -> Callable[[bytes, int], None]:
+            def on_datagram(data: bytes, host_rx_ns: int) -> None:
+                try:
+                    self.raw(stream, data, host_rx_ns)
+                except Exception:  # a recorder's failure must not stop the sensor
+                    self.counters["tap_errors"] += 1
+                try:
+                    messages = decoder.feed(stream, data, host_rx_ns)
+                except Exception:  # a decoder bug must not take the daemon down
+                    self.counters["internal_errors"] += 1
+                    _LOG.exception("%s: %s packet handling failed", self.name, stream)
+                    return
+                for msg in messages:
+                    publish(msg)
+                    self.mark_published()
+            return on_datagram
 
         def on_error(exc: Exception) -> None:
             if not failed.done():
                 failed.set_exception(DriverError(f"{self.name}: UDP socket error: {exc}"))
 
+        def on_gps_error(exc: Exception) -> None:
+            self.counters["gps_socket_errors"] += 1
+
+        host, port = parse_hostport(opts.listen, DEFAULT_PORT)
         try:
             transport, sock, report = await open_receiver(
-                host, port, on_datagram, on_error, rcvbuf=opts.rcvbuf_bytes)
+                host, port, receiver("points"), on_error, rcvbuf=opts.rcvbuf_bytes)
         except OSError as err:
             raise DeviceOpenError(f"{self.name}: cannot listen on {opts.listen}: {err}") from err
         self.notes.update(listen=f"{host}:{sock.getsockname()[1]}",
                           rcvbuf_requested=report.requested, rcvbuf_granted=report.granted,
                           rcvbuf_clamped=report.clamped)
+        gps_transport: asyncio.DatagramTransport | None = None
+        gps_retry = 0.0
+        ptc = (asyncio.ensure_future(self._ptc_task(opts.ptc_host, decoder))
+               if opts.ptc_host else None)
+
+        async def open_gps() -> asyncio.DatagramTransport | None:
+            assert opts.gps_listen is not None
+            ghost, gport = parse_hostport(opts.gps_listen, DEFAULT_GPS_PORT)
+            try:
+                t, gsock, _ = await open_receiver(ghost, gport, receiver("gps"), on_gps_error,
+                                                  rcvbuf=1 << 20)
+            except OSError as err:
+                if "gps_listen_error" not in self.notes:
+                    _LOG.warning("%s: cannot listen for GPS packets on %s (%s); retrying "
+                                 "every 10 s", self.name, opts.gps_listen, err)
+                self.notes["gps_listen_error"] = str(err)
+                return None
+            self.notes.pop("gps_listen_error", None)
+            self.notes["gps_listen"] = f"{ghost}:{gsock.getsockname()[1]}"
+            return t
+
         try:
             while True:
+                if opts.gps_listen is not None and gps_transport is None \
+                        and time.monotonic() >= gps_retry:
+                    gps_transport = await open_gps()
+                    gps_retry = time.monotonic() + 10.0
                 drops = kernel_drops(sock)
                 if drops is not None:
                     self.counters["kernel_drops"] = drops
@@ -277,3 +265,7 @@ class Xt32Driver(Driver):
                     failed.result()
         finally:
             transport.close()
+            if gps_transport is not None:
+                gps_transport.close()
+            if ptc is not None:
+                ptc.cancel()

@@ -1,0 +1,279 @@
+"""Ouster OS0/OS1/OS2 driver: UDP lidar (7502) and IMU (7503) packets -> frames and IMU samples.
+
+The live driver and replay share one :class:`OusterDecoder` (pure, synchronous): lidar
+datagrams go to the :class:`~drivers.ouster.assembler.FrameAssembler`, IMU datagrams are decoded
+into :class:`~drivers.ouster.protocol.ImuSample` (there is no IMU message in ``edge.messages``
+yet: they are counted, the latest is in ``notes["imu"]`` and a short history in
+``decoder.imu``). Metadata comes from a JSON file or from the sensor's HTTP API at start-up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter, deque
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, BinaryIO, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.ouster.assembler import FrameAssembler, SensorClock
+from drivers.ouster.metadata import MetadataError, SensorInfo, fetch_metadata, load_metadata
+from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
+from edge.config import SensorSpec
+from edge.driver import Driver, Publish
+from edge.errors import DeviceOpenError, DriverError
+from edge.messages import Message, PointCloud
+from edge.pcap import read_udp
+from edge.udp import DEFAULT_RCVBUF, kernel_drops, open_receiver, parse_hostport, validate_hostport
+
+_LOG = logging.getLogger(__name__)
+LIDAR_PORT = 7502
+IMU_PORT = 7503
+
+__all__ = ["FrameAssembler", "OusterDecoder", "OusterDriver", "OusterOptions", "replay_pcap"]
+
+
+class OusterOptions(BaseModel):
+    """Settings of one Ouster (the keys of its block under ``sensors:``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    ROLE: ClassVar[str] = "lidar"
+
+    metadata: Path | None = Field(None, description="sensor metadata JSON (flat or nested)")
+    sensor_host: str | None = Field(
+        None, description="host[:port] of the sensor's HTTP API; metadata is fetched from "
+                          "GET /api/v1/sensor/metadata at start-up when no file is given")
+    lidar_listen: str = Field("0.0.0.0:7502", description="local address:port for lidar packets")
+    imu_listen: str | None = Field("0.0.0.0:7503", description="for IMU packets; null: off")
+    rcvbuf_bytes: int = Field(DEFAULT_RCVBUF, ge=65536)
+    clock_tolerance_s: float = Field(86400.0, gt=0)
+    min_range_m: float = Field(0.0, ge=0)
+    max_range_m: float = Field(2000.0, gt=0)
+    verify_crc: bool = Field(True, description="check the fw 3.x packet CRC-64")
+    http_timeout_s: float = Field(5.0, gt=0)
+
+    @field_validator("lidar_listen", "imu_listen")
+    @classmethod
+    def _listen(cls, value: str | None) -> str | None:
+        return value if value is None else validate_hostport(value)
+
+    @model_validator(mode="after")
+    def _check(self) -> OusterOptions:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError("min_range_m must be smaller than max_range_m")
+        if self.metadata is None and not self.sensor_host:
+            raise ValueError("set metadata (the sensor's JSON file) or sensor_host (to fetch it "
+                             "from the sensor's HTTP API)")
+        if self.metadata is not None:
+            try:
+                load_metadata(self.metadata)
+            except MetadataError as err:
+                raise ValueError(str(err)) from None
+        return self
+
+
+class OusterDecoder:
+    """Raw Ouster datagrams -> messages; what the live driver and replay both run."""
+
+    IMU_HISTORY = 512
+
+    def __init__(self, sensor: str, info: SensorInfo, options: OusterOptions | None = None, *,
+                 counters: Counter[str] | None = None,
+                 notes: dict[str, Any] | None = None) -> None:
+        o = options if options is not None else OusterOptions.model_construct()
+        self.sensor = sensor
+        self.info = info
+        self.counters: Counter[str] = counters if counters is not None else Counter()
+        self.notes: dict[str, Any] = notes if notes is not None else {}
+        self.assembler = FrameAssembler(
+            sensor, info, counters=self.counters, notes=self.notes, min_range_m=o.min_range_m,
+            max_range_m=o.max_range_m, clock_tolerance_s=o.clock_tolerance_s,
+            verify_crc=o.verify_crc)
+        self.clock: SensorClock = self.assembler.clock  # one sensor clock for both streams
+        self.imu: deque[ImuSample] = deque(maxlen=self.IMU_HISTORY)
+        self._imu_size = imu_packet_size(info.imu_profile, info.imu_measurements_per_packet)
+        self.notes.setdefault("sensor", info.describe())
+        self.notes.setdefault("timestamp_mode", info.timestamp_mode or "unknown")
+
+    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
+        if stream == "lidar":
+            return list(self.assembler.feed(payload, rx_ns))
+        if stream == "imu":
+            self.feed_imu(payload, rx_ns)
+            return []
+        self.counters[f"unknown_stream_{stream}"] += 1
+        return []
+
+    def feed_imu(self, payload: bytes, rx_ns: int) -> list[ImuSample]:
+        """Decode one IMU datagram into samples on the common time scale."""
+        c = self.counters
+        c["imu_packets"] += 1
+        samples = decode_imu(payload, self.info) if len(payload) == self._imu_size else None
+        if samples is None:
+            c["imu_rejected"] += 1
+            return []
+        c["imu_accepted"] += 1
+        if not samples:
+            return []
+        verdict = self.clock.verdict(samples[-1].gyro_ns, rx_ns)
+        out = [ImuSample(s.t_ns + verdict.offset_ns, s.accel_mps2, s.gyro_rps, s.sys_ns,
+                         s.accel_ns, s.gyro_ns) for s in samples]
+        c["imu_samples"] += len(out)
+        self.imu.extend(out)
+        last = out[-1]
+        self.notes["imu"] = {"t_ns": last.t_ns, "accel_mps2": list(last.accel_mps2),
+                             "gyro_rps": list(last.gyro_rps),
+                             "time_quality": verdict.quality.name}
+        return out
+
+    def flush(self) -> list[Message]:
+        """The open frame, if any, as a partial frame."""
+        frame = self.assembler.flush()
+        return [frame] if frame is not None else []
+
+    @property
+    def latest_imu(self) -> ImuSample | None:
+        return self.imu[-1] if self.imu else None
+
+
+class OusterDriver(Driver):
+    """Listens for an Ouster's lidar and IMU packets and publishes one PointCloud per frame."""
+
+    streams = ("lidar", "imu")
+
+    def __init__(self, spec: SensorSpec) -> None:
+        super().__init__(spec)
+        if not isinstance(spec.options, OusterOptions):
+            raise TypeError(f"{spec.name}: expected OusterOptions, got {type(spec.options)}")
+        self.options: OusterOptions = spec.options
+        self.info: SensorInfo | None = None
+        if self.options.metadata is not None:
+            self.info = load_metadata(self.options.metadata)
+            self.notes["metadata"] = str(self.options.metadata)
+        self._decoder: OusterDecoder | None = None
+
+    def _sensor_info(self) -> SensorInfo:
+        """The metadata: from the file, else fetched once from the sensor (blocking)."""
+        if self.info is None:
+            host = self.options.sensor_host
+            assert host is not None  # the options insist on one of the two
+            self.info, _ = fetch_metadata(host, self.options.http_timeout_s)
+            self.notes["metadata"] = self.info.source
+            _LOG.info("%s: metadata from %s: %s", self.name, self.info.source,
+                      self.info.describe())
+        return self.info
+
+    def make_decoder(self) -> OusterDecoder:
+        """A fresh decoder, of the kind the live path runs, with its own counters."""
+        return OusterDecoder(self.name, self._sensor_info(), self.options)
+
+    async def run(self, publish: Publish) -> None:
+        opts = self.options
+        if self.info is None:
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, self._sensor_info)  # MetadataError: a DriverError
+        info = self._sensor_info()
+        if self._decoder is None:  # kept across restarts: mismatches are told once
+            self._decoder = OusterDecoder(self.name, info, opts, counters=self.counters,
+                                          notes=self.notes)
+        decoder = self._decoder
+        decoder.flush()  # a frame cut by the last failure is not glued to new packets
+        loop = asyncio.get_running_loop()
+        failed: asyncio.Future[None] = loop.create_future()
+        last_rx = [time.monotonic()]
+
+        def receiver(stream: str):  # noqa: ANN202
+            def on_datagram(data: bytes, rx_ns: int) -> None:
+                last_rx[0] = time.monotonic()
+                try:
+                    self.raw(stream, data, rx_ns)
+                    messages = decoder.feed(stream, data, rx_ns)
+                except Exception:  # a decoder or tap bug must not take the daemon down
+                    self.counters["internal_errors"] += 1
+                    _LOG.exception("%s: %s packet handling failed", self.name, stream)
+                    return
+                for message in messages:
+                    publish(message)
+                    self.mark_published()
+            return on_datagram
+
+        def on_error(exc: Exception) -> None:
+            if not failed.done():
+                failed.set_exception(DriverError(f"{self.name}: UDP socket error: {exc}"))
+
+        transports: list[asyncio.DatagramTransport] = []
+        socks = []
+        try:
+            for stream, listen, port in (("lidar", opts.lidar_listen, LIDAR_PORT),
+                                         ("imu", opts.imu_listen, IMU_PORT)):
+                if listen is None:
+                    continue
+                host, port = parse_hostport(listen, port)
+                try:
+                    transport, sock, report = await open_receiver(
+                        host, port, receiver(stream), on_error, rcvbuf=opts.rcvbuf_bytes)
+                except OSError as err:
+                    raise DeviceOpenError(
+                        f"{self.name}: cannot listen for {stream} packets on {listen}: {err}"
+                    ) from err
+                transports.append(transport)
+                socks.append((stream, sock))
+                self.notes[f"{stream}_listen"] = f"{host}:{sock.getsockname()[1]}"
+                self.notes[f"{stream}_rcvbuf_granted"] = report.granted
+                self.notes[f"{stream}_rcvbuf_clamped"] = report.clamped
+            period = 1.0 / info.fps
+            while True:
+                done, _ = await asyncio.wait({failed}, timeout=max(period / 2, 0.02))
+                if done:
+                    failed.result()
+                if decoder.assembler.open and time.monotonic() - last_rx[0] > 2 * period:
+                    self.counters["flushed_on_silence"] += 1  # the sensor went quiet mid-frame
+                    for message in decoder.flush():
+                        publish(message)
+                        self.mark_published()
+                for stream, sock in socks:
+                    drops = kernel_drops(sock)
+                    if drops is not None:
+                        self.counters[f"{stream}_kernel_drops"] = drops
+        finally:
+            for transport in transports:
+                transport.close()
+
+
+def replay_pcap(
+    source: str | Path | BinaryIO,
+    info: SensorInfo | str | Path,
+    options: OusterOptions | None = None,
+    *,
+    sensor: str = "ouster",
+    lidar_port: int | None = None,
+    imu_port: int | None = None,
+    counters: Counter[str] | None = None,
+    include_partial: bool = False,
+    decoder: OusterDecoder | None = None,
+) -> Iterator[PointCloud]:
+    """Frames from a capture through the live decoder, with the capture time as receive time.
+
+    Ports default to the metadata's ``udp_port_lidar``/``udp_port_imu`` (7502/7503 when absent).
+    """
+    if not isinstance(info, SensorInfo):
+        info = load_metadata(info)
+    lidar_port = lidar_port or info.udp_port_lidar or LIDAR_PORT
+    imu_port = imu_port or info.udp_port_imu or IMU_PORT
+    if decoder is None:
+        decoder = OusterDecoder(sensor, info, options, counters=counters)
+    for pkt in read_udp(source):
+        stream = ("lidar" if pkt.dst_port == lidar_port else
+                  "imu" if pkt.dst_port == imu_port else None)
+        if stream is None:
+            continue
+        for message in decoder.feed(stream, pkt.payload, pkt.t_ns):
+            if isinstance(message, PointCloud):
+                yield message
+    if include_partial:
+        for message in decoder.flush():
+            if isinstance(message, PointCloud):
+                yield message

@@ -1,0 +1,545 @@
+"""A simulated Ouster OS1/OS2: ray-casts the world with its metadata's beam angles and sends
+real lidar packets (LEGACY or RNG19_RFL8_SIG16_NIR16) and LEGACY IMU packets over UDP; it
+answers the HTTP API (simulators.ouster_http) on loopback.
+
+Layouts, the XYZ formula and the timestamp modes are those of lidar-formats.md section 1.
+Pixel (beam i, column c) is cast along the ray ``off' + r * dir'`` of the SDK formula, so a
+decoder using it puts range r (mm) back on the hit. Column c of frame k fires at
+``anchor + k * P + c * P // W`` (P the frame period, anchor the last (re)initialisation);
+every beam of a column fires at once with encoder count ``c * 90112 / W``: the image on the
+wire is staggered. The native sensor frame is x forward, y left, z up; the mount takes its
+FRD form (x, -y, -z) into the body frame. Packet times follow ``timestamp_mode``: the
+internal oscillator counts from power-on, a sync pulse with NMEA gives UTC plus
+``nmea_leap_seconds``, PTP gives the grandmaster's time (TAI, UTC + 37 s, by default).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from edge.udp import parse_hostport
+from simulators.clock import SimClock
+from simulators.device import SimDevice, SimDeviceSpec, UdpSender
+from simulators.ouster_http import (
+    COLUMNS_PER_PACKET,
+    MODES,
+    NS,
+    RNG19,
+    OusterHttpServer,
+    SensorModel,
+    builtin_model,
+    check_param,
+    default_params,
+    fw_major,
+    load_model,
+)
+from simulators.raycast import SPRAY, WATER, cast
+from simulators.world import World, attitude_matrix
+
+G0 = 9.80665
+ENCODER_TICKS = 90112
+PLACEHOLDER_FOOTER = 0xDEADBEEF0000C0DE  # fw 2.x: no CRC (the v2.3.0 sample)
+MAX_RANGE_MM = {"LEGACY": (1 << 20) - 1, RNG19: (1 << 19) - 1}
+FLU_FRD = np.diag([1.0, -1.0, -1.0])  # Ouster sensor frame <-> its FRD form (self-inverse)
+LidarMode = Literal["512x10", "512x20", "1024x10", "1024x20", "2048x10", "4096x5"]
+Profile = Literal["LEGACY", "RNG19_RFL8_SIG16_NIR16"]
+TimestampMode = Literal["TIME_FROM_INTERNAL_OSC", "TIME_FROM_SYNC_PULSE_IN",
+                        "TIME_FROM_PTP_1588"]
+
+
+def beam_rays(model: SensorModel, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(origins m, unit directions), each (w, h, 3), in the Ouster sensor frame: the SDK's
+    ``off'`` and ``dir'`` (xyzlut.cpp), so ``P = r * 0.001 * dir + origin`` for r in mm."""
+    te = 2 * np.pi - 2 * np.pi * np.arange(w)[:, None] / w
+    ta = -np.radians(model.azimuth_deg)[None, :]
+    phi = np.radians(model.altitude_deg)[None, :]
+    b = model.beam_to_lidar
+    n = float(b[0, 3])
+    n_e = n if b[2, 3] == 0 else math.hypot(b[0, 3], b[2, 3])
+    d = np.stack(np.broadcast_arrays(np.cos(te + ta) * np.cos(phi),
+                                     np.sin(te + ta) * np.cos(phi), np.sin(phi)), axis=-1)
+    off = np.stack(np.broadcast_arrays(np.cos(te) * n - d[..., 0] * n_e,
+                                       np.sin(te) * n - d[..., 1] * n_e,
+                                       -d[..., 2] * n_e + b[2, 3]), axis=-1)
+    r, t = model.lidar_to_sensor[:3, :3], model.lidar_to_sensor[:3, 3]
+    return (off @ r.T + t) * 0.001, d @ r.T
+
+
+# --- CRC-64/XZ ---------------------------------------------------------------------------------
+
+def _crc_table() -> np.ndarray:
+    t = np.arange(256, dtype=np.uint64)
+    for _ in range(8):
+        t = np.where(t & np.uint64(1), (t >> np.uint64(1)) ^ np.uint64(0xC96C5795D7870F42),
+                     t >> np.uint64(1))
+    return t
+
+
+_CRC_TABLE = _crc_table()
+_CRC_LIST = [int(v) for v in _CRC_TABLE]
+_FF, _8 = np.uint64(0xFF), np.uint64(8)
+
+
+def crc64_xz(data: bytes) -> int:
+    """CRC-64/XZ of one buffer (byte at a time; for small data and reference)."""
+    crc = 0xFFFF_FFFF_FFFF_FFFF
+    for b in data:
+        crc = _CRC_LIST[(crc ^ b) & 0xFF] ^ (crc >> 8)
+    return crc ^ 0xFFFF_FFFF_FFFF_FFFF
+
+
+class Crc64Rows:
+    """CRC-64/XZ of every row of an (n, size) uint8 array at numpy speed.
+
+    The CRC register is linear: each row is cut into K chunks whose registers (from zero)
+    are computed side by side, then each is carried over the zeros after it by a precomputed
+    "advance by m zero bytes" operator (8 byte-indexed tables) and the results XORed; the
+    init/xorout part is the CRC of ``size`` zero bytes.
+    """
+
+    def __init__(self, size: int, chunks: int = 128) -> None:
+        self.size, self.k = size, chunks
+        self.ln = -(-size // chunks)
+        basis = (np.arange(256, dtype=np.uint64)[None, :]
+                 << (_8 * np.arange(8, dtype=np.uint64))[:, None])
+        step = basis.copy()
+        for _ in range(self.ln):
+            step = _CRC_TABLE[(step & _FF).astype(np.intp)] ^ (step >> _8)
+        ops = np.empty((chunks, 8, 256), dtype=np.uint64)
+        ops[-1] = basis
+        for c in range(chunks - 2, -1, -1):
+            ops[c] = self._apply(step, ops[c + 1])
+        self.ops = ops
+        self.const = np.uint64(crc64_xz(bytes(size)))
+
+    @staticmethod
+    def _apply(op: np.ndarray, x: np.ndarray) -> np.ndarray:
+        out = np.zeros(x.shape, dtype=np.uint64)
+        for j in range(8):
+            out ^= op[j][((x >> np.uint64(8 * j)) & _FF).astype(np.intp)]
+        return out
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        n = rows.shape[0]
+        padded = np.zeros((n, self.k * self.ln), dtype=np.uint8)
+        padded[:, padded.shape[1] - self.size:] = rows  # leading zeros leave a zero register
+        cols = np.ascontiguousarray(padded.reshape(n, self.k, self.ln).transpose(2, 0, 1))
+        reg = np.zeros((n, self.k), dtype=np.uint64)
+        for byte in cols:
+            reg = _CRC_TABLE[(reg & _FF).astype(np.uint8) ^ byte] ^ (reg >> _8)
+        out = np.zeros_like(reg)
+        kk = np.arange(self.k)[None, :]
+        for j in range(8):
+            out ^= self.ops[kk, j, ((reg >> np.uint64(8 * j)) & _FF).astype(np.intp)]
+        return np.bitwise_xor.reduce(out, axis=1) ^ self.const
+
+
+@lru_cache(maxsize=8)
+def crc_rows(size: int) -> Crc64Rows:
+    return Crc64Rows(size)
+
+
+# --- packets -----------------------------------------------------------------------------------
+
+@lru_cache(maxsize=16)
+def packet_dtype(profile: str, h: int) -> np.dtype:
+    """One lidar packet (16 columns of ``h`` channels) as a numpy structured type."""
+    if profile == "LEGACY":
+        ch = np.dtype([("range", "<u4"), ("refl", "u1"), ("r0", "u1"), ("signal", "<u2"),
+                       ("nir", "<u2"), ("r1", "<u2")])
+        col = np.dtype([("ts", "<u8"), ("mid", "<u2"), ("fid", "<u2"), ("enc", "<u4"),
+                        ("ch", ch, (h,)), ("status", "<u4")])
+        return np.dtype([("cols", col, (COLUMNS_PER_PACKET,))])
+    ch = np.dtype([("range", "<u4"), ("refl", "u1"), ("r0", "u1"), ("signal", "<u2"),
+                   ("nir", "<u2"), ("r1", "u1"), ("window", "u1")])
+    col = np.dtype([("ts", "<u8"), ("mid", "<u2"), ("status", "<u2"), ("ch", ch, (h,))])
+    head = np.dtype([("type", "<u2"), ("fid", "<u2"), ("init_id", "u1", (3,)),
+                     ("sn", "u1", (5,)), ("alert", "u1"), ("r0", "u1", (3,)),
+                     ("cd_thermal", "u1"), ("cd_shot", "u1"), ("thermal", "u1"),
+                     ("shot", "u1"), ("r1", "u1", (12,))])
+    return np.dtype([("head", head), ("cols", col, (COLUMNS_PER_PACKET,)),
+                     ("foot", "u1", (24,)), ("crc", "<u8")])
+
+
+def encode_lidar(profile: str, ts: np.ndarray, frame_id: int, range_mm: np.ndarray,
+                 refl: np.ndarray, signal: np.ndarray, nir: np.ndarray, *, w_frame: int,
+                 first_col: int = 0, init_id: int = 0, prod_sn: int = 0,
+                 fw_major: int = 3) -> np.ndarray:
+    """Columns ``first_col..`` of a frame as (n, size) uint8 packets (``bytes(row)`` is one
+    UDP payload). ``ts`` (n*16,) sensor ns; the pixel arrays (n*16, h), range in mm."""
+    nc, h = np.shape(range_mm)
+    n = nc // COLUMNS_PER_PACKET
+    p = np.zeros(n, dtype=packet_dtype(profile, h))
+    cols = p["cols"]  # (n, 16): a view (a reshape would copy where there is a header)
+    mid = (first_col + np.arange(nc)).reshape(n, COLUMNS_PER_PACKET)
+    cols["ts"], cols["mid"] = np.reshape(ts, mid.shape), mid
+    ch = cols["ch"]
+    ch["range"] = np.minimum(range_mm, MAX_RANGE_MM[profile]).reshape(n, -1, h)
+    for name, v in (("refl", refl), ("signal", signal), ("nir", nir)):
+        ch[name] = np.reshape(v, (n, -1, h))
+    if profile == "LEGACY":
+        cols["fid"], cols["enc"] = frame_id & 0xFFFF, mid * (ENCODER_TICKS // w_frame)
+        cols["status"] = 0xFFFFFFFF
+        return p.view(np.uint8).reshape(len(p), -1)
+    cols["status"] = 1
+    ch["window"] = 0xFF if fw_major >= 3 else 0  # what the v3.2 / v2.3.0 samples hold
+    hd = p["head"]
+    hd["type"], hd["fid"] = 1, frame_id & 0xFFFF
+    hd["init_id"] = np.frombuffer(int(init_id).to_bytes(3, "little"), np.uint8)
+    hd["sn"] = np.frombuffer(int(prod_sn).to_bytes(5, "little"), np.uint8)
+    out = p.view(np.uint8).reshape(len(p), -1)
+    if fw_major >= 3:
+        p["crc"] = crc_rows(out.shape[1] - 8)(out[:, :-8])
+    else:
+        p["crc"] = PLACEHOLDER_FOOTER
+    return out
+
+
+IMU_DTYPE = np.dtype([("sys_ts", "<u8"), ("accel_ts", "<u8"), ("gyro_ts", "<u8"),
+                      ("accel", "<f4", (3,)), ("gyro", "<f4", (3,))])
+assert IMU_DTYPE.itemsize == 48
+
+
+def encode_imu(sys_ts: np.ndarray, accel_ts: np.ndarray, gyro_ts: np.ndarray,
+               accel_g: np.ndarray, gyro_dps: np.ndarray) -> np.ndarray:
+    """LEGACY IMU packets, (m, 48) uint8: accel in g, angular rate in deg/s."""
+    p = np.zeros(len(sys_ts), dtype=IMU_DTYPE)
+    p["sys_ts"], p["accel_ts"], p["gyro_ts"] = sys_ts, accel_ts, gyro_ts
+    p["accel"], p["gyro"] = accel_g, gyro_dps
+    return p.view(np.uint8).reshape(len(p), 48)
+
+
+# --- the device --------------------------------------------------------------------------------
+
+def _hostport0(text: str) -> str:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or int(port) > 65535:
+        raise ValueError(f"{text!r}: expected host:port (port 0 = any free port)")
+    return text
+
+
+class OusterSimOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Literal["OS1-64", "OS1-32", "OS2-128"] = "OS1-64"
+    metadata: Path | None = Field(None, description="metadata JSON (flat or nested) to use")
+    lidar_mode: LidarMode = "1024x10"
+    udp_profile_lidar: Profile = RNG19
+    imu_target: str | None = Field("127.0.0.1:7503", description="None: no IMU packets")
+    http: str | None = Field("127.0.0.1:0", description="HTTP API address; None: no API")
+    firmware: str = Field("v3.1.0", pattern=r"^v\d+\.\d+\.\d+$",
+                          description="fw >= 3 writes the CRC-64 footer, fw 2 a placeholder")
+    timestamp_mode: TimestampMode = "TIME_FROM_INTERNAL_OSC"
+    nmea_leap_seconds: int = Field(0, ge=0, le=100)
+    ptp_utc_offset_s: int = Field(37, ge=0, le=100, description="PTP time minus UTC")
+    init_id: int | None = Field(None, ge=0, lt=1 << 24)
+    prod_sn: int | None = Field(None, ge=0, lt=1 << 40)
+    uptime_s: float = Field(60.0, ge=1.0, description="powered on this long before start")
+    max_range_m: float = Field(200.0, gt=0, le=1000)
+    min_range_m: float = Field(0.3, ge=0)
+    range_noise_m: float = Field(0.01, ge=0)
+    imu_rate_hz: float = Field(100.0, ge=1, le=1000)
+    burst_ms: float = Field(5.0, gt=0, le=100, description="packets are sent in bursts this long")
+    source_port: int = Field(0, ge=0, le=65535)
+    seed: int | None = None
+
+    @field_validator("imu_target", "http")
+    @classmethod
+    def _address(cls, v: str | None, info: Any) -> str | None:
+        if v is not None:
+            (_hostport0 if info.field_name == "http" else parse_hostport)(v)
+        return v
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The active configuration: frames are rendered against one of these."""
+
+    gen: int
+    params: dict[str, Any]
+    anchor_ns: int  # sim time of the last (re)initialisation: frame 0 starts here
+    init_id: int
+
+    @property
+    def mode(self) -> tuple[int, int]:
+        return MODES[self.params["lidar_mode"]]
+
+    @property
+    def period_ns(self) -> int:
+        return NS // self.mode[1]
+
+
+@dataclass(frozen=True)
+class OusterFrame:
+    k: int
+    gen: int
+    packets: np.ndarray  # (n, size) uint8
+    ready_ns: np.ndarray  # (n,) sim time each packet is complete
+    imu_packets: np.ndarray  # (m, 48) uint8
+    imu_ready_ns: np.ndarray
+    col_ns: np.ndarray  # (W,) sim UTC of every column
+    range_mm: np.ndarray  # (H, W) staggered, as on the wire
+    label: np.ndarray  # (H, W) target index, WATER, SPRAY or NO_HIT
+    render_s: float
+
+
+class OusterSim(SimDevice):
+    default_target = "127.0.0.1:7502"
+
+    def __init__(self, spec: SimDeviceSpec, world: World, clock: SimClock) -> None:
+        super().__init__(spec, world, clock)
+        o: OusterSimOptions = spec.options  # type: ignore[assignment]
+        self.opts = o
+        self.model = load_model(o.metadata) if o.metadata is not None else builtin_model(o.model)
+        self.firmware, self.fw_major = o.firmware, fw_major(o.firmware)
+        self.seed = world.scenario.seed if o.seed is None else o.seed
+        self.prod_sn = next(v for v in (o.prod_sn, self.model.prod_sn, 992_300_000_100) if
+                            v is not None)
+        init_id = next(v for v in (o.init_id, self.model.init_id,
+                                   (self.seed * 7919 + 5_431_293) % (1 << 24)) if v is not None)
+        self.power_on_ns = clock.start_ns - int(o.uptime_s * NS)
+        imu_port = parse_hostport(o.imu_target)[1] if o.imu_target else 7503
+        params = default_params(o.lidar_mode, o.udp_profile_lidar, o.timestamp_mode,
+                                self.address[0], self.address[1], imu_port,
+                                o.imu_target is not None, o.nmea_leap_seconds)
+        self._lock = threading.Lock()
+        self._snap = Snapshot(0, params, self.power_on_ns, init_id)
+        self._staged = dict(params)
+        self._r_sb = spec.mount.rotation() @ FLU_FRD  # Ouster sensor frame -> body
+        self._t_sb = spec.mount.translation()
+        self._imu_lever = self._t_sb + self._r_sb @ (self.model.imu_to_sensor[:3, 3] * 1e-3)
+        self._body_to_imu = self.model.imu_to_sensor[:3, :3].T @ self._r_sb.T
+        self._refl = world.reflectivity()
+        self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.http: OusterHttpServer | None = None
+        self.render_ms: list[float] = []
+
+    # --- configuration (called from the HTTP thread too) ---------------------------------------
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            return self._snap
+
+    def staged_params(self) -> dict[str, Any]:
+        with self._lock:
+            return dict(self._staged)
+
+    def configure(self, changes: dict[str, Any], reinit: bool = True) -> None:
+        """Stage ``changes`` (all or none; ValueError when one is bad), then, with
+        ``reinit``, make the staged config active: a new init_id, frames from now on."""
+        with self._lock:
+            staged = dict(self._staged)
+            for key, value in changes.items():
+                staged[key] = check_param(key, value, staged)
+            self._staged = staged
+            if reinit:
+                s = self._snap
+                anchor = -(-self.clock.now_ns() // 1_000_000) * 1_000_000
+                self._snap = Snapshot(s.gen + 1, dict(staged), anchor, (s.init_id + 1) % (1 << 24))
+
+    def sensor_time_ns(self, params: dict[str, Any], t_ns: int | None = None) -> int:
+        """The sensor's clock at sim time ``t_ns`` (default now) in a config's timestamp mode."""
+        t = self.clock.now_ns() if t_ns is None else t_ns
+        return t + self._time_offset(params)
+
+    def _time_offset(self, params: dict[str, Any]) -> int:
+        mode = params["timestamp_mode"]
+        if mode == "TIME_FROM_PTP_1588":
+            return self.opts.ptp_utc_offset_s * NS
+        if mode == "TIME_FROM_SYNC_PULSE_IN":
+            if params["multipurpose_io_mode"] == "INPUT_NMEA_UART":
+                return int(params["nmea_leap_seconds"]) * NS
+            return -(-self.power_on_ns // NS) * NS  # PPS pulses counted since power-up
+        return -self.power_on_ns
+
+    # --- rendering (pure; runs in a worker thread) --------------------------------------------
+    def rays_body(self, w: int) -> tuple[np.ndarray, np.ndarray]:
+        if w not in self._rays:
+            o, d = beam_rays(self.model, w)
+            self._rays[w] = (o @ self._r_sb.T + self._t_sb, d @ self._r_sb.T)
+        return self._rays[w]
+
+    def render_frame(self, k: int, snap: Snapshot | None = None) -> OusterFrame:
+        w0 = time.perf_counter()
+        s = snap or self.snapshot()
+        p, (w, _), period, h = s.params, s.mode, s.period_ns, self.model.h
+        col_ns = s.anchor_ns + k * period + (np.arange(w, dtype=np.int64) * period) // w
+        o_b, d_b = self.rays_body(w)
+        st = self.world.own_state(col_ns)
+        r_att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+        r_t = np.transpose(r_att, (0, 2, 1))
+        d_ned = np.matmul(d_b, r_t).reshape(-1, 3)
+        o_ned = (np.matmul(o_b, r_t) + st["ned"][:, None, :]).reshape(-1, 3)
+        t_ref = int(col_ns[0])
+        dt = np.repeat((col_ns - t_ref) / 1e9, h)
+        hits = cast(o_ned, d_ned, self.world.scene(t_ref), dt, max_range=self.opts.max_range_m)
+        gen = np.random.default_rng((self.seed, s.gen, k, 0x0517))
+        rng, lab, refl = self._returns(hits, o_ned[:, 2], d_ned[:, 2], gen)
+        max_m = min(self.opts.max_range_m, MAX_RANGE_MM[p["udp_profile_lidar"]] / 1000)
+        ok = np.isfinite(rng) & (rng >= self.opts.min_range_m) & (rng <= max_m)
+        r_mm = np.where(ok, np.rint(np.where(ok, rng, 0) * 1000), 0).astype(np.uint32)
+        lab = np.where(ok, lab, -1)
+        refl = np.where(ok, np.clip(np.rint(refl), 1, 255), 0)
+        signal = np.where(ok, np.clip(np.rint(refl * 3e4 / np.maximum(rng, 3.0) ** 2) + 3, 1,
+                                      65535), 0)
+        nir = np.where(d_ned[:, 2] < 0, 300, 120) + gen.integers(0, 60, len(rng))
+        ts = (col_ns + self._time_offset(p)).astype(np.uint64)
+        packets = encode_lidar(
+            p["udp_profile_lidar"], ts, k, r_mm.reshape(w, h), refl.reshape(w, h),
+            signal.reshape(w, h), nir.reshape(w, h), w_frame=w, init_id=s.init_id,
+            prod_sn=self.prod_sn, fw_major=self.fw_major)
+        ready = col_ns[COLUMNS_PER_PACKET - 1::COLUMNS_PER_PACKET] + period // w
+        imu, imu_ready = self.render_imu(t_ref, t_ref + period, s)
+        return OusterFrame(k, s.gen, packets, ready, imu, imu_ready, col_ns,
+                           r_mm.reshape(w, h).T, lab.reshape(w, h).T, time.perf_counter() - w0)
+
+    def _returns(self, hits: Any, o_down: np.ndarray, d_down: np.ndarray,
+                 gen: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Range (m, inf = none), label and reflectivity of the single (strongest) return:
+        targets strong, the sea sparse and weak, spray droplets near the bow weaker still."""
+        rng, lab, cos_inc = hits.range.copy(), hits.label.copy(), hits.cos_inc
+        refl = np.zeros(rng.shape)
+        tgt = lab >= 0
+        refl[tgt] = np.clip(self._refl[lab[tgt]] * (0.55 + 0.45 * cos_inc[tgt])
+                            + gen.normal(0.0, 3.0, int(tgt.sum())), 11, 255)
+        wat = np.flatnonzero(lab == WATER)
+        wp = self.world.scenario.water
+        keep = gen.random(wat.size) < wp.return_probability * np.clip(cos_inc[wat], 0, 1) ** \
+            wp.falloff
+        rng[wat[~keep]], lab[wat[~keep]] = np.inf, -1
+        refl[wat[keep]] = gen.uniform(wp.intensity[0], wp.intensity[1], int(keep.sum()))
+        if self.opts.range_noise_m > 0:
+            has = np.isfinite(rng)
+            rng[has] += gen.normal(0.0, self.opts.range_noise_m, int(has.sum()))
+        sp = self.world.scenario.spray
+        with np.errstate(divide="ignore", invalid="ignore"):
+            horiz = np.sqrt(np.maximum(1.0 - d_down * d_down, 1e-12))
+            r_lo = np.maximum(0.5, (-o_down - sp.height_m) / d_down)
+            r_hi = np.minimum.reduce([-o_down / d_down, sp.radius_m / horiz, rng - 0.3])
+        cand = np.flatnonzero((d_down > 0.01) & (r_lo < r_hi))
+        if sp.points_per_frame and cand.size:
+            pick = gen.choice(cand, size=min(sp.points_per_frame, cand.size), replace=False)
+            s_refl = gen.uniform(sp.intensity[0], sp.intensity[1], pick.size)
+            wins = ~np.isfinite(rng[pick]) | (s_refl > refl[pick])
+            pick, s_refl = pick[wins], s_refl[wins]
+            rng[pick] = gen.uniform(r_lo[pick], r_hi[pick])
+            lab[pick], refl[pick] = SPRAY, s_refl
+        return rng, lab, refl
+
+    def render_imu(self, t0: int, t1: int, s: Snapshot) -> tuple[np.ndarray, np.ndarray]:
+        """IMU packets measured in [t0, t1): specific force (g, with gravity) and angular rate
+        (deg/s) at the IMU, in its axes; accel read 200 us and gyro 400 us after sys_ts."""
+        step = NS / self.opts.imu_rate_hz
+        j = np.arange(math.ceil((t0 - s.anchor_ns) / step), math.ceil((t1 - s.anchor_ns) / step))
+        t = s.anchor_ns + np.rint(j * step).astype(np.int64)
+        if s.params["udp_profile_imu"] == "OFF" or not len(t):
+            return np.zeros((0, 48), np.uint8), np.zeros(0, np.int64)
+        ta, tg, hh = t + 200_000, t + 400_000, 2_000_000
+        pos = self.world.point_ned(np.concatenate([ta - hh, ta, ta + hh]), self._imu_lever)
+        m = len(t)
+        acc = (pos[:m] - 2 * pos[m:2 * m] + pos[2 * m:]) / (hh / NS) ** 2
+        st = self.world.own_state(np.concatenate([ta, tg - hh, tg + hh]))
+        r = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+        f_body = np.einsum("mji,mj->mi", r[:m], acc - [0.0, 0.0, G0])
+        rel = np.matmul(np.transpose(r[m:2 * m], (0, 2, 1)), r[2 * m:])
+        w_body = np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0],
+                           rel[:, 1, 0] - rel[:, 0, 1]], axis=-1) / (4 * hh / NS)
+        off = self._time_offset(s.params)
+        pk = encode_imu((t + off).astype(np.uint64), (ta + off).astype(np.uint64),
+                        (tg + off).astype(np.uint64), f_body @ self._body_to_imu.T / G0,
+                        np.degrees(w_body @ self._body_to_imu.T))
+        return pk, tg + 1_000_000
+
+    # --- the device ------------------------------------------------------------------------------
+    def start_http(self) -> None:
+        """Bind and serve the HTTP API (idempotent); its address shows in ``status``."""
+        if self.http is None and self.opts.http is not None:
+            host, _, port = self.opts.http.rpartition(":")
+            self.http = OusterHttpServer(self, host, int(port))
+            self.http.start()
+
+    def first_frame(self, s: Snapshot) -> int:
+        return max(0, -(-(self.clock.now_ns() - s.anchor_ns) // s.period_ns))
+
+    async def run(self) -> None:
+        self.clock.join()
+        self.start_http()
+        lidar = UdpSender(self.address, self.counters, self.opts.source_port)
+        imu = UdpSender(self.address, self.counters, self.opts.source_port)
+        await lidar.open()
+        await imu.open()
+        s = self.snapshot()
+        k = self.first_frame(s)
+        pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, k, s))
+        try:
+            while True:
+                frame = await pending
+                if self.snapshot().gen != s.gen:  # reinitialised: start again in the new mode
+                    s = self.snapshot()
+                    k = self.first_frame(s)
+                    pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, k, s))
+                    continue
+                self.render_ms = (self.render_ms + [frame.render_s * 1e3])[-50:]
+                k += 1
+                pending = asyncio.ensure_future(asyncio.to_thread(self.render_frame, k, s))
+                p = s.params
+                lidar.address = (p["udp_dest"], p["udp_port_lidar"])
+                imu.address = (p["udp_dest"], p["udp_port_imu"])
+                if p["operating_mode"] == "NORMAL":
+                    await self._send(frame, lidar, imu)
+                    self.counters["frames"] += 1
+                else:
+                    await self.clock.sleep_until(int(frame.ready_ns[-1]))
+        finally:
+            pending.cancel()
+            lidar.close()
+            imu.close()
+            if self.http is not None:
+                self.http.stop()
+                self.http = None
+
+    async def _send(self, frame: OusterFrame, lidar: UdpSender, imu: UdpSender) -> None:
+        """Lidar and IMU packets in time order, in bursts of ``burst_ms``, each burst once its
+        last packet is complete; a reinitialisation cuts the frame short."""
+        if self.clock.now_ns() - int(frame.ready_ns[0]) > frame.ready_ns[-1] - frame.col_ns[0]:
+            self.counters["late_frames"] += 1  # rendering does not keep up with this speed
+        times = np.concatenate([frame.ready_ns, frame.imu_ready_ns])
+        order = np.argsort(times, kind="stable")
+        times, n_lidar = times[order], len(frame.ready_ns)
+        burst, start = int(self.opts.burst_ms * 1e6), 0
+        while start < len(order):
+            end = int(np.searchsorted(times, times[start] + burst, "right"))
+            await self.clock.sleep_until(int(times[end - 1]))
+            if self.snapshot().gen != frame.gen:
+                return
+            idx = order[start:end]
+            lid, im = idx[idx < n_lidar], idx[idx >= n_lidar] - n_lidar
+            lidar.send(bytes(row) for row in frame.packets[lid])
+            imu.send(bytes(row) for row in frame.imu_packets[im])
+            self.counters["packets"] += len(lid)
+            self.counters["imu_packets"] += len(im)
+            start = end
+
+    def status(self) -> dict[str, Any]:
+        s = self.snapshot()
+        out: dict[str, Any] = dict(super().status())
+        out.update(lidar_mode=s.params["lidar_mode"], profile=s.params["udp_profile_lidar"],
+                   init_id=s.init_id)
+        if self.http is not None:
+            out["http"] = "{}:{}".format(*self.http.address)
+        if self.render_ms:
+            out["render_ms_mean"] = round(float(np.mean(self.render_ms)), 2)
+        return out
+
+
+def make_ouster(spec: SimDeviceSpec, world: World, clock: SimClock) -> OusterSim:
+    return OusterSim(spec, world, clock)

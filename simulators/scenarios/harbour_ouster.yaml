@@ -1,0 +1,60 @@
+# The harbour scenario with a simulated Ouster OS1-64 (1024x10) in place of the Hesai XT32;
+# everything else is as in harbour.yaml and must stay so (the config-swap comparison).
+# Own ship entering a harbour near Trondheim at 2.5 m/s.
+# Positions are relative to the own ship at t = 0: {north, east} metres or {range, bearing_deg}
+# with a true bearing. Courses are true, clockwise from north. start_time defaults to now.
+seed: 7
+origin: {lat: 63.4400, lon: 10.4000}
+
+own_ship:
+  heading_deg: 90.0
+  speed_mps: 2.5
+  waves: {roll_amp_deg: 2.0, pitch_amp_deg: 1.0, heave_amp_m: 0.2, period_s: 6.0}
+
+targets:
+  - {id: buoy_red, class: buoy, position: {range: 30, bearing_deg: 125}, reflectivity: 120}
+  - id: motor_boat
+    class: motor_boat
+    position: {range: 60, bearing_deg: 45}
+    course_deg: 180.0          # crossing ahead, port to starboard
+    speed_mps: 4.0
+  - id: sailing_boat
+    class: sailing_boat
+    position: {range: 90, bearing_deg: 100}
+    course_deg: 70.0
+    speed_mps: 2.0
+  - id: ship
+    class: ship
+    position: {range: 140, bearing_deg: 65}
+    course_deg: 140.0          # oblique to our line of sight
+    speed_mps: 3.0
+  - id: quay
+    class: quay
+    position: {range: 110, bearing_deg: 165}
+    course_deg: 90.0           # the quay face runs east-west
+  - id: buoy_green
+    class: buoy
+    position: {range: 50, bearing_deg: 15}
+    size: {length: 2.0, width: 2.0, height: 3.5}
+    reflectivity: 110
+
+water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
+spray: {points_per_frame: 30, radius_m: 10.0, height_m: 0.8}   # bow-wave droplets
+
+devices:
+  - name: lidar_bow
+    sim: ouster
+    target: "127.0.0.1:7502"        # lidar packets (udp_dest:udp_port_lidar)
+    imu_target: "127.0.0.1:7503"
+    http: "127.0.0.1:8080"          # the sensor's HTTP API (a real one listens on port 80)
+    mount: {x: 2.0, z: -2.5}
+    model: OS1-64
+    lidar_mode: 1024x10
+    udp_profile_lidar: RNG19_RFL8_SIG16_NIR16
+    firmware: v3.1.0                # CRC-64 packet footers
+    timestamp_mode: TIME_FROM_SYNC_PULSE_IN   # PPS + NMEA from the GNSS: UTC stamps
+  - name: gnss
+    sim: nmea_gnss
+    target: "127.0.0.1:10111"
+    mount: {x: 0.0, z: -3.0}
+    rate_hz: 5

@@ -1,0 +1,509 @@
+"""Replay: recordings and captures through the drivers' decoders into the daemon's routing.
+
+A toy LiDAR driver (its own framing, two streams) exercises the daemon's record and replay
+modes; the real NMEA driver is recorded on UDP and on a pty and replayed to the same
+messages; the real Hesai capture goes through ``edge replay --save``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import struct
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from pydantic import BaseModel, ConfigDict
+
+from drivers.nmea_gnss import NmeaGnssDriver, NmeaGnssOptions
+from edge.config import Mount, SensorSpec, validate_config
+from edge.daemon import EXIT_OK, Daemon
+from edge.driver import Driver, Publish
+from edge.hookspecs import hookimpl
+from edge.messages import Bundle, Message, PointCloud, TargetReport
+from edge.pcap import write_pcap
+from edge.plugins import build_registry
+from edge.recording import Recorder
+from edge.replay import ReplaySource, config_from_recording, expand, read_mcap, stream_ports
+from edge.strategy import StageClock
+from tests.conftest import free_udp_port
+
+T0 = 1_760_000_000_000_000_000
+POINTS = 16
+
+
+# -- a toy LiDAR: frame number + part + float32 xyz; a frame ends when the next begins ----------
+
+class ToyOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    ROLE: ClassVar[str] = "lidar"
+    listen: str = "127.0.0.1:7000"
+    aux_port: int = 7001
+    table: Path | None = None
+    frames: int = 12
+    parts: int = 4
+
+
+def toy_packet(frame: int, part: int) -> bytes:
+    rng = np.random.default_rng(frame * 100 + part)
+    return struct.pack("<IH", frame, part) + rng.normal(0, 20, (POINTS, 3)).astype("<f4").tobytes()
+
+
+class ToyDecoder:
+    def __init__(self, sensor: str) -> None:
+        self.sensor = sensor
+        self.counters: Counter[str] = Counter()
+        self.frame: int | None = None
+        self.parts: list[np.ndarray] = []
+        self.first_rx = 0
+
+    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
+        if stream != "scan":
+            self.counters[stream] += 1
+            return []
+        if len(payload) < 6 or (len(payload) - 6) % 12:
+            self.counters["bad"] += 1
+            return []
+        frame = struct.unpack_from("<I", payload)[0]
+        out: list[Message] = []
+        if self.frame is not None and frame != self.frame:
+            xyz = np.concatenate(self.parts).astype(np.float32)
+            n = len(xyz)
+            out.append(PointCloud(self.sensor, self.first_rx, xyz, np.full(n, self.first_rx),
+                                  np.zeros(n, np.float32), np.zeros(n, np.uint16),
+                                  np.zeros(n, np.uint8), frame_id=self.frame))
+            self.parts = []
+        if not self.parts:
+            self.first_rx = rx_ns
+        self.frame = frame
+        self.parts.append(np.frombuffer(payload, "<f4", offset=6).reshape(-1, 3))
+        return out
+
+
+class ToyDriver(Driver):
+    streams = ("scan", "aux")
+
+    def __init__(self, spec: SensorSpec) -> None:
+        super().__init__(spec)
+        self.sent_all = False
+
+    def make_decoder(self) -> ToyDecoder:
+        return ToyDecoder(self.name)
+
+    async def run(self, publish: Publish) -> None:
+        opts: Any = self.spec.options
+        decoder = self.make_decoder()
+        for frame in range(opts.frames):
+            for part in range(opts.parts):
+                for stream, data in (("scan", toy_packet(frame, part)), ("aux", b"aux")):
+                    rx = time.time_ns()
+                    self.raw(stream, data, rx)
+                    for msg in decoder.feed(stream, data, rx):
+                        publish(msg)
+                await asyncio.sleep(0.001)
+        self.sent_all = True
+        await asyncio.get_running_loop().create_future()
+
+
+class ToyPlugin:
+    def __init__(self) -> None:
+        self.drivers: list[ToyDriver] = []
+
+    def _make(self, spec: SensorSpec) -> ToyDriver:
+        d = ToyDriver(spec)
+        self.drivers.append(d)
+        return d
+
+    @hookimpl
+    def edge_register_drivers(self, catalog: Any) -> None:
+        catalog.add("toy_lidar", self._make, options=ToyOptions)
+
+
+class RecordingPipeline:
+    quality_levels = ("full",)
+
+    def __init__(self) -> None:
+        self.bundles: list[Bundle] = []
+
+    def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport:
+        self.bundles.append(bundle)
+        return TargetReport(bundle.t_ns, bundle.nav)
+
+
+@pytest.fixture
+def toy() -> tuple[ToyPlugin, Any]:
+    plugin = ToyPlugin()
+    return plugin, build_registry([plugin], load_entry_points=False)
+
+
+def toy_config(registry: Any, tmp: Path, **recording: Any) -> Any:
+    table = tmp / "table.csv"
+    table.write_text("channel,elevation\n0,1.5\n")
+    data = {"sensors": {"bow": {"driver": "toy_lidar", "table": str(table),
+                                "mount": {"x": 2.0}}},
+            "recording": {"dir": str(tmp / "rec"), **recording}}
+    return validate_config(data, registry)
+
+
+def run_live(plugin: ToyPlugin, daemon: Daemon) -> int:
+    async def main() -> int:
+        task = asyncio.create_task(daemon.run())
+        while not (plugin.drivers and plugin.drivers[-1].sent_all):
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.1)
+        daemon.request_shutdown()
+        return await task
+
+    return asyncio.run(main())
+
+
+def test_daemon_records_and_replays_the_same_frames(tmp_path, toy):
+    plugin, registry = toy
+    cfg = toy_config(registry, tmp_path, enabled=True, chunk_kib=4, rotate_mb=0.002)
+    live = RecordingPipeline()
+    daemon = Daemon(cfg, registry, pipeline=live)
+    assert run_live(plugin, daemon) == EXIT_OK
+    rec = daemon.status()["recording"]
+    assert rec["counters"]["messages"] == 12 * 4 * 2 and rec["counters"].get("dropped", 0) == 0
+    assert len(rec["files"]) >= 2  # rotated
+
+    # the configuration comes back from the recording alone, the table file with it
+    os.remove(tmp_path / "table.csv")
+    files = expand([tmp_path / "rec"])
+    restored = config_from_recording(files, registry, tmp_path / "work")
+    assert restored is not None
+    opts: Any = restored.sensors["bow"].options
+    assert opts.table.read_text() == "channel,elevation\n0,1.5\n"
+    assert restored.sensors["bow"].mount.x == 2.0
+    assert not restored.raw.recording.enabled and restored.raw.status.file is None
+
+    replayed = RecordingPipeline()
+    source = ReplaySource(files, speed=None)
+    daemon = Daemon(restored, registry, pipeline=replayed, replay=source)
+    assert asyncio.run(daemon.run()) == EXIT_OK  # stops by itself when the replay is done
+    assert source.counters["packets"] == 96 and source.counters["truncated"] == 0
+    # as fast as possible, yet no frame dropped: all 11 closed frames, in order
+    assert [b.clouds["bow"].frame_id for b in replayed.bundles] == list(range(11))
+    by_t = {b.t_ns: b.clouds["bow"] for b in replayed.bundles}
+    assert live.bundles and all(b.t_ns in by_t for b in live.bundles)
+    for b in live.bundles:
+        np.testing.assert_array_equal(b.clouds["bow"].xyz, by_t[b.t_ns].xyz)
+    assert "supervisor" not in daemon.status()["sensors"]["bow"]  # not run: replayed
+
+
+def test_a_cut_recording_replays_up_to_the_cut(tmp_path, toy):
+    plugin, registry = toy
+    cfg = toy_config(registry, tmp_path, enabled=True, chunk_kib=4)
+    assert run_live(plugin, Daemon(cfg, registry, pipeline=RecordingPipeline())) == EXIT_OK
+    (path,) = expand([tmp_path / "rec"])
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * 0.6)])
+    full = list(read_mcap(path))
+    pipe = RecordingPipeline()
+    source = ReplaySource([cut], speed=None)
+    assert asyncio.run(Daemon(cfg, registry, pipeline=pipe, replay=source).run()) == EXIT_OK
+    assert source.counters["truncated"] == 1
+    got = source.counters["packets"]
+    assert 0 < got < len(full)
+    frames = [b.clouds["bow"].frame_id for b in pipe.bundles]
+    assert frames == list(range(len(frames))) and frames
+
+
+def test_paced_replay_keeps_order(tmp_path, toy):
+    _, registry = toy
+    cfg = toy_config(registry, tmp_path)
+    rec = Recorder(tmp_path / "paced")
+    rec.start()
+    for frame in range(6):  # 6 frames 20 ms apart on the recorded clock
+        for part in range(2):
+            rec.tap("bow", "scan", toy_packet(frame, part), T0 + frame * 20_000_000 + part)
+    rec.close()
+    pipe = RecordingPipeline()
+    source = ReplaySource([tmp_path / "paced"], speed=4.0)
+    assert asyncio.run(Daemon(cfg, registry, pipeline=pipe, replay=source).run()) == EXIT_OK
+    assert [b.t_ns for b in pipe.bundles] == sorted(b.t_ns for b in pipe.bundles)
+    assert source.counters["packets"] == 12
+    with pytest.raises(ValueError, match="positive"):
+        ReplaySource([tmp_path], speed=0)
+
+
+def test_a_capture_goes_to_sensors_by_destination_port(tmp_path, toy):
+    plugin, registry = toy
+    cfg = toy_config(registry, tmp_path)
+    pkts = []
+    for frame in range(5):
+        for part in range(3):
+            t = T0 + (frame * 3 + part) * 1_000_000
+            pkts.append((t, 40000, 7000, toy_packet(frame, part)))
+            pkts.append((t + 1, 40000, 7001, b"aux"))
+    pkts.append((T0 + 10**9, 40000, 9999, b"someone else's"))
+    write_pcap(tmp_path / "toy.pcap", pkts)
+    seen: list[Message] = []
+    pipe = RecordingPipeline()
+    source = ReplaySource([tmp_path / "toy.pcap"], speed=None, on_message=seen.append)
+    assert asyncio.run(Daemon(cfg, registry, pipeline=pipe, replay=source).run()) == EXIT_OK
+    assert [m.frame_id for m in seen if isinstance(m, PointCloud)] == [0, 1, 2, 3]
+    assert len(pipe.bundles) == 4
+    assert source.counters["unmapped_datagrams"] == 1
+    assert source.counters["unmapped_port_9999"] == 1
+    assert stream_ports(plugin.drivers[-1]) == {7000: "scan", 7001: "aux"}
+
+
+def test_hesai_ports_from_its_options():
+    from drivers.hesai_xt32.driver import Xt32Driver, Xt32Options
+
+    drv = Xt32Driver(SensorSpec("xt", "hesai_xt32", Mount(),
+                                Xt32Options(listen="0.0.0.0:2369", gps_listen="0.0.0.0:10120")))
+    assert stream_ports(drv) == {2369: "points", 10120: "gps"}
+
+
+# -- the real NMEA driver: live on UDP / a pty with a recorder tapped in, then replayed ----------
+
+def _sentences() -> list[bytes]:
+    from edge.outputs.nmea import sentence
+
+    now = time.gmtime()
+    t = time.strftime("%H%M%S", now)
+    d = time.strftime("%d%m%y", now)
+    out = []
+    for i in range(20):
+        tt = f"{t}.{i % 10}0"
+        out.append(sentence(f"GPGGA,{tt},6326.{2062 + i:04d},N,01023.5290,E,1,12,0.8,2.1,M,"
+                            "40.5,M,,").encode() + b"\r\n")
+        out.append(sentence(f"GPRMC,{tt},A,6326.2062,N,01023.5290,E,3.2,87.0,{d},,,A")
+                   .encode() + b"\r\n")
+        out.append(sentence(f"HCHDT,{80 + i}.5,T").encode() + b"\r\n")
+    return out
+
+
+async def _live_nmea(driver: NmeaGnssDriver, send: Any, want: int) -> list[Message]:
+    got: list[Message] = []
+    task = asyncio.create_task(driver.run(got.append))
+    try:
+        for _ in range(500):
+            if "listen" in driver.notes or "port" in driver.notes:
+                break
+            await asyncio.sleep(0.01)
+        await asyncio.get_running_loop().run_in_executor(None, send)
+        for _ in range(500):
+            if len(got) >= want:
+                break
+            await asyncio.sleep(0.01)
+    finally:
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    return got
+
+
+@pytest.mark.parametrize("link", ["udp", "serial"])
+def test_nmea_gnss_replays_to_the_same_messages(tmp_path, link):
+    lines = _sentences()
+    master = slave = -1
+    if link == "udp":
+        port = free_udp_port()
+        opts = NmeaGnssOptions(listen=f"127.0.0.1:{port}")
+
+        def send() -> None:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for line in lines:
+                    s.sendto(line, ("127.0.0.1", port))
+                    time.sleep(0.0005)
+    else:
+        master, slave = os.openpty()
+        opts = NmeaGnssOptions(port=os.ttyname(slave))
+        blob = b"".join(lines)
+
+        def send() -> None:
+            for i in range(0, len(blob), 23):  # pieces that split sentences, like a UART
+                os.write(master, blob[i:i + 23])
+                time.sleep(0.001)
+    try:
+        driver = NmeaGnssDriver(SensorSpec("gnss", "nmea_gnss", Mount(), opts))
+        assert driver.streams == ("nmea",)
+        rec = Recorder(tmp_path)
+        rec.start()
+        driver.tap = rec.tap
+        live = asyncio.run(_live_nmea(driver, send, want=60))
+        rec.close()
+    finally:
+        if master >= 0:
+            os.close(master)
+            os.close(slave)
+    assert len(live) == 60  # 20 x (fix, velocity, heading)
+    decoder = NmeaGnssDriver(SensorSpec("gnss", "nmea_gnss", Mount(), opts)).make_decoder()
+    raw = list(read_mcap(rec.files[0]))
+    assert {(p.sensor, p.stream) for p in raw} == {("gnss", "nmea")}
+    assert b"".join(p.payload for p in raw) == b"".join(lines)
+    replayed = [m for p in raw for m in decoder.feed(p.stream, p.payload, p.rx_ns)]
+    assert replayed == live
+    assert decoder.feed("other", b"$GPGGA", T0) == []
+
+
+# -- the real Hesai capture: edge replay --save writes what the decoder decoded ----------------
+
+def _decoded_frames(pcap: Path) -> list[PointCloud]:
+    from drivers.hesai_xt32.driver import Xt32Driver, Xt32Options
+    from edge.pcap import read_udp
+
+    drv = Xt32Driver(SensorSpec("hesai_xt32", "hesai_xt32", Mount(), Xt32Options()))
+    dec = drv.make_decoder()
+    out = []
+    for pkt in read_udp(pcap, dst_port=2368):
+        out += [m for m in dec.feed("points", pkt.payload, pkt.t_ns) if isinstance(m, PointCloud)]
+    return out
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".ply"])
+def test_hesai_capture_saves_each_frame(tmp_path, shared, suffix, capsys):
+    from edge.cli import main
+    from edge.pointcloud_io import read_cloud
+
+    pcap = shared / "data" / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
+    pattern = str(tmp_path / "out" / ("frame_{n:03d}" + suffix))
+    assert main(["--log-level", "WARNING", "replay", str(pcap), "--driver", "hesai_xt32",
+                 "--fast", "--save", pattern, "--extra-fields"]) == 0
+    assert "frames saved" in capsys.readouterr().out
+    frames = _decoded_frames(pcap)
+    files = sorted((tmp_path / "out").iterdir())
+    assert len(frames) >= 3 and [f.name for f in files] == [
+        f"frame_{i:03d}{suffix}" for i in range(len(frames))]
+    for frame, path in zip(frames, files, strict=True):
+        got = read_cloud(path)
+        assert len(got["x"]) == len(frame) > 10000
+        xyz = np.stack([got["x"], got["y"], got["z"]], axis=1)
+        np.testing.assert_array_equal(xyz, frame.xyz)  # float32 in, float32 out
+        np.testing.assert_array_equal(got["intensity"], frame.intensity)
+        np.testing.assert_array_equal(got["channel"], frame.channel)
+
+
+def test_replay_needs_a_config_for_a_bare_capture(tmp_path, shared, capsys):
+    from edge.cli import main
+
+    pcap = shared / "data" / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
+    assert main(["replay", str(pcap), "--fast"]) == 2
+    assert "-c CONFIG" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "nothing.mcap")]) == 2
+    assert main(["replay", str(pcap), "--driver", "hesai_xt32", "--save", "x.txt"]) == 2
+
+
+def test_targets_log_is_json_lines(tmp_path, toy):
+    _, registry = toy
+    from edge.cli import _ReportLog
+
+    log = _ReportLog(str(tmp_path / "t.jsonl"))
+    log(TargetReport(5, None))
+    log.close()
+    assert json.loads((tmp_path / "t.jsonl").read_text()) == {"t_ns": 5, "own": None,
+                                                              "targets": []}
+
+
+# -- the whole appliance: simulators -> edge record -> edge replay, same targets ------------
+
+def _reports(path: Path) -> dict[int, list[dict[str, Any]]]:
+    return {r["t_ns"]: r["targets"] for r in map(json.loads, path.read_text().splitlines())}
+
+
+def _same_targets(a: list[dict[str, Any]], b: list[dict[str, Any]], tol_m: float) -> bool:
+    if sorted(t["id"] for t in a) != sorted(t["id"] for t in b):
+        return False
+    from edge.geo import range_bearing
+
+    other = {t["id"]: t for t in b}
+    return all(range_bearing(t["lat_deg"], t["lon_deg"], other[t["id"]]["lat_deg"],
+                             other[t["id"]]["lon_deg"])[0] <= tol_m for t in a)
+
+
+@pytest.mark.integration
+def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
+    import subprocess
+    import sys
+
+    import yaml
+
+    from tests.test_integration import Harness
+
+    h = Harness(tmp_path)
+    try:
+        cfg = yaml.safe_load(h.config.read_text())
+        cfg["recording"] = {"rotate_mb": 0.6, "chunk_kib": 64}  # several files in seconds
+        h.config.write_text(yaml.safe_dump(cfg))
+        h.start_sim(seconds=30)
+        rec_dir, live_log = tmp_path / "rec", tmp_path / "live.jsonl"
+        recorder = h._spawn("record", "-c", str(h.config), "-o", str(rec_dir), "--seconds", "7",
+                            "--targets", str(live_log), log="record.log")
+        assert recorder.wait(timeout=30) == 0, h.logs()
+    finally:
+        h.close()
+    files = expand([rec_dir])
+    assert len(files) >= 3, h.logs()  # rotated
+
+    def replay(*args: str, out: str) -> dict[int, list[dict[str, Any]]]:
+        log = tmp_path / out
+        proc = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "WARNING",
+                               "replay", *args, "--fast", "--no-outputs", "--targets", str(log)],
+                              cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                              text=True, timeout=60)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return _reports(log)
+
+    live = _reports(live_log)
+    again = replay(str(rec_dir), out="replay.jsonl")  # the configuration from the recording
+    assert len(live) >= 20 and max(len(t) for t in live.values()) >= 3, h.logs()
+    common = [t for t in live if t in again]
+    assert len(common) >= 0.9 * len(live)  # (live may drop a frame when the CPU is busy)
+    same = sum(_same_targets(live[t], again[t], tol_m=0.5) for t in common)
+    assert same >= 0.9 * len(common), (same, len(common))
+
+    # the first file cut at a random byte, as a crash leaves it: replays to the cut
+    rng = np.random.default_rng()
+    data = files[0].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(rng.integers(len(data) // 4, len(data)))])
+    part = replay(str(cut), out="cut.jsonl")
+    assert len(part) >= 3
+    order = sorted(again)
+    assert list(part) == order[:len(part)]
+    assert all(part[t] == again[t] for t in part)  # every report up to the cut, the same
+
+
+OUSTER = ["OS-1-32-G_v2.1.1_1024x10", "OS-2-128-U1_v2.3.0_1024x10",
+          ("OS-1-64_1024x10_fw20", "OS-1-64_sensor_config_reduced")]
+
+
+@pytest.mark.parametrize("name", OUSTER, ids=lambda n: n if isinstance(n, str) else n[0])
+def test_ouster_capture_saves_each_frame(tmp_path, shared, name):
+    ouster = pytest.importorskip("drivers.ouster.driver")
+    from edge.cli import build_parser
+    from edge.pcap import read_udp
+    from edge.plugins import BUILTIN_PLUGINS
+    from edge.pointcloud_io import read_cloud
+
+    pcap_name, meta_name = (name, name) if isinstance(name, str) else name
+    pcap = shared / "data" / "ouster" / f"{pcap_name}.pcap"
+    meta = shared / "data" / "ouster" / f"{meta_name}.json"
+    registry = build_registry([] if "drivers.ouster" in BUILTIN_PLUGINS else ["drivers.ouster"])
+    parser, handlers = build_parser(registry)
+    args = parser.parse_args(["replay", str(pcap), "--driver", "ouster", "--metadata", str(meta),
+                              "--fast", "--save", str(tmp_path / "o" / "f_{n}.pcd")])
+    assert handlers["replay"](args) == 0
+
+    drv = ouster.OusterDriver(SensorSpec("ouster", "ouster", Mount(),
+                                         ouster.OusterOptions(metadata=meta)))
+    dec = drv.make_decoder()
+    frames = [m for p in read_udp(pcap) if p.dst_port in (7502, 7503)
+              for m in dec.feed("lidar" if p.dst_port == 7502 else "imu", p.payload, p.t_ns)
+              if isinstance(m, PointCloud)]
+    files = sorted((tmp_path / "o").iterdir())
+    assert frames and len(files) == len(frames)
+    for frame, path in zip(frames, files, strict=True):
+        got = read_cloud(path)
+        assert len(got["x"]) == len(frame) > 1000
+        np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1), frame.xyz)
