@@ -55,7 +55,8 @@ class _ReportLog:
     """``--targets``: every TargetReport as one JSON line."""
 
     def __init__(self, path: str | None) -> None:
-        self._f = open(path, "w", encoding="utf-8") if path else None  # noqa: SIM115
+        # line-buffered: a killed process leaves whole lines
+        self._f = open(path, "w", encoding="utf-8", buffering=1) if path else None  # noqa: SIM115
 
     def __call__(self, report: TargetReport) -> None:
         if self._f is not None:
@@ -89,19 +90,18 @@ def _record(args: argparse.Namespace, registry: Registry) -> int:
     cfg = _load(args.config, registry)
     if cfg is None:
         return EXIT_CONFIG
-    rec = cfg.raw.recording.model_copy(update={"enabled": True, "dir": Path(args.output)})
-    cfg = dataclasses.replace(cfg, raw=cfg.raw.model_copy(update={"recording": rec}))
+    settings = cfg.raw.recording.model_copy(update={"enabled": True, "dir": Path(args.output)})
+    cfg = dataclasses.replace(cfg, raw=cfg.raw.model_copy(update={"recording": settings}))
     log = _ReportLog(args.targets)
     try:
         daemon = Daemon(cfg, registry, on_report=log)
         code = _daemon_main(daemon, args.seconds)
     finally:
         log.close()
-    if daemon.recorder is not None:
-        st = daemon.recorder.status()
-        print(f"recorded {st['counters'].get('messages', 0)} packets "
-              f"({st['counters'].get('dropped', 0)} dropped) to "
-              f"{', '.join(st['files']) or 'no file'} in {st['dir']}")
+    rec = daemon.recorder
+    if rec is not None:
+        print(f"recorded {rec.counters['messages']} packets ({rec.counters['dropped']} "
+              f"dropped) to {len(rec.files)} file(s) in {rec.directory}")
     return code
 
 
@@ -145,6 +145,9 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
     from edge.pointcloud_io import write_cloud
     from edge.replay import ReplaySource, expand
 
+    if not args.fast and args.speed <= 0:
+        print("edge replay: --speed must be positive (or --fast)", file=sys.stderr)
+        return EXIT_CONFIG
     files = expand(args.files)
     missing = [str(f) for f in files if not f.is_file()]
     if missing or not files:

@@ -33,7 +33,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
-from edge.config import Config, RecordingConfig
+from edge.config import Config
 
 _LOG = logging.getLogger(__name__)
 
@@ -139,10 +139,9 @@ class Recorder:
 
     @classmethod
     def from_config(cls, config: Config, directory: str | Path | None = None,
-                    channels: Mapping[str, Iterable[str]] | None = None,
-                    settings: RecordingConfig | None = None) -> Recorder:
+                    channels: Mapping[str, Iterable[str]] | None = None) -> Recorder:
         """A recorder with the settings of ``config.raw.recording`` and its metadata."""
-        rc = settings or config.raw.recording
+        rc = config.raw.recording
         meta, attachments = recording_metadata(config, channels)
         return cls(directory if directory is not None else rc.dir, rotate_mb=rc.rotate_mb,
                    rotate_s=rc.rotate_s, chunk_kib=rc.chunk_kib, compression=rc.compression,
@@ -156,7 +155,11 @@ class Recorder:
         if self._thread is not None:
             return
         self.directory.mkdir(parents=True, exist_ok=True)
-        self._stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        base = stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        k = 1
+        while any(self.directory.glob(f"{self.prefix}_{stamp}_*.mcap")):  # a quick restart
+            stamp, k = f"{base}-{k}", k + 1
+        self._stamp = stamp
         self._thread = threading.Thread(target=self._work, name="edge-recorder", daemon=True)
         self._thread.start()
 
@@ -188,9 +191,9 @@ class Recorder:
     def status(self) -> dict[str, Any]:
         with self._lock:
             queued = self._queued_bytes
-        return {"dir": str(self.directory), "files": [p.name for p in self.files],
-                "counters": dict(self.counters), "queued_bytes": queued,
-                "last_error": self.last_error}
+        return {"dir": str(self.directory), "file": self.files[-1].name if self.files else None,
+                "files": len(self.files), "counters": dict(self.counters),
+                "queued_bytes": queued, "last_error": self.last_error}
 
     # -- the writer thread -----------------------------------------------------------------
 
@@ -272,7 +275,7 @@ class Recorder:
         now_mono = time.monotonic()
         self._retry_mono = now_mono + RETRY_S  # if this fails, the next try waits
         path = self.directory / f"{self.prefix}_{self._stamp}_{len(self.files):04d}.mcap"
-        f = open(path, "wb")  # noqa: SIM115 - kept open across calls, closed in _close_file
+        f = open(path, "xb")  # noqa: SIM115 - kept open across calls, closed in _close_file
         self._opened_mono = now_mono
         try:
             writer = Writer(f, chunk_size=self.chunk_bytes, compression=self.compression)

@@ -269,7 +269,8 @@ class ReplaySource:
                 continue
             try:
                 out[name] = drv.make_decoder()
-            except NotImplementedError as err:
+            except Exception as err:  # cannot replay (or no metadata on this desk): the rest can
+                self.counters["sensors_not_replayed"] += 1
                 _LOG.warning("%s: not replayed (%s)", name, err)
         return out
 

@@ -236,7 +236,9 @@ class HesaiXt32Sim(SimDevice):
         if (c.rpm, c.return_mode, c.standby) == (self.rpm, self.return_mode, self.standby):
             return
         t_next = self.rev_start_ns(rev)
-        seq_next = self._seq_base + (rev - self._rev_base) * self.packets_per_rev
+        # nothing is sent in standby, so the sequence numbers carry on where they stopped
+        seq_next = self._seq_base + (0 if self.standby else
+                                     (rev - self._rev_base) * self.packets_per_rev)
         self.standby = c.standby
         self._set_geometry(c.rpm, c.return_mode)
         self._rev_base, self._t_base, self._seq_base = rev, t_next, seq_next

@@ -52,7 +52,7 @@ PLACEHOLDER_FOOTER = 0xDEADBEEF0000C0DE  # fw 2.x: no CRC (the v2.3.0 sample)
 MAX_RANGE_MM = {"LEGACY": (1 << 20) - 1, RNG19: (1 << 19) - 1}
 FLU_FRD = np.diag([1.0, -1.0, -1.0])  # Ouster sensor frame <-> its FRD form (self-inverse)
 LidarMode = Literal["512x10", "512x20", "1024x10", "1024x20", "2048x10", "4096x5"]
-Profile = Literal["LEGACY", "RNG19_RFL8_SIG16_NIR16"]
+Profile = Literal["LEGACY", "RNG19_RFL8_SIG16_NIR16"]  # the profiles the simulator sends
 TimestampMode = Literal["TIME_FROM_INTERNAL_OSC", "TIME_FROM_SYNC_PULSE_IN",
                         "TIME_FROM_PTP_1588"]
 
@@ -234,7 +234,7 @@ class OusterSimOptions(BaseModel):
     model: Literal["OS1-64", "OS1-32", "OS2-128"] = "OS1-64"
     metadata: Path | None = Field(None, description="metadata JSON (flat or nested) to use")
     lidar_mode: LidarMode = "1024x10"
-    udp_profile_lidar: Profile = RNG19
+    udp_profile_lidar: Profile = "RNG19_RFL8_SIG16_NIR16"
     imu_target: str | None = Field("127.0.0.1:7503", description="None: no IMU packets")
     http: str | None = Field("127.0.0.1:0", description="HTTP API address; None: no API")
     firmware: str = Field("v3.1.0", pattern=r"^v\d+\.\d+\.\d+$",
@@ -532,8 +532,9 @@ class OusterSim(SimDevice):
     def status(self) -> dict[str, Any]:
         s = self.snapshot()
         out: dict[str, Any] = dict(super().status())
-        out.update(lidar_mode=s.params["lidar_mode"], profile=s.params["udp_profile_lidar"],
-                   init_id=s.init_id)
+        p = s.params
+        out.update(target=f"{p['udp_dest']}:{p['udp_port_lidar']}", lidar_mode=p["lidar_mode"],
+                   profile=p["udp_profile_lidar"], init_id=s.init_id)
         if self.http is not None:
             out["http"] = "{}:{}".format(*self.http.address)
         if self.render_ms:

@@ -86,12 +86,14 @@ class SensorModel:
 
 def builtin_model(name: str) -> SensorModel:
     """OS1-64, OS1-32 or OS2-128 with realistic beams and the SDK's default transforms."""
+    alt: Any
+    az: Any
     if name == "OS2-128":
         alt, az = np.linspace(10.76, -11.09, 128), np.tile([2.07, 0.69, -0.70, -2.07], 32)
-        line, pn, n, z, imu = "OS-2-128", "840-103576-06", 13.762, 78.296, (6.253, -11.775,
-                                                                            11.645)
+        line, pn, n, z = "OS-2-128", "840-103576-06", 13.762, 78.296
+        imu = (6.253, -11.775, 11.645)
     elif name in ("OS1-64", "OS1-32"):
-        alt, az = ((_OS1_64_ALT, _OS1_64_AZ) if name == "OS1-64" else (_OS1_32_ALT, _OS1_32_AZ))
+        alt, az = (_OS1_64_ALT, _OS1_64_AZ) if name == "OS1-64" else (_OS1_32_ALT, _OS1_32_AZ)
         line, pn, n, z, imu = f"OS-1-{name[4:]}", "840-102145-D", 15.806, 36.18, _IMU_OS1
     else:
         raise ValueError(f"unknown Ouster model {name!r}")

@@ -35,8 +35,12 @@ def test_pcd_bytes_are_the_standard_layout(tmp_path):
     lines = head.decode().splitlines()
     assert lines[0].startswith("# .PCD v0.7")
     assert "FIELDS x y z intensity" in lines
-    assert "SIZE 4 4 4 4" in lines and "TYPE F F F F" in lines and "COUNT 1 1 1 1" in lines
-    assert "WIDTH 2" in lines and "HEIGHT 1" in lines and "POINTS 2" in lines
+    assert "SIZE 4 4 4 4" in lines
+    assert "TYPE F F F F" in lines
+    assert "COUNT 1 1 1 1" in lines
+    assert "WIDTH 2" in lines
+    assert "HEIGHT 1" in lines
+    assert "POINTS 2" in lines
     assert body == struct.pack("<8f", 1.5, -2.25, 3.0, 7.0, 10.0, 0.5, -0.125, 200.0)
 
 
@@ -44,7 +48,8 @@ def test_pcd_extra_fields_bytes(tmp_path):
     path = write_pcd(tmp_path / "a.pcd", two_points(), extra=True)
     head, _, body = path.read_bytes().partition(b"DATA binary\n")
     assert b"FIELDS x y z intensity t channel\n" in head
-    assert b"SIZE 4 4 4 4 4 2\n" in head and b"TYPE F F F F U U\n" in head
+    assert b"SIZE 4 4 4 4 4 2\n" in head
+    assert b"TYPE F F F F U U\n" in head
     rec = struct.Struct("<4fIH")
     assert body == (rec.pack(1.5, -2.25, 3.0, 7.0, 0, 3)
                     + rec.pack(10.0, 0.5, -0.125, 200.0, 250, 31))

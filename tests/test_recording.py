@@ -55,22 +55,26 @@ def test_finished_file_holds_every_packet_with_its_time(tmp_path):
     pkts = packets(2000)
     rec = record(tmp_path, pkts, chunk_kib=64,
                  channels={"lidar": ("points", "gps"), "gnss": ("nmea",)})
-    assert rec.counters["messages"] == 2000 and rec.counters["dropped"] == 0
+    assert rec.counters["messages"] == 2000
+    assert rec.counters["dropped"] == 0
     (path,) = rec.files
     with open(path, "rb") as f:  # the ordinary, seeking reader: the file is finished
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count == 2000
+        assert summary is not None
+        assert summary.statistics.message_count == 2000
         assert summary.statistics.chunk_count > 5  # small chunks, not one big one
         got = [(ch.topic, m.data, m.log_time, ch.message_encoding, ch.schema_id)
                for _, ch, m in reader.iter_messages(log_time_order=False)]
     assert [g[0] for g in got] == [f"/{p.sensor}/{p.stream}" for p in pkts]
     assert [g[1] for g in got] == [p.payload for p in pkts]
     assert [g[2] for g in got] == [p.rx_ns for p in pkts]
-    assert {g[3] for g in got} == {MESSAGE_ENCODING} and {g[4] for g in got} == {0}
+    assert {g[3] for g in got} == {MESSAGE_ENCODING}
+    assert {g[4] for g in got} == {0}
     with open(path, "rb") as f:
         (meta,) = [m for m in make_reader(f).iter_metadata() if m.name == METADATA_NAME]
-    assert meta.metadata["format"] == "edge-raw/1" and meta.metadata["file_index"] == "0"
+    assert meta.metadata["format"] == "edge-raw/1"
+    assert meta.metadata["file_index"] == "0"
 
 
 def test_rotation_makes_a_numbered_set_that_reads_as_one(tmp_path):
@@ -175,7 +179,7 @@ def test_a_recorder_killed_mid_write_leaves_a_readable_file(tmp_path):
 def test_an_unusable_directory_fails_at_start(tmp_path):
     target = tmp_path / "file"
     target.write_text("not a directory")
-    with pytest.raises(OSError):
+    with pytest.raises(OSError, match="Not a directory|File exists"):
         Recorder(target / "sub").start()  # the daemon reports this at start-up (exit 2)
 
 
@@ -192,8 +196,18 @@ def test_a_full_disk_is_counted_not_raised(tmp_path, monkeypatch):
     monkeypatch.setattr("edge.recording.open", disk_full_after_first, raising=False)
     pkts = packets(400, seed=4)
     rec = record(tmp_path, pkts, rotate_mb=0.05)  # the second file cannot be created
-    assert rec.counters["write_errors"] >= 1 and "No space" in (rec.last_error or "")
+    assert rec.counters["write_errors"] >= 1
+    assert "No space" in (rec.last_error or "")
     assert rec.counters["messages"] + rec.counters["dropped"] == len(pkts)
     assert 0 < rec.counters["messages"] < len(pkts)
     got = list(read_mcap(rec.files[0]))
-    assert got == pkts[:len(got)] and len(got) == rec.counters["messages"]
+    assert got == pkts[:len(got)]
+    assert len(got) == rec.counters["messages"]
+
+
+def test_a_second_recording_never_overwrites_the_first(tmp_path):
+    first = record(tmp_path, packets(10))
+    second = record(tmp_path, packets(20, seed=9))  # most likely within the same second
+    assert set(first.files).isdisjoint(second.files)
+    assert len(list(read_mcap(first.files[0]))) == 10
+    assert len(list(read_mcap(second.files[0]))) == 20

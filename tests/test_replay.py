@@ -91,7 +91,7 @@ class ToyDriver(Driver):
 
     def __init__(self, spec: SensorSpec) -> None:
         super().__init__(spec)
-        self.sent_all = False
+        self.sent_all = asyncio.Event()
 
     def make_decoder(self) -> ToyDecoder:
         return ToyDecoder(self.name)
@@ -107,7 +107,7 @@ class ToyDriver(Driver):
                     for msg in decoder.feed(stream, data, rx):
                         publish(msg)
                 await asyncio.sleep(0.001)
-        self.sent_all = True
+        self.sent_all.set()
         await asyncio.get_running_loop().create_future()
 
 
@@ -154,8 +154,8 @@ def toy_config(registry: Any, tmp: Path, **recording: Any) -> Any:
 def run_live(plugin: ToyPlugin, daemon: Daemon) -> int:
     async def main() -> int:
         task = asyncio.create_task(daemon.run())
-        while not (plugin.drivers and plugin.drivers[-1].sent_all):
-            await asyncio.sleep(0.01)
+        await asyncio.sleep(0)  # the daemon builds its drivers
+        await asyncio.wait_for(plugin.drivers[-1].sent_all.wait(), 10)
         await asyncio.sleep(0.1)
         daemon.request_shutdown()
         return await task
@@ -170,8 +170,9 @@ def test_daemon_records_and_replays_the_same_frames(tmp_path, toy):
     daemon = Daemon(cfg, registry, pipeline=live)
     assert run_live(plugin, daemon) == EXIT_OK
     rec = daemon.status()["recording"]
-    assert rec["counters"]["messages"] == 12 * 4 * 2 and rec["counters"].get("dropped", 0) == 0
-    assert len(rec["files"]) >= 2  # rotated
+    assert rec["counters"]["messages"] == 12 * 4 * 2
+    assert rec["counters"].get("dropped", 0) == 0
+    assert rec["files"] >= 2  # rotated
 
     # the configuration comes back from the recording alone, the table file with it
     os.remove(tmp_path / "table.csv")
@@ -181,17 +182,20 @@ def test_daemon_records_and_replays_the_same_frames(tmp_path, toy):
     opts: Any = restored.sensors["bow"].options
     assert opts.table.read_text() == "channel,elevation\n0,1.5\n"
     assert restored.sensors["bow"].mount.x == 2.0
-    assert not restored.raw.recording.enabled and restored.raw.status.file is None
+    assert not restored.raw.recording.enabled
+    assert restored.raw.status.file is None
 
     replayed = RecordingPipeline()
     source = ReplaySource(files, speed=None)
     daemon = Daemon(restored, registry, pipeline=replayed, replay=source)
     assert asyncio.run(daemon.run()) == EXIT_OK  # stops by itself when the replay is done
-    assert source.counters["packets"] == 96 and source.counters["truncated"] == 0
+    assert source.counters["packets"] == 96
+    assert source.counters["truncated"] == 0
     # as fast as possible, yet no frame dropped: all 11 closed frames, in order
     assert [b.clouds["bow"].frame_id for b in replayed.bundles] == list(range(11))
     by_t = {b.t_ns: b.clouds["bow"] for b in replayed.bundles}
-    assert live.bundles and all(b.t_ns in by_t for b in live.bundles)
+    assert live.bundles
+    assert all(b.t_ns in by_t for b in live.bundles)
     for b in live.bundles:
         np.testing.assert_array_equal(b.clouds["bow"].xyz, by_t[b.t_ns].xyz)
     assert "supervisor" not in daemon.status()["sensors"]["bow"]  # not run: replayed
@@ -213,7 +217,8 @@ def test_a_cut_recording_replays_up_to_the_cut(tmp_path, toy):
     got = source.counters["packets"]
     assert 0 < got < len(full)
     frames = [b.clouds["bow"].frame_id for b in pipe.bundles]
-    assert frames == list(range(len(frames))) and frames
+    assert frames == list(range(len(frames)))
+    assert frames
 
 
 def test_paced_replay_keeps_order(tmp_path, toy):
@@ -373,7 +378,8 @@ def test_hesai_capture_saves_each_frame(tmp_path, shared, suffix, capsys):
     assert "frames saved" in capsys.readouterr().out
     frames = _decoded_frames(pcap)
     files = sorted((tmp_path / "out").iterdir())
-    assert len(frames) >= 3 and [f.name for f in files] == [
+    assert len(frames) >= 3
+    assert [f.name for f in files] == [
         f"frame_{i:03d}{suffix}" for i in range(len(frames))]
     for frame, path in zip(frames, files, strict=True):
         got = read_cloud(path)
@@ -394,8 +400,7 @@ def test_replay_needs_a_config_for_a_bare_capture(tmp_path, shared, capsys):
     assert main(["replay", str(pcap), "--driver", "hesai_xt32", "--save", "x.txt"]) == 2
 
 
-def test_targets_log_is_json_lines(tmp_path, toy):
-    _, registry = toy
+def test_targets_log_is_json_lines(tmp_path):
     from edge.cli import _ReportLog
 
     log = _ReportLog(str(tmp_path / "t.jsonl"))
@@ -456,7 +461,8 @@ def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
 
     live = _reports(live_log)
     again = replay(str(rec_dir), out="replay.jsonl")  # the configuration from the recording
-    assert len(live) >= 20 and max(len(t) for t in live.values()) >= 3, h.logs()
+    assert len(live) >= 20, h.logs()
+    assert max(len(t) for t in live.values()) >= 3, h.logs()
     common = [t for t in live if t in again]
     assert len(common) >= 0.9 * len(live)  # (live may drop a frame when the CPU is busy)
     same = sum(_same_targets(live[t], again[t], tol_m=0.5) for t in common)
@@ -466,11 +472,12 @@ def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
     rng = np.random.default_rng()
     data = files[0].read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[:int(rng.integers(len(data) // 4, len(data)))])
+    at = int(rng.integers(len(data) // 4, len(data)))
+    cut.write_bytes(data[:at])
     part = replay(str(cut), out="cut.jsonl")
-    assert len(part) >= 3
+    assert len(part) >= 3, f"cut at byte {at} of {len(data)}"
     order = sorted(again)
-    assert list(part) == order[:len(part)]
+    assert list(part) == order[:len(part)], f"cut at byte {at} of {len(data)}"
     assert all(part[t] == again[t] for t in part)  # every report up to the cut, the same
 
 
@@ -502,7 +509,8 @@ def test_ouster_capture_saves_each_frame(tmp_path, shared, name):
               for m in dec.feed("lidar" if p.dst_port == 7502 else "imu", p.payload, p.t_ns)
               if isinstance(m, PointCloud)]
     files = sorted((tmp_path / "o").iterdir())
-    assert frames and len(files) == len(frames)
+    assert frames
+    assert len(files) == len(frames)
     for frame, path in zip(frames, files, strict=True):
         got = read_cloud(path)
         assert len(got["x"]) == len(frame) > 1000

@@ -35,6 +35,8 @@ if TYPE_CHECKING:
     from drivers.hesai_xt32.driver import Xt32Options
 
 _LOG = logging.getLogger(__name__)
+# Sequence gaps up to this many packets (about 3 minutes of dual return) count as lost.
+MAX_LOSS_GAP = 1_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +116,10 @@ class FrameAssembler:
                 return None
             if gap:
                 counters["sequence_gaps"] += 1
-                if gap < 0x80000000:
+                if gap <= MAX_LOSS_GAP:
                     counters["packets_lost"] += gap
+                else:  # a restart, a corrupted number or a long outage: not a count of losses
+                    counters["sequence_jumps"] += 1
                 self._complete = False
         self._last_seq = seq
 

@@ -168,9 +168,9 @@ class Xt32Driver(Driver):
                 decoder.assembler.calibration = self.calibration
             except CalibrationError as err:
                 info.errors["calibration"] = str(err)
-        for what, err in info.errors.items():
-            _LOG.warning("%s: PTC %s failed (%s); using %s calibration", self.name, what, err,
-                         self.calibration.source)
+        for what, problem in info.errors.items():
+            _LOG.warning("%s: PTC %s failed (%s); using %s calibration", self.name, what,
+                         problem, self.calibration.source)
         self.notes["calibration"] = self.calibration.source
         if info.errors:
             self.notes["ptc_errors"] = dict(info.errors)

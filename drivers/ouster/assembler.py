@@ -22,7 +22,6 @@ from drivers.ouster.protocol import (
     FW2_PLACEHOLDER_CRC,
     PACKET_TYPE_LIDAR,
     FrameImage,
-    column_timestamp,
     crc64_xz,
     decode_packets,
     frame_points,
@@ -149,6 +148,11 @@ class FrameAssembler:
         self._last_rx = 0
         self._last_ts = 0
         self._alerts: dict[str, int] = {}
+        # Per-packet offsets, resolved once: feed runs for every datagram.
+        self._size = lay.size
+        self._fid_at = lay.frame_id_offset
+        self._mid_at = (lay.mid_offset(0), lay.mid_offset(cpp - 1))
+        self._ts_at = lay.mid_offset(cpp - 1) - 8
 
     @property
     def open(self) -> bool:
@@ -159,17 +163,19 @@ class FrameAssembler:
         """Take one lidar datagram; return the frames it completes (usually none)."""
         c = self.counters
         c["packets"] += 1
-        lay = self.layout
-        if len(payload) != lay.size:
+        if len(payload) != self._size:
             self._wrong_size(payload)
             return []
-        if not lay.legacy:
+        if self._fid_at == 2:  # a packet header: RNG19
             if payload[0] | payload[1] << 8 != PACKET_TYPE_LIDAR:
                 c["rejected_packet_type"] += 1
                 return []
             if self._crc and not self._crc_passes(payload):
                 return []
-        fid, first, last = peek(payload, lay)
+        fid = payload[self._fid_at] | payload[self._fid_at + 1] << 8
+        at, at_last = self._mid_at
+        first = payload[at] | payload[at + 1] << 8
+        last = payload[at_last] | payload[at_last + 1] << 8
         if first % self._cpp or last != first + self._cpp - 1:
             c["rejected_measurement_id"] += 1
             return []
@@ -197,7 +203,7 @@ class FrameAssembler:
         self._n += 1
         c["accepted"] += 1
         self._last_rx = host_rx_ns
-        self._last_ts = column_timestamp(payload, lay, self._cpp - 1)
+        self._last_ts = int.from_bytes(payload[self._ts_at:self._ts_at + 8], "little")
         if self._n >= self._n_expected and self._have[self._expected].all():
             out.append(self._emit())
         return out

@@ -245,22 +245,21 @@ def destagger(info: SensorInfo, staggered: np.ndarray) -> np.ndarray:
 class XyzLut:
     """Per staggered pixel (index col * H + row): P = range_mm * direction + offset.
 
-    The direction already carries the mm -> m scale; both are in the sensor FRD frame, stored
-    one axis per row, (3, W * H), which is how ``frame_points`` streams them.
+    The direction already carries the mm -> m scale; both are in the sensor FRD frame.
     """
 
-    dir_axes: npt.NDArray[np.float32]
-    off_axes: npt.NDArray[np.float32]
+    direction: npt.NDArray[np.float32]  # (W * H, 3), C order
+    offset: npt.NDArray[np.float32]  # (W * H, 3)
     width: int
     height: int
 
     @property
-    def direction(self) -> npt.NDArray[np.float32]:
-        return self.dir_axes.T  # (W * H, 3)
+    def direction_flat(self) -> npt.NDArray[np.float32]:
+        return self.direction.reshape(-1)
 
     @property
-    def offset(self) -> npt.NDArray[np.float32]:
-        return self.off_axes.T
+    def offset_flat(self) -> npt.NDArray[np.float32]:
+        return self.offset.reshape(-1)
 
     @property
     def channel_of_pixel(self) -> npt.NDArray[np.uint16]:
@@ -300,8 +299,8 @@ def make_xyz_lut(info: SensorInfo) -> XyzLut:
     """The float32 FRD table of ``info`` (cached per SensorInfo object)."""
     d, o = xyz_lut_native(info)
     w, h = info.columns_per_frame, info.channels
-    return XyzLut(np.ascontiguousarray((d * _FRD).reshape(-1, 3).T, dtype=np.float32),
-                  np.ascontiguousarray((o * _FRD).reshape(-1, 3).T, dtype=np.float32), w, h)
+    return XyzLut(np.ascontiguousarray((d * _FRD).reshape(-1, 3), dtype=np.float32),
+                  np.ascontiguousarray((o * _FRD).reshape(-1, 3), dtype=np.float32), w, h)
 
 
 def xyz_image(image: FrameImage, lut: XyzLut) -> npt.NDArray[np.float32]:
@@ -322,33 +321,38 @@ class Points:
     channel: npt.NDArray[np.uint16]  # beam (row) index
     column: npt.NDArray[np.intp]  # staggered column (measurement_id)
 
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
 
 def frame_points(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
                  max_range_mm: int = 0xFFFFFFFF) -> Points:
     """Every pixel with min_range_mm <= range <= max_range_mm (and never a zero range).
 
-    Points come column by column (staggered order). Everything is a contiguous pass over the
-    image plus a boolean compress: gathers through an index array cost twice as much.
+    Points come column by column (staggered order). XYZ is computed for the whole image in
+    flat contiguous passes and the valid rows gathered once: on numpy, per-axis work on an
+    (M, 3) array costs more than computing the pixels that are then dropped.
     """
     rng = image.fields_t["range"].reshape(-1)
     keep = rng >= max(min_range_mm, 1)
     if max_range_mm < RANGE_MASK[LEGACY]:
         keep &= rng <= max_range_mm
-    per_column = np.count_nonzero(keep.reshape(lut.width, lut.height), axis=1)
-    m = int(per_column.sum())
-    r = rng.astype(np.float32)
-    tmp = np.empty_like(r)
-    xyz = np.empty((m, 3), dtype=np.float32)
-    d, o = lut.dir_axes, lut.off_axes
-    for k in range(3):
-        np.multiply(d[k], r, out=tmp)
-        tmp += o[k]
-        xyz[:, k] = tmp[keep]
+    idx = np.flatnonzero(keep)
+    bounds = np.searchsorted(idx, np.arange(0, lut.width * lut.height + 1, lut.height))
+    per_column = np.diff(bounds)
+    r3 = np.repeat(rng.astype(np.float32), 3)
+    r3 *= lut.direction_flat
+    r3 += lut.offset_flat
+    xyz = np.take(r3.view(_ROW), idx).view(np.float32).reshape(-1, 3)
     t = np.repeat(image.timestamp.astype(np.int64), per_column)
     refl = image.fields_t.get("reflectivity")
-    reflectivity = refl.reshape(-1)[keep] if refl is not None else np.zeros(m, dtype=np.uint8)
+    reflectivity = (np.take(refl.reshape(-1), idx) if refl is not None
+                    else np.zeros(len(idx), dtype=np.uint8))
     column = np.repeat(np.arange(lut.width), per_column)
-    return Points(xyz, t, reflectivity, lut.channel_of_pixel[keep], column)
+    return Points(xyz, t, reflectivity, np.take(lut.channel_of_pixel, idx), column)
+
+
+_ROW = np.dtype("V12")  # one xyz row of float32, moved as a unit
 
 
 # -- IMU ----------------------------------------------------------------------------------------

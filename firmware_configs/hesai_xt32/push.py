@@ -13,7 +13,7 @@ import argparse
 import asyncio
 import ipaddress
 import sys
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -92,8 +92,10 @@ async def apply(ptc: PtcClient, settings: Xt32Settings, config: PtcConfig,
                                      int(want.get("sync_angle", config.sync_angle)))
             done += [k for k in SYNC_KEYS if k in diff]
         else:
-            setter = {"standby_mode": ptc.set_standby, "clock_source": ptc.set_clock_source,
-                      "return_mode": ptc.set_return_mode, "spin_rate": ptc.set_spin_rate}[key]
+            setters: dict[str, Callable[[Any], Awaitable[None]]] = {
+                "standby_mode": ptc.set_standby, "clock_source": ptc.set_clock_source,
+                "return_mode": ptc.set_return_mode, "spin_rate": ptc.set_spin_rate}
+            setter = setters[key]
             await setter(want[key])
             done.append(key)
     return done
