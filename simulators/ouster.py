@@ -232,7 +232,8 @@ class OusterSimOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     model: Literal["OS1-64", "OS1-32", "OS2-128"] = "OS1-64"
-    metadata: Path | None = Field(None, description="metadata JSON (flat or nested) to use")
+    metadata: Path | None = Field(
+        None, description="metadata JSON (flat or nested): its beams, transforms and identity")
     lidar_mode: LidarMode = "1024x10"
     udp_profile_lidar: Profile = "RNG19_RFL8_SIG16_NIR16"
     imu_target: str | None = Field("127.0.0.1:7503", description="None: no IMU packets")
@@ -245,6 +246,7 @@ class OusterSimOptions(BaseModel):
     init_id: int | None = Field(None, ge=0, lt=1 << 24)
     prod_sn: int | None = Field(None, ge=0, lt=1 << 40)
     uptime_s: float = Field(60.0, ge=1.0, description="powered on this long before start")
+    reinit_s: float = Field(1.0, ge=0, le=30, description="silence after a reinitialisation")
     max_range_m: float = Field(200.0, gt=0, le=1000)
     min_range_m: float = Field(0.3, ge=0)
     range_noise_m: float = Field(0.01, ge=0)
@@ -335,7 +337,8 @@ class OusterSim(SimDevice):
 
     def configure(self, changes: dict[str, Any], reinit: bool = True) -> None:
         """Stage ``changes`` (all or none; ValueError when one is bad), then, with
-        ``reinit``, make the staged config active: a new init_id, frames from now on."""
+        ``reinit``, make the staged config active: a new init_id, and frames (counted from
+        0 again) after ``reinit_s`` of silence."""
         with self._lock:
             staged = dict(self._staged)
             for key, value in changes.items():
@@ -343,7 +346,8 @@ class OusterSim(SimDevice):
             self._staged = staged
             if reinit:
                 s = self._snap
-                anchor = -(-self.clock.now_ns() // 1_000_000) * 1_000_000
+                now = self.clock.now_ns() + int(self.opts.reinit_s * NS)
+                anchor = -(-now // 1_000_000) * 1_000_000
                 self._snap = Snapshot(s.gen + 1, dict(staged), anchor, (s.init_id + 1) % (1 << 24))
 
     def sensor_time_ns(self, params: dict[str, Any], t_ns: int | None = None) -> int:
@@ -421,12 +425,14 @@ class OusterSim(SimDevice):
             has = np.isfinite(rng)
             rng[has] += gen.normal(0.0, self.opts.range_noise_m, int(has.sum()))
         sp = self.world.scenario.spray
+        if not sp.points_per_frame:
+            return rng, lab, refl
         with np.errstate(divide="ignore", invalid="ignore"):
             horiz = np.sqrt(np.maximum(1.0 - d_down * d_down, 1e-12))
             r_lo = np.maximum(0.5, (-o_down - sp.height_m) / d_down)
             r_hi = np.minimum.reduce([-o_down / d_down, sp.radius_m / horiz, rng - 0.3])
         cand = np.flatnonzero((d_down > 0.01) & (r_lo < r_hi))
-        if sp.points_per_frame and cand.size:
+        if cand.size:
             pick = gen.choice(cand, size=min(sp.points_per_frame, cand.size), replace=False)
             s_refl = gen.uniform(sp.intensity[0], sp.intensity[1], pick.size)
             wins = ~np.isfinite(rng[pick]) | (s_refl > refl[pick])

@@ -306,8 +306,11 @@ class _Handler(BaseHTTPRequestHandler):
         q = {k: v[-1] for k, v in parse_qs(url.query).items()}
         try:
             code, body = self._handle(method, path, q)
-        except ValueError as err:
+        except ValueError as err:  # bad JSON, an unknown key, a value out of range
             code, body = 400, {"error": str(err)}
+        except Exception as err:  # noqa: BLE001 (a request must never take the server down)
+            _LOG.exception("ouster http: %s %s failed", method, self.path)
+            code, body = 500, {"error": repr(err)}
         self._reply(code, body)
 
     def _handle(self, method: str, path: str, q: dict[str, str]) -> tuple[int, Any]:

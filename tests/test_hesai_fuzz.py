@@ -169,9 +169,11 @@ def test_gps_packets() -> None:
     assert counters["gps_nmea_invalid"] > 0  # flipped sentence bytes kept the packet
 
 
-def test_decoder_streams_and_wrong_layouts(real: np.ndarray) -> None:
+def test_decoder_streams_and_wrong_layouts(real: np.ndarray,
+                                           caplog: pytest.LogCaptureFixture) -> None:
     """Both streams and unknown ones through the driver's decoder; a packet of another Hesai
     layout (16 lasers) is reported once however often it comes."""
+    caplog.set_level("WARNING")
     dec = Xt32Decoder("fuzz", Xt32Options(), Xt32Calibration.load())
     rng = np.random.default_rng(3)
     xt16 = real[:50].copy()
@@ -184,5 +186,6 @@ def test_decoder_streams_and_wrong_layouts(real: np.ndarray) -> None:
     assert dec.counters["unknown_stream"] == 1
     assert dec.counters["rejected_bad_layout"] >= 50
     assert "16-channel" in dec.notes["mismatch"]["channels"]
-    layout_reports = [k for k in dec._reported if k[0] == "channels"]
-    assert ("channels", 16) in layout_reports
+    layouts = [r.getMessage() for r in caplog.records if "-channel packets" in r.getMessage()]
+    assert len(layouts) == 1  # random corruption of the laser count alone is not reported
+    assert "sends 16-channel packets" in layouts[0]

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.hesai_xt32 import PtcClient, Xt32Driver, Xt32Options
-from drivers.hesai_xt32.calibration import parse_angles
+from drivers.hesai_xt32 import PtcClient, Xt32Decoder, Xt32Driver, Xt32Options
+from drivers.hesai_xt32.calibration import Xt32Calibration, parse_angles
 from drivers.hesai_xt32.ptc import (
     PtcCommandError,
     PtcConfig,
@@ -255,6 +255,63 @@ def test_driver_reads_ptc_and_follows_a_switch_to_dual(caplog: pytest.LogCapture
     assert drv.counters["mismatch_reports"] == 2
     assert "last_strongest" in drv.notes["mismatch"]["return_mode"]
     assert "1200" in drv.notes["mismatch"]["rpm"]
+
+
+def test_recorded_ptc_calibration_replays(shared: Path) -> None:
+    """The calibration read over PTC is tapped as stream "calibration", so a replay through a
+    decoder that starts from the nominal angles decodes exactly as the live driver did."""
+    tapped: list[tuple[str, str, bytes, int]] = []
+    frames: list = []
+
+    async def main() -> Xt32Driver:
+        lp, gp = free_udp_port(), free_udp_port()
+        dev = make_sim(lp, gp, calibration=shared / CALIB)
+        task, host, port = await started(dev)
+        drv = Xt32Driver(SensorSpec("lidar", "hesai_xt32", Mount(), Xt32Options(
+            listen=f"127.0.0.1:{lp}", gps_listen=f"127.0.0.1:{gp}", ptc_host=host,
+            ptc_port=port)))
+        drv.tap = lambda *rec: tapped.append(rec)
+        run = asyncio.ensure_future(drv.run(frames.append))
+        try:
+            await until(lambda: drv.notes["calibration"].startswith("ptc://")
+                        and len(frames) >= 4)
+        finally:
+            await stop(run, task)
+        return drv
+
+    drv = asyncio.run(asyncio.wait_for(main(), 30))
+    assert [r[1] for r in tapped].count("calibration") == 1
+    assert next(r[2] for r in tapped if r[1] == "calibration") == (shared / CALIB).read_bytes()
+
+    def replay(records: list) -> list:
+        dec = Xt32Decoder("lidar", drv.options, Xt32Calibration.load())  # nominal angles
+        return [m for _, stream, payload, rx in records for m in dec.feed(stream, payload, rx)]
+
+    same = replay(tapped)
+    assert len(same) == len(frames)
+    assert all((a.xyz == b.xyz).all() for a, b in zip(frames, same, strict=True))
+    nominal = replay([r for r in tapped if r[1] != "calibration"])
+    assert not (frames[-1].xyz == nominal[-1].xyz).all()
+
+
+def test_changes_under_way_are_reported_once_each(caplog: pytest.LogCaptureFixture) -> None:
+    """No expectation configured: a change between rotations is reported once per change."""
+    caplog.set_level("WARNING")
+    dev = make_sim(free_udp_port(), free_udp_port())
+    dec = Xt32Decoder("lidar", Xt32Options(), Xt32Calibration.load())
+    plan = ["strongest"] * 3 + ["dual"] * 3 + ["strongest"] * 3 + ["dual"] * 3
+    for rev, mode in enumerate(plan):
+        dev.control.return_mode = mode
+        dev._apply_settings(rev)
+        f = dev.render_frame(rev)
+        for t, p in zip(f.packet_times_ns, f.packets, strict=True):
+            dec.feed("points", p.tobytes(), int(t))
+    logs = [r.getMessage() for r in caplog.records if "return mode" in r.getMessage()]
+    assert logs == ["lidar: return mode changed from strongest to last_strongest",
+                    "lidar: return mode changed from last_strongest to strongest"]
+    assert dec.counters["mismatch_reports"] == 2
+    assert dec.counters["sequence_gaps"] == 0
+    assert dec.counters["frames"] == len(plan) - 1
 
 
 def test_ptc_failure_falls_back_to_the_nominal_calibration() -> None:

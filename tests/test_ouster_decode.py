@@ -106,7 +106,7 @@ def synthetic_info(profile: str, channels: int, mode: str = "1024x10", *, fw: st
     doc = {
         "beam_altitude_angles": np.linspace(22.5, -22.5, channels).tolist(),
         "beam_azimuth_angles": np.resize([3.0, 1.0, -1.0, -3.0], channels).tolist(),
-        "lidar_mode": mode, "prod_line": "OS-1-%d" % channels, "build_rev": fw,
+        "lidar_mode": mode, "prod_line": f"OS-1-{channels}", "build_rev": fw,
         "data_format": {"udp_profile_lidar": profile}, **(extra or {}),
     }
     return parse_metadata(doc, "synthetic")
@@ -124,7 +124,8 @@ def test_recordings_match_reference_table(shared, pcap, meta, frame_id, valid, m
     assert len(frame) == valid
     np.testing.assert_allclose(frame.xyz.astype(np.float64).mean(axis=0) * FRD, mean, atol=2e-6)
     assert frame.complete == (pcap != "shot_limiting_test.pcap")  # that one holds one packet
-    assert frame.xyz.dtype == np.float32 and frame.xyz.flags.c_contiguous
+    assert frame.xyz.dtype == np.float32
+    assert frame.xyz.flags.c_contiguous
     assert frame.intensity.dtype == np.float32
     info = load_metadata(base / meta)
     assert int(frame.channel.max()) < info.channels
@@ -159,7 +160,8 @@ def test_point_extraction_agrees_with_the_xyz_image(shared):
                                                                                   pts.column])
     near = frame_points(image, lut, min_range_mm=1000, max_range_mm=5000)
     r = image.range_mm[near.channel, near.column]
-    assert r.min() >= 1000 and r.max() <= 5000
+    assert r.min() >= 1000
+    assert r.max() <= 5000
     assert len(near) == int(((image.range_mm >= 1000) & (image.range_mm <= 5000)).sum())
 
 
@@ -209,7 +211,8 @@ def test_invalid_columns_are_zeroed_as_the_sdk_does(shared, tmp_path):
     image = decode_packets(b"".join(payloads), lay, 1024)
     mid0 = struct.unpack_from("<H", payloads[3], lay.mid_offset(0))[0]
     for col in (mid0 + 2, mid0 + 5):
-        assert image.timestamp[col] == 0 and image.status[col] == 0
+        assert image.timestamp[col] == 0
+        assert image.status[col] == 0
         assert not image.range_mm[:, col].any()
     assert image.range_mm[:, mid0 + 3].any()
     sdk = pytest.importorskip("ouster.sdk")
@@ -243,7 +246,8 @@ def test_every_layout_round_trips(profile, channels, mode):
     part = decode_packets(b"".join(payloads[i] for i in order), lay, width)
     lost = sorted(set(range(len(payloads))) - set(order.tolist()))[0]
     cols = np.arange(lost * 16, lost * 16 + 16)
-    assert not part.received[cols].any() and part.received.sum() == width - 16
+    assert not part.received[cols].any()
+    assert part.received.sum() == width - 16
     assert not part.range_mm[:, cols].any()
     keep = np.setdiff1d(np.arange(width), cols)
     np.testing.assert_array_equal(part.range_mm[:, keep], images["range"][:, keep])
@@ -319,8 +323,10 @@ def test_packet_header_fields(shared):
     assert image.init_id.tolist() == [15109686] == [info.initialization_id]
     assert image.prod_sn.tolist() == [122406002141]
     assert image.alert_flags.tolist() == [0x98]
-    assert image.thermal_shutdown.tolist() == [1] and image.shot_limiting.tolist() == [1]
-    assert image.received.sum() == 16 and image.received[16:32].all()
+    assert image.thermal_shutdown.tolist() == [1]
+    assert image.shot_limiting.tolist() == [1]
+    assert image.received.sum() == 16
+    assert image.received[16:32].all()
 
 
 def test_guess_layouts_by_size():
@@ -353,7 +359,8 @@ def test_legacy_imu_packet(shared):
 def test_accel32_gyro32_nmea_imu_packet():
     info = synthetic_info(RNG19, 64, extra={"data_format": {"udp_profile_lidar": RNG19,
                                                             "udp_profile_imu": IMU_NMEA}})
-    assert info.imu_profile == IMU_NMEA and info.imu_measurements_per_packet == 8
+    assert info.imu_profile == IMU_NMEA
+    assert info.imu_measurements_per_packet == 8
     packet = bytearray(32 + 100 + 36 * 8 + 32)
     for i in range(8):
         struct.pack_into("<QHH6f", packet, 132 + 36 * i, 1000 + i, i, 0 if i == 3 else 1,

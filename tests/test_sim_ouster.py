@@ -22,6 +22,7 @@ from simulators.clock import NS, SimClock
 from simulators.device import SimDeviceSpec
 from simulators.ouster import Crc64Rows, OusterSim, OusterSimOptions, crc64_xz
 from simulators.ouster_http import OusterHttpServer, metadata_document
+from simulators.raycast import WATER
 from simulators.runner import load_scenario, parse_scenario
 from simulators.world import World, attitude_matrix
 from tests.conftest import drain_into, free_udp_port
@@ -292,6 +293,20 @@ def test_known_range_dead_ahead() -> None:
     assert f.range_mm[beam, col] / 1000 == pytest.approx(42.0, abs=0.003)
 
 
+def test_targets_return_strong_the_sea_weak() -> None:
+    dev = make({**NEAR, "water": {"return_probability": 1.0, "falloff": 0.0}})
+    f = frame(dev)
+    d = decode(f.packets, 64, RNG19)
+    lab = f.label.T
+    sea, tgt = lab == WATER, lab >= 0
+    assert sea.sum() > 5000
+    assert tgt.sum() > 500
+    assert np.all((d["refl"][sea] >= 1) & (d["refl"][sea] <= 8))
+    assert np.all(d["refl"][tgt] >= 11)
+    assert np.median(d["signal"][tgt]) > 3 * np.median(d["signal"][sea])
+    assert np.all(d["nir"] > 0)  # ambient light on every pixel, return or not
+
+
 # --- the vendor SDK as an oracle -----------------------------------------------------------------
 
 @pytest.mark.parametrize(("model", "profile", "fw"), [
@@ -452,7 +467,11 @@ def test_http_api_answers_and_post_config_changes_the_mode() -> None:
 
 # --- the device on the wire ----------------------------------------------------------------------
 
-def test_device_delivers_lidar_and_imu_over_udp_faster_than_real_time() -> None:
+def run_on_udp(speed: float, until_ms: int, post_at_ms: int | None = None,
+               post: dict[str, Any] | None = None,
+               ) -> tuple[dict[str, Any], dict[str, Any], dict[str, list[bytes]]]:
+    """Run a device sending to two local sockets until ``until_ms`` of sim time, POSTing
+    ``post`` to its HTTP API at ``post_at_ms``; (final status, config read back, datagrams)."""
     lidar_port, imu_port = free_udp_port(), free_udp_port()
     socks, got = [], {"lidar": [], "imu": []}
     for port in (lidar_port, imu_port):
@@ -464,28 +483,26 @@ def test_device_delivers_lidar_and_imu_over_udp_faster_than_real_time() -> None:
 
     async def main() -> tuple[dict[str, Any], dict[str, Any]]:
         dev = make(NEAR, target=f"127.0.0.1:{lidar_port}", imu_target=f"127.0.0.1:{imu_port}",
-                   clock=SimClock(T0, speed=2.0))
+                   clock=SimClock(T0, speed=speed), reinit_s=0.05)
         loop = asyncio.get_running_loop()
         drains = [drain_into(s, got[k]) for s, k in zip(socks, got, strict=True)]
         for s, dr in zip(socks, drains, strict=True):
             loop.add_reader(s.fileno(), dr)
         task = asyncio.ensure_future(dev.run())
-        await dev.clock.sleep_until(T0 + 50_000_000)
-        assert "http" in dev.status()
+        await dev.clock.sleep_until(T0 + 20_000_000)
         base = "http://" + dev.status()["http"]
-        cfg = await asyncio.to_thread(http, base, "/api/v1/sensor/config")
-        await dev.clock.sleep_until(T0 + 350_000_000)
-        # reconfigured while it sends: the next frames come in the new profile
-        await asyncio.to_thread(http, base, "/api/v1/sensor/config",
-                                {"udp_profile_lidar": "LEGACY"})
-        await dev.clock.sleep_until(T0 + 900_000_000)
+        _, cfg = await asyncio.to_thread(http, base, "/api/v1/sensor/config")
+        if post_at_ms is not None:
+            await dev.clock.sleep_until(T0 + post_at_ms * 1_000_000)
+            await asyncio.to_thread(http, base, "/api/v1/sensor/config", post)
+        await dev.clock.sleep_until(T0 + until_ms * 1_000_000)
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
         await asyncio.sleep(0.05)
         for s, dr in zip(socks, drains, strict=True):
             dr()
             loop.remove_reader(s.fileno())
-        return dev.status(), cfg[1]
+        return dev.status(), cfg
 
     try:
         status, cfg = asyncio.run(main())
@@ -495,27 +512,44 @@ def test_device_delivers_lidar_and_imu_over_udp_faster_than_real_time() -> None:
     assert cfg["udp_port_lidar"] == lidar_port
     assert cfg["udp_port_imu"] == imu_port
     assert "http" not in status  # the API stopped with the device
+    assert status["packets"] == len(got["lidar"])
+    assert status["imu_packets"] == len(got["imu"])
+    return status, cfg, got
+
+
+def test_device_delivers_lidar_and_imu_over_udp_faster_than_real_time() -> None:
+    status, _, got = run_on_udp(speed=2.0, until_ms=600)
     lidar, imu = got["lidar"], got["imu"]
-    sizes = [len(p) for p in lidar]
-    assert set(sizes) == {12544, 12608}
-    n_rng19 = sizes.count(12544)
-    assert sizes == [12544] * n_rng19 + [12608] * (len(sizes) - n_rng19)
+    assert len(lidar) >= 64
+    assert len(imu) >= 10
+    assert {len(p) for p in lidar} == {12544}
     assert {len(p) for p in imu} == {48}
-    assert status["packets"] == len(lidar)
-    assert status["imu_packets"] == len(imu)
-    assert status["profile"] == "LEGACY"
-    assert 3 * 64 <= len(lidar) <= 10 * 64
-    assert 40 <= len(imu) <= 100
-    rng19, legacy = lidar[:n_rng19], lidar[n_rng19:]
-    fids = [struct.unpack_from("<H", p, 2)[0] for p in rng19]
+    fids = [struct.unpack_from("<H", p, 2)[0] for p in lidar]
     assert fids == sorted(fids)
     assert set(np.diff(np.unique(fids))) <= {1}
-    assert {int.from_bytes(p[4:7], "little") for p in rng19} == {status["init_id"] - 1}
+    assert {int.from_bytes(p[4:7], "little") for p in lidar} == {status["init_id"]}
     assert all(crc64_xz(p[:-8]) == struct.unpack_from("<Q", p, len(p) - 8)[0]
-               for p in rng19[:3])
-    d = decode(legacy, 64, "LEGACY")
-    assert np.all(np.diff(d["fid"].astype(int)) >= 0)
-    assert d["fid"][0] < 5  # the frame count restarts with the reinitialisation
+               for p in lidar[:3])
+    assert status["frames"] >= 1
+
+
+def test_reconfigured_over_http_while_sending() -> None:
+    # as fast as possible: sim time stands still while the test waits for the HTTP reply
+    status, _, got = run_on_udp(speed=0, until_ms=900, post_at_ms=350,
+                                post={"udp_profile_lidar": "LEGACY"})
+    sizes = [len(p) for p in got["lidar"]]
+    n_rng19 = sizes.count(12544)
+    assert sizes == [12544] * n_rng19 + [12608] * (len(sizes) - n_rng19)
+    # frames 600..602 whole, 603 cut at 350 ms; 50 ms later LEGACY frames 0..3 whole, 4 cut
+    assert 3 * 64 < n_rng19 < 4 * 64
+    assert 4 * 64 < len(sizes) - n_rng19 < 5 * 64
+    assert status["profile"] == "LEGACY"
+    rng19 = got["lidar"][:n_rng19]
+    assert sorted({struct.unpack_from("<H", p, 2)[0] for p in rng19}) == [600, 601, 602, 603]
+    assert {int.from_bytes(p[4:7], "little") for p in rng19} == {status["init_id"] - 1}
+    d = decode(got["lidar"][n_rng19:], 64, "LEGACY")
+    assert sorted(set(d["fid"])) == [0, 1, 2, 3, 4]  # counted from the reinitialisation
+    assert 75 <= len(got["imu"]) <= 90  # 100 Hz, a gap while it reinitialises
 
 
 def test_harbour_ouster_scenario_builds_through_the_registry() -> None:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from drivers.hesai_xt32.calibration import Xt32Calibration
+from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration, parse_angles
 from drivers.hesai_xt32.gps import GpsDecoder, GpsPacket
 from drivers.hesai_xt32.protocol import (
     FULL_TURN,
@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 _LOG = logging.getLogger(__name__)
 # Sequence gaps up to this many packets (about 3 minutes of dual return) count as lost.
 MAX_LOSS_GAP = 1_000_000
+LAYOUT_EVIDENCE = 10  # packets of another layout before it is reported
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,7 +195,9 @@ def _nominal_rpm(rpm: int) -> int:
 
 
 class Xt32Decoder:
-    """Raw XT32 streams -> messages: "points" into a FrameAssembler, "gps" into the GPS decoder.
+    """Raw XT32 streams -> messages: "points" into a FrameAssembler, "gps" into the GPS decoder,
+    and "calibration" (the CSV the live driver read over PTC, tapped for recordings) replaces
+    the angle corrections from then on.
 
     A locked PPS flag in the GPS packets (seen within the last few seconds of receive time)
     makes the point clouds' plausible sensor time GNSS quality. The settings the packets
@@ -215,6 +218,7 @@ class Xt32Decoder:
         self.mode: str | None = None  # what the packets say
         self.rpm: int | None = None  # nominal (600/1200)
         self._reported: set[tuple[Any, ...]] = set()
+        self._layouts: Counter[int] = Counter()  # Hesai packets seen per other laser count
         self._locked_note: bool | None = None
 
     def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
@@ -233,6 +237,16 @@ class Xt32Decoder:
             pkt = self.gps.feed(payload, rx_ns)
             if pkt is not None:
                 self._note_gps(pkt)
+            return []
+        if stream == "calibration":  # the angle file the live driver read over PTC
+            try:
+                el, az = parse_angles(payload.decode("utf-8"), "recorded PTC calibration")
+            except (UnicodeDecodeError, CalibrationError):
+                self.counters["calibration_rejected"] += 1
+                return []
+            old = self.assembler.calibration
+            self.assembler.calibration = Xt32Calibration(el, az, old.firetime_us,
+                                                         "recorded PTC calibration")
             return []
         self.counters["unknown_stream"] += 1
         return []
@@ -285,11 +299,15 @@ class Xt32Decoder:
         self.mode, self.rpm = mode, rpm
 
     def _check_layout(self, payload: bytes) -> None:
-        """A Hesai packet of another layout (an XT16, a QT, ...): say so once."""
+        """Hesai packets of another layout (an XT16, a QT, ...): say so once, after a few,
+        so that a corrupted packet alone does not."""
         if len(payload) >= 8 and payload[:4] == PREFIX and payload[6] != N_CHANNELS:
-            self.report(("channels", payload[6]), "channels",
-                        f"the sensor sends {payload[6]}-channel packets ({len(payload)} bytes); "
-                        f"this driver decodes the {N_CHANNELS}-channel XT32")
+            lasers = payload[6]
+            self._layouts[lasers] += 1
+            if self._layouts[lasers] == LAYOUT_EVIDENCE:
+                self.report(("channels", lasers), "channels",
+                            f"the sensor sends {lasers}-channel packets ({len(payload)} bytes); "
+                            f"this driver decodes the {N_CHANNELS}-channel XT32")
 
     def _note_gps(self, pkt: GpsPacket) -> None:
         if pkt.pps_locked != self._locked_note:  # log the changes, not every packet

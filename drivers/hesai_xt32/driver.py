@@ -166,6 +166,7 @@ class Xt32Driver(Driver):
                 el, az = parse_angles(info.calibration_csv, source)
                 self.calibration = Xt32Calibration(el, az, self.calibration.firetime_us, source)
                 decoder.assembler.calibration = self.calibration
+                self._tap_calibration(info.calibration_csv.encode("utf-8"))
             except CalibrationError as err:
                 info.errors["calibration"] = str(err)
         for what, problem in info.errors.items():
@@ -182,6 +183,14 @@ class Xt32Driver(Driver):
                 decoder.check_sensor_config(cfg.return_mode, cfg.spin_rate)
         if info.status is not None:
             self.notes["ptc_status"] = dataclasses.asdict(info.status)
+
+    def _tap_calibration(self, csv: bytes) -> None:
+        """Hand the PTC calibration to a recorder too, so a replay decodes with it (stream
+        "calibration", which the decoder understands; not listed in ``streams``)."""
+        try:
+            self.raw("calibration", csv, time.time_ns())
+        except Exception:  # a recorder's failure must not stop the sensor
+            self.counters["tap_errors"] += 1
 
     async def _ptc_task(self, host: str, decoder: Xt32Decoder) -> None:
         try:

@@ -43,18 +43,26 @@ _INT64_MAX = (1 << 63) - 1
 
 
 class MismatchLog:
-    """Says each kind of disagreement with the metadata once; counts every occurrence."""
+    """Says each kind of disagreement with the metadata once; counts every occurrence.
 
-    def __init__(self, sensor: str, counters: Counter[str], notes: dict[str, Any]) -> None:
+    A kind is said once it has been seen ``confirm`` times, so that one corrupted packet
+    cannot raise a false alarm; a sensor that really disagrees sends hundreds a second.
+    """
+
+    def __init__(self, sensor: str, counters: Counter[str], notes: dict[str, Any],
+                 confirm: int = 3) -> None:
         self.sensor = sensor
         self.counters = counters
         self.notes = notes
+        self.confirm = confirm
 
     def report(self, kind: str, message: str) -> None:
-        self.counters[f"mismatch_{kind}"] += 1
-        seen: dict[str, str] = self.notes.setdefault("mismatch", {})
-        if kind not in seen:
+        key = f"mismatch_{kind}"
+        self.counters[key] += 1
+        seen: dict[str, str] = self.notes.get("mismatch", {})
+        if kind not in seen and self.counters[key] >= self.confirm:
             seen[kind] = message
+            self.notes["mismatch"] = seen
             _LOG.warning("%s: packets disagree with the metadata (%s): %s", self.sensor, kind,
                          message)
 
@@ -65,10 +73,12 @@ class SensorClock:
     TIME_FROM_INTERNAL_OSC counts from power-on, so it always falls back to host time; the
     other modes go through ``judge_sensor_clock`` (locked when synced to PPS or PTP). The host
     fallback offset follows the lower envelope of (receive - sensor) time, so network jitter
-    does not shake the frames against each other; a jump of more than ``RESET_NS`` restarts it.
+    does not shake the frames against each other: it drops at once to a faster packet and
+    rises at most ``RISE_PER_S`` per second of sensor time (clock drift and NTP slewing stay
+    well under that); a jump of more than ``RESET_NS`` restarts it.
     """
 
-    SLACK_NS = 100_000
+    RISE_PER_S = 1e-3
     RESET_NS = 500_000_000
 
     def __init__(self, sensor: str, mode: str | None, tolerance_s: float,
@@ -78,6 +88,7 @@ class SensorClock:
         self.tolerance_s = tolerance_s
         self.counters = counters
         self._offset: int | None = None
+        self._last_sensor_ns = 0
         self._logged = False
 
     def verdict(self, sensor_ns: int, host_rx_ns: int) -> ClockVerdict:
@@ -93,7 +104,9 @@ class SensorClock:
                 self.counters["clock_resets"] += 1
             self._offset = candidate
         else:
-            self._offset = min(self._offset + self.SLACK_NS, candidate)
+            rise = int(max(sensor_ns - self._last_sensor_ns, 0) * self.RISE_PER_S)
+            self._offset = min(self._offset + rise, candidate)
+        self._last_sensor_ns = sensor_ns
         if not self._logged:
             self._logged = True
             why = ("the sensor counts from power-on (TIME_FROM_INTERNAL_OSC)"
@@ -249,10 +262,10 @@ class FrameAssembler:
         """Frame rate from the column times; serial, init id and alert state of the header."""
         info = self.info
         cols = np.flatnonzero(image.valid_columns)
-        if len(cols) >= 2 * self._cpp and cols[-1] > cols[0]:
-            ts = image.timestamp
-            span = float(np.int64(ts[cols[-1]] - ts[cols[0]]))
-            period = span / float(cols[-1] - cols[0]) * self._width
+        if len(cols) >= 2 * self._cpp:
+            # The median column step: one corrupted timestamp does not move it.
+            steps = np.diff(image.timestamp[cols].view(np.int64)) / np.diff(cols)
+            period = float(np.median(steps)) * self._width
             expected = 1e9 / info.fps
             if not 0.8 < period / expected < 1.25:
                 self.mismatch.report(
@@ -262,12 +275,14 @@ class FrameAssembler:
                     f"says {info.lidar_mode} ({expected / 1e6:.1f} ms per frame)")
         if self.layout.legacy:
             return
+        # Only when no packet of the frame agrees: a flipped bit in one header is not a sensor.
         sn = int(image.prod_sn[-1])
-        if info.prod_sn.isdigit() and sn != int(info.prod_sn):
+        if info.prod_sn.isdigit() and (image.prod_sn != int(info.prod_sn)).all():
             self.mismatch.report("serial", f"packets come from serial {sn}, the metadata "
                                            f"describes {info.prod_sn}")
         init = int(image.init_id[-1])
-        if info.initialization_id is not None and init != info.initialization_id:
+        if info.initialization_id is not None and (
+                image.init_id != info.initialization_id).all():
             self.mismatch.report("init_id", f"init_id {init} differs from the metadata's "
                                             f"{info.initialization_id}: the sensor was "
                                             "re-initialised since it was read")

@@ -13,7 +13,7 @@ import asyncio
 import logging
 import time
 from collections import Counter, deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO, ClassVar
 
@@ -185,7 +185,7 @@ class OusterDriver(Driver):
         failed: asyncio.Future[None] = loop.create_future()
         last_rx = [time.monotonic()]
 
-        def receiver(stream: str):  # noqa: ANN202
+        def receiver(stream: str) -> Callable[[bytes, int], None]:
             def on_datagram(data: bytes, rx_ns: int) -> None:
                 last_rx[0] = time.monotonic()
                 try:
@@ -205,7 +205,7 @@ class OusterDriver(Driver):
                 failed.set_exception(DriverError(f"{self.name}: UDP socket error: {exc}"))
 
         transports: list[asyncio.DatagramTransport] = []
-        socks = []
+        socks: list[tuple[str, Any]] = []
         try:
             for stream, listen, port in (("lidar", opts.lidar_listen, LIDAR_PORT),
                                          ("imu", opts.imu_listen, IMU_PORT)):
@@ -234,13 +234,17 @@ class OusterDriver(Driver):
                     for message in decoder.flush():
                         publish(message)
                         self.mark_published()
-                for stream, sock in socks:
-                    drops = kernel_drops(sock)
-                    if drops is not None:
-                        self.counters[f"{stream}_kernel_drops"] = drops
+                self._read_kernel_drops(socks)
         finally:
+            self._read_kernel_drops(socks)
             for transport in transports:
                 transport.close()
+
+    def _read_kernel_drops(self, socks: list[tuple[str, Any]]) -> None:
+        for stream, sock in socks:
+            drops = kernel_drops(sock)
+            if drops is not None:
+                self.counters[f"{stream}_kernel_drops"] = drops
 
 
 def replay_pcap(

@@ -95,9 +95,9 @@ class SensorInfo:
 
     def describe(self) -> str:
         mode = self.lidar_mode or f"{self.columns_per_frame}x{self.fps}"
-        fw = ".".join(map(str, self.fw_version)) if self.fw_version else "fw unknown"
+        fw = "fw " + ".".join(map(str, self.fw_version)) if self.fw_version else "fw unknown"
         return (f"{self.prod_line or 'Ouster'} {self.prod_sn or ''} {self.channels} ch {mode} "
-                f"{self.profile} fw {fw}".replace("  ", " "))
+                f"{self.profile} {fw}".replace("  ", " "))
 
 
 def parse_fw_version(*texts: str) -> tuple[int, int, int] | None:
@@ -243,7 +243,7 @@ def _parse(doc: dict[str, Any], source: str) -> SensorInfo:
     window = fmt.get("column_window", (0, cols - 1))
     win = _floats(window, fmt_key + "column_window", 2).astype(int)
     if not (0 <= win[0] < cols and 0 <= win[1] < cols):
-        raise MetadataError(f"{fmt_key}column_window {list(win)} outside 0..{cols - 1}")
+        raise MetadataError(f"{fmt_key}column_window {win.tolist()} outside 0..{cols - 1}")
 
     profile = str(fmt.get("udp_profile_lidar") or config.get("udp_profile_lidar") or LEGACY)
     if profile not in PROFILES:

@@ -1,0 +1,241 @@
+"""Benchmark: the Ouster driver's decode against ouster-sdk, side by side, on the sample pcaps.
+
+For each of the four recordings in ``shared/data/ouster/`` (one frame each), on one core:
+
+- ours, packets -> frame: the driver's decoder (``OusterDecoder.feed``: per-packet checks,
+  frame assembly, the vectorised decode and XYZ) from lidar payloads in memory to a
+  ``PointCloud`` of the valid returns with per-point times, channels and reflectivity;
+- sdk, packets -> frame: ouster-sdk's ``FrameBatcher`` into a ``LidarFrame`` plus ``XYZLut``
+  (float64 (H, W, 3) for every pixel), from ``LidarPacket`` objects in memory;
+- sdk + points: the same, then the valid points picked out with numpy (``xyz[range != 0]``
+  and their column times), which is what a driver has to publish;
+- ours / sdk, pcap -> frame: both again from the file (``edge.pcap`` + our decoder; the SDK's
+  ``PcapPacketSource`` + batcher + ``XYZLut``).
+
+Ratio = SDK time / our time for the same work (above 1: we are faster). ouster-sdk is a
+test/bench-only oracle (its licence includes the Ouster freeware EULA). Writes
+bench/out/ouster_decode.json. Run: ``PYTHONPATH=. python bench/bench_ouster_decode.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import logging
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from drivers.ouster import OusterDecoder, load_metadata, replay_pcap  # noqa: E402
+from drivers.ouster.crc import crc64_xz  # noqa: E402
+from drivers.ouster.protocol import layout_for  # noqa: E402
+from edge.pcap import read_udp  # noqa: E402
+
+RECORDINGS = [
+    ("OS-1-64 LEGACY 64x1024", "OS-1-64_1024x10_fw20.pcap", "OS-1-64_sensor_config_reduced.json"),
+    ("OS-1-32 LEGACY 32x1024", "OS-1-32-G_v2.1.1_1024x10.pcap", "OS-1-32-G_v2.1.1_1024x10.json"),
+    ("OS-2-128 RNG19 128x1024", "OS-2-128-U1_v2.3.0_1024x10.pcap",
+     "OS-2-128-U1_v2.3.0_1024x10.json"),
+    ("OS-0-128 fw3.2 RNG19 1 pkt + CRC", "shot_limiting_test.pcap", "shot_limiting_test.json"),
+]
+
+
+def find_data() -> Path:
+    for base in (REPO.parent / "shared", REPO.parent.parent / "shared"):
+        if (base / "data/ouster").exists():
+            return base / "data/ouster"
+    raise SystemExit("shared/data/ouster not found beside the repository")
+
+
+def pin_one_core() -> int | None:
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
+
+
+def measure(fn: Callable[[], object], seconds: float, min_runs: int = 20) -> list[float]:
+    for _ in range(3):
+        fn()  # warm caches, tables and allocator
+    times: list[float] = []
+    end = time.perf_counter() + seconds
+    while len(times) < min_runs or time.perf_counter() < end:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def with_frame_id(payload: bytes, fid: int, legacy: bool, crc: bool) -> bytes:
+    """The same packet in another frame, so a long-lived decoder sees a new frame each time."""
+    data = bytearray(payload)
+    if legacy:
+        col = len(data) // 16
+        for k in range(16):
+            data[k * col + 10:k * col + 12] = fid.to_bytes(2, "little")
+    else:
+        data[2:4] = fid.to_bytes(2, "little")
+        if crc:
+            data[-8:] = crc64_xz(bytes(data[:-8])).to_bytes(8, "little")
+    return bytes(data)
+
+
+def our_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], int, int]]:
+    info = load_metadata(meta)
+    lay = layout_for(info)
+    lidar = [p.payload for p in read_udp(pcap) if len(p.payload) == lay.size]
+    frames = [[with_frame_id(p, fid, lay.legacy, info.fw_version is not None
+                             and info.fw_version[0] >= 3) for p in lidar] for fid in range(8)]
+    decoder = OusterDecoder("bench", info)
+    state = {"i": 0}
+    now = time.time_ns()
+
+    def decode() -> int:
+        batch = frames[state["i"] % 8]
+        state["i"] += 1
+        n = 0
+        for p in batch:
+            for frame in decoder.feed("lidar", p, now):
+                n += len(frame)
+        return n
+
+    points = max(decode(), decode())  # a one-packet capture emits on the next frame
+
+    def from_file() -> int:
+        return sum(len(f) for f in replay_pcap(pcap, info, include_partial=True))
+
+    return {"ours, packets -> frame": (decode, len(lidar), points),
+            "ours, pcap -> frame": (from_file, len(lidar), from_file())}
+
+
+def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], int, int]]:
+    from ouster.sdk import core
+    from ouster.sdk import pcap as opcap
+
+    info = core.SensorInfo(meta.read_text())
+    packets = [pk for _, pk in opcap.PcapPacketSource(str(pcap), sensor_info=[info])]
+    lidar = [pk for pk in packets if isinstance(pk, core.LidarPacket)]
+    xyzlut = core.XYZLut(info)
+
+    def batch(source) -> object:
+        batcher, frame = core.FrameBatcher(info), core.LidarFrame(info)
+        for pk in source:
+            if isinstance(pk, core.LidarPacket) and batcher.batch(pk, frame):
+                break
+        return frame
+
+    def decode() -> object:
+        frame = batch(lidar)
+        return frame, xyzlut(frame)
+
+    def points() -> int:
+        frame, xyz = decode()
+        valid = frame.field(core.ChanField.RANGE) != 0
+        pts = xyz[valid]
+        times = np.broadcast_to(frame.timestamp, valid.shape)[valid]
+        assert len(times) == len(pts)
+        return len(pts)
+
+    def from_file() -> object:
+        source = (pk for _, pk in opcap.PcapPacketSource(str(pcap), sensor_info=[info]))
+        frame = batch(source)
+        return xyzlut(frame)
+
+    n_points = points()
+    return {"sdk, packets -> frame": (decode, len(lidar), n_points),
+            "sdk + points": (points, len(lidar), n_points),
+            "sdk, pcap -> frame": (from_file, len(lidar), n_points)}
+
+
+def run(seconds: float) -> dict[str, object]:
+    data = find_data()
+    results: dict[str, object] = {}
+    for label, pcap, meta in RECORDINGS:
+        cases = our_cases(data / pcap, data / meta)
+        try:
+            cases.update(sdk_cases(data / pcap, data / meta))
+        except ImportError:
+            print("ouster-sdk not installed: only our side is measured", file=sys.stderr)
+        rows: dict[str, dict[str, float]] = {}
+        for name, (fn, n_packets, n_points) in cases.items():
+            t = measure(fn, seconds)
+            med = statistics.median(t)
+            rows[name] = {"runs": len(t), "median_s": med, "best_s": min(t),
+                          "packets": n_packets, "points": n_points,
+                          "packets_per_s": n_packets / med, "points_per_s": n_points / med,
+                          "ms_per_frame": med * 1e3}
+        for ours, theirs in (("ours, packets -> frame", "sdk, packets -> frame"),
+                             ("ours, packets -> frame", "sdk + points"),
+                             ("ours, pcap -> frame", "sdk, pcap -> frame")):
+            if theirs in rows:
+                rows[theirs]["ratio_ours_over_theirs"] = (rows[theirs]["median_s"]
+                                                          / rows[ours]["median_s"])
+        results[label] = rows
+    return results
+
+
+def table(results: dict[str, dict[str, dict[str, float]]]) -> str:
+    head = (f"{'recording':34s} {'case':24s} {'packets/s':>10s} {'points/s':>12s} "
+            f"{'ms/frame':>9s} {'ours/sdk':>9s}")
+    lines = [head, "-" * len(head)]
+    for label, rows in results.items():
+        for i, (name, r) in enumerate(rows.items()):
+            ratio = r.get("ratio_ours_over_theirs")
+            lines.append(f"{label if i == 0 else '':34s} {name:24s} {r['packets_per_s']:10,.0f} "
+                         f"{r['points_per_s']:12,.0f} {r['ms_per_frame']:9.3f} "
+                         f"{'' if ratio is None else f'{ratio:8.2f}x':>9s}")
+    return "\n".join(lines)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=1.0, help="time per case")
+    args = parser.parse_args()
+    logging.disable(logging.WARNING)  # the captures' power-on clocks warn once per decoder
+    warnings.simplefilter("ignore", FutureWarning)
+    core = pin_one_core()
+    results = run(args.seconds)
+    try:
+        sdk_version = importlib.metadata.version("ouster-sdk")
+    except importlib.metadata.PackageNotFoundError:
+        sdk_version = None
+    report = {"machine": {"cpu": cpu_model(), "cores_visible": os.cpu_count(),
+                          "pinned_core": core, "python": platform.python_version(),
+                          "numpy": np.__version__, "ouster_sdk": sdk_version,
+                          "platform": platform.platform()},
+              "results": results}
+    print(table(results))  # type: ignore[arg-type]
+    print("\nours/sdk: the SDK's time over ours for the same frame (above 1: we are faster).")
+    print("'sdk, packets -> frame' gives an (H, W, 3) image; 'sdk + points' also picks the")
+    print("valid returns and their times, as our PointCloud carries them.")
+    out_dir = REPO / "bench" / "out"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "ouster_decode.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out_dir / 'ouster_decode.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
