@@ -41,15 +41,19 @@ class Harness:
     def __init__(self, tmp: Path, speed: float = 1.0) -> None:
         self.tmp = tmp
         self.speed = speed
-        self.lidar_port, self.gnss_port, self.nmea_port = (free_udp_port() for _ in range(3))
+        self.lidar_port, self.gnss_port, self.nmea_port, self.gps_port = (
+            free_udp_port() for _ in range(4))
         scen = yaml.safe_load(SCENARIO.read_text())
         for dev in scen["devices"]:
             port = self.lidar_port if dev["sim"] == "hesai_xt32" else self.gnss_port
             dev["target"] = f"127.0.0.1:{port}"
+            if dev["sim"] == "hesai_xt32":
+                dev["gps_target"] = f"127.0.0.1:{self.gps_port}"
         self.scenario = tmp / "scenario.yaml"
         self.scenario.write_text(yaml.safe_dump(scen))
         cfg = yaml.safe_load(DEMO_CONFIG.read_text())
         cfg["sensors"]["lidar_bow"]["listen"] = f"127.0.0.1:{self.lidar_port}"
+        cfg["sensors"]["lidar_bow"]["gps_listen"] = f"127.0.0.1:{self.gps_port}"
         cfg["sensors"]["gnss"]["listen"] = f"127.0.0.1:{self.gnss_port}"
         cfg["outputs"][0]["target"] = f"127.0.0.1:{self.nmea_port}"
         cfg["outputs"][0]["target_rate_hz"] = 2.0

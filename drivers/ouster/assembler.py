@@ -153,8 +153,11 @@ class FrameAssembler:
         self._expected[np.unique(window // cpp)] = True
         self._n_expected = int(self._expected.sum())
         self._buf = np.empty((self._packets, lay.size), dtype=np.uint8)
-        self._have = np.zeros(self._packets, dtype=bool)
-        self._n = 0
+        self._rows = memoryview(self._buf).cast("B")  # plain slice copies: the cheapest
+        self._have = bytearray(self._packets)  # per packet index: 1 once it arrived
+        self._expected_b = self._expected.astype(np.uint8).tobytes()
+        self._n = 0  # packets in the open frame
+        self._n_in_window = 0  # of which the column window expects
         self._fid: int | None = None
         self._last_fid: int | None = None  # the frame delivered last
         self._recent: deque[int] = deque(maxlen=4)
@@ -208,16 +211,19 @@ class FrameAssembler:
                 out.append(self._emit())
             self._start(fid)
         index = first // self._cpp
-        if self._have[index]:
+        have = self._have
+        if have[index]:
             c["duplicates"] += 1
             return out
-        self._buf[index] = np.frombuffer(payload, dtype=np.uint8)
-        self._have[index] = True
+        size = self._size
+        self._rows[index * size:(index + 1) * size] = payload
+        have[index] = 1
         self._n += 1
+        self._n_in_window += self._expected_b[index]
         c["accepted"] += 1
         self._last_rx = host_rx_ns
         self._last_ts = int.from_bytes(payload[self._ts_at:self._ts_at + 8], "little")
-        if self._n >= self._n_expected and self._have[self._expected].all():
+        if self._n_in_window == self._n_expected:
             out.append(self._emit())
         return out
 
@@ -307,9 +313,9 @@ class FrameAssembler:
 
     def _emit(self) -> PointCloud:
         c = self.counters
-        have = self._have
-        complete = bool(have[self._expected].all())
-        rows = self._buf if have.all() else self._buf[have]
+        have = np.frombuffer(self._have, dtype=bool)
+        complete = self._n_in_window == self._n_expected
+        rows = self._buf if self._n == self._packets else self._buf[have]
         image = decode_packets(rows, self.layout, self._width, ("range", "reflectivity"))
         if image.bad_columns:
             c["columns_bad_measurement_id"] += image.bad_columns
@@ -330,8 +336,8 @@ class FrameAssembler:
         self._recent.append(fid)
         self._last_fid = fid
         self._fid = None
-        have[:] = False
-        self._n = 0
+        self._have[:] = bytes(self._packets)
+        self._n = self._n_in_window = 0
         return PointCloud(
             sensor=self.sensor, stamp_ns=stamp, xyz=pts.xyz, t_ns=t_ns,
             intensity=pts.reflectivity.astype(np.float32), channel=pts.channel,

@@ -319,10 +319,15 @@ class Points:
     t_sensor_ns: npt.NDArray[np.int64]  # (M,) the column timestamps, sensor clock
     reflectivity: npt.NDArray[np.uint8]
     channel: npt.NDArray[np.uint16]  # beam (row) index
-    column: npt.NDArray[np.intp]  # staggered column (measurement_id)
+    per_column: npt.NDArray[np.intp]  # (W,) points in each staggered column
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
+
+    @property
+    def column(self) -> npt.NDArray[np.intp]:
+        """The staggered column (measurement_id) of each point."""
+        return np.repeat(np.arange(len(self.per_column)), self.per_column)
 
 
 def frame_points(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
@@ -348,8 +353,7 @@ def frame_points(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
     refl = image.fields_t.get("reflectivity")
     reflectivity = (np.take(refl.reshape(-1), idx) if refl is not None
                     else np.zeros(len(idx), dtype=np.uint8))
-    column = np.repeat(np.arange(lut.width), per_column)
-    return Points(xyz, t, reflectivity, np.take(lut.channel_of_pixel, idx), column)
+    return Points(xyz, t, reflectivity, np.take(lut.channel_of_pixel, idx), per_column)
 
 
 _ROW = np.dtype("V12")  # one xyz row of float32, moved as a unit

@@ -10,6 +10,7 @@ sensors:
     driver: hesai_xt32
     listen: "127.0.0.1:2368"
     max_range_m: 200.0      # past the 120 m spec: large, reflective hulls still return
+    gps_listen: "127.0.0.1:10112"  # the sensor's GPS packets; 10110 carries our NMEA output
     mount: {x: 2.0, y: 0.0, z: -2.5}
   gnss:
     driver: nmea_gnss

@@ -43,6 +43,7 @@ devices:
   - name: lidar_bow
     sim: hesai_xt32
     target: "127.0.0.1:2368"
+    gps_target: "127.0.0.1:10112"
     mount: {x: 2.0, z: -2.5}
     rpm: 600
     return_mode: strongest

@@ -30,5 +30,5 @@ targets:
 water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
 spray: {points_per_frame: 30, radius_m: 6.0}
 devices:
-  - {name: lidar_bow, sim: hesai_xt32, target: "127.0.0.1:2368", mount: {x: 2.0, z: -2.5}}
+  - {name: lidar_bow, sim: hesai_xt32, target: "127.0.0.1:2368", gps_target: "127.0.0.1:10112", mount: {x: 2.0, z: -2.5}}
   - {name: gnss, sim: nmea_gnss, target: "127.0.0.1:10111", mount: {x: 0.0, z: -3.0}, rate_hz: 5}
