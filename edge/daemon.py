@@ -47,7 +47,13 @@ from edge.plugins import Registry
 from edge.scheduler import PROFILES, Scheduler, TickPipeline
 from edge.sdnotify import Notifier
 from edge.sink import Sink
-from edge.status import SensorHealth, report_targets, summary_line, write_status_file
+from edge.status import (
+    SensorHealth,
+    SensorState,
+    report_targets,
+    summary_line,
+    write_status_file,
+)
 from edge.supervisor import Supervised
 
 if TYPE_CHECKING:
@@ -269,6 +275,8 @@ class Daemon:
             self.state = "running"
             self.notifier.ready(summary_line(self.status()))
             aux.append(asyncio.create_task(self._status_loop(), name="status"))
+            if self.replay is None:
+                aux.append(asyncio.create_task(self._health_loop(), name="health"))
             interval = self.notifier.watchdog_interval_s()
             if interval is not None and self.notifier.enabled:
                 aux.append(asyncio.create_task(self._watchdog_loop(interval), name="watchdog"))
@@ -328,6 +336,36 @@ class Daemon:
                 return
             await asyncio.sleep(0.002)
 
+    # A sensor that has a frame period is missing after this many periods of silence: the
+    # first frame that does not come is noticed half a period after it was due.
+    STALE_PERIODS = 1.5
+
+    def _timeouts(self) -> dict[str, float]:
+        default = self.config.raw.status.sensor_timeout_s
+        out = {}
+        for name, drv in self.drivers.items():
+            period = getattr(drv, "expected_period_s", None)
+            out[name] = min(default, self.STALE_PERIODS * period) if period else default
+        return out
+
+    def _update_health(self, now: float) -> dict[str, SensorState]:
+        assert self.health is not None
+        return self.health.update({n: d.last_message_mono for n, d in self.drivers.items()},
+                                  now, self._timeouts())
+
+    async def _health_loop(self) -> None:
+        """Check sensor silence a few times per frame period; publish a change at once."""
+        while True:
+            timeouts = self._timeouts()
+            await asyncio.sleep(max(0.01, min(timeouts.values(), default=1.0) / 4))
+            if self.health is None:
+                continue
+            before = dict(self.health.states)
+            if self._update_health(time.monotonic()) != before:
+                status = self.status()
+                self.notifier.status(summary_line(status))
+                self._write(status)
+
     async def _status_loop(self) -> None:
         interval = self.config.raw.status.interval_s
         while True:
@@ -376,8 +414,7 @@ class Daemon:
         now = time.monotonic()
         states = {}
         if self.health is not None:
-            states = self.health.update(
-                {n: d.last_message_mono for n, d in self.drivers.items()}, now)
+            states = self._update_health(now)
         sensors: dict[str, Any] = {}
         for name, drv in self.drivers.items():
             try:

@@ -42,13 +42,19 @@ class SensorHealth:
         self.states: dict[str, SensorState] = {n: SensorState.STARTING for n in names}
         self.ages: dict[str, float | None] = {n: None for n in self.states}
 
-    def update(self, last_seen: Mapping[str, float | None], now: float) -> dict[str, SensorState]:
-        """Recompute every sensor's state; log each change."""
+    def update(self, last_seen: Mapping[str, float | None], now: float,
+               timeouts: Mapping[str, float] | None = None) -> dict[str, SensorState]:
+        """Recompute every sensor's state; log each change.
+
+        ``timeouts`` overrides the silence allowed per sensor (a LiDAR's is about its frame
+        period, so a dead one is reported within a frame, not after a second).
+        """
         for name, old in self.states.items():
             seen = last_seen.get(name)
             age = None if seen is None else max(0.0, now - seen)
             self.ages[name] = age
-            if age is not None and age <= self.timeout_s:
+            limit = self.timeout_s if timeouts is None else timeouts.get(name, self.timeout_s)
+            if age is not None and age <= limit:
                 new = SensorState.OK
             elif seen is None and now - self.started_mono <= self.timeout_s:
                 new = SensorState.STARTING
