@@ -20,8 +20,9 @@ from edge.config import Mount
 from edge.pcap import read_udp, write_pcap
 from simulators.clock import NS, SimClock
 from simulators.device import SimDeviceSpec
-from simulators.ouster import Crc64Rows, OusterSim, OusterSimOptions, crc64_xz
+from simulators.ouster import OusterSim, OusterSimOptions
 from simulators.ouster_http import OusterHttpServer, metadata_document
+from simulators.ouster_packets import Crc64Rows, crc64_xz
 from simulators.raycast import WATER
 from simulators.runner import load_scenario, parse_scenario
 from simulators.world import World, attitude_matrix
