@@ -32,7 +32,8 @@ class Pipeline:
             if detections:
                 pts = np.array([d.position for d in detections])
                 lat, lon, _ = body_to_geodetic(pts, nav)
-                geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name)
+                geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name,
+                                    float(max(d.extent[0], d.extent[1])))
                        for a, o, d in zip(lat, lon, detections, strict=True)]
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)

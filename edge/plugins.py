@@ -22,6 +22,7 @@ ENTRY_POINT_GROUP = "edge.plugins"
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.hesai_xt32",
     "drivers.nmea_gnss",
+    "drivers.ouster",
     "plugins.lidar_strategy",
     "plugins.nmea_udp",
     "simulators.plugin",

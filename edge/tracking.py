@@ -30,6 +30,7 @@ class GeoDetection:
     lon_deg: float
     n_points: int
     class_name: str = "unknown"
+    length_m: float = 0.0  # longest horizontal extent of its box
 
 
 @dataclass
@@ -43,6 +44,7 @@ class _Track:
     hits: int
     n_points: int
     class_name: str
+    length_m: float = 0.0
 
 
 class NearestTracker:
@@ -97,18 +99,21 @@ class NearestTracker:
                 matched_det.add(int(c))
 
         # A detection near an existing track (or one started this frame) is a fragment of
-        # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target.
+        # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target:
+        # "near" is within fragment_m of the obstacle's hull, so half its length counts.
         occupied = [*pred_ne]
+        reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
         for i, det in enumerate(detections):
             if i in matched_det:
                 continue
-            if occupied and np.min(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)) \
-                    < self.cfg.fragment_m:
+            if occupied and np.any(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)
+                                   < np.array(reach)):
                 continue
             occupied.append(det_ne[i])
+            reach.append(self.cfg.fragment_m + det.length_m / 2)
             self._tracks.append(_Track(self._next_id, self._free_number(), det.lat_deg,
                                        det.lon_deg, t_ns, np.zeros(2), 1, det.n_points,
-                                       det.class_name))
+                                       det.class_name, det.length_m))
             self._next_id += 1
 
         out: list[Target] = []
@@ -149,6 +154,7 @@ class NearestTracker:
         tr.hits += 1
         tr.n_points = det.n_points
         tr.class_name = det.class_name
+        tr.length_m = max(det.length_m, 0.9 * tr.length_m)  # fragments must not shrink it
 
     def _target(self, tr: _Track, own: NavState, status: str, t_ns: int | None = None
                 ) -> Target:

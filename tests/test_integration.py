@@ -38,22 +38,40 @@ NM = 1852.0
 class Harness:
     """Writes a scenario and a daemon config on free loopback ports; runs both processes."""
 
-    def __init__(self, tmp: Path, speed: float = 1.0) -> None:
+    def __init__(self, tmp: Path, speed: float = 1.0, lidar: str = "hesai_xt32") -> None:
+        tmp.mkdir(parents=True, exist_ok=True)
         self.tmp = tmp
         self.speed = speed
-        self.lidar_port, self.gnss_port, self.nmea_port, self.gps_port = (
+        self.lidar_port, self.gnss_port, self.nmea_port, self.aux_port = (
             free_udp_port() for _ in range(4))
+        http_port = free_udp_port()  # a free number; TCP and UDP ports are separate spaces
         scen = yaml.safe_load(SCENARIO.read_text())
+        cfg = yaml.safe_load(DEMO_CONFIG.read_text())
+        mount = cfg["sensors"]["lidar_bow"]["mount"]
         for dev in scen["devices"]:
-            port = self.lidar_port if dev["sim"] == "hesai_xt32" else self.gnss_port
-            dev["target"] = f"127.0.0.1:{port}"
-            if dev["sim"] == "hesai_xt32":
-                dev["gps_target"] = f"127.0.0.1:{self.gps_port}"
+            if dev["sim"] == "nmea_gnss":
+                dev["target"] = f"127.0.0.1:{self.gnss_port}"
+        lidar_dev = next(d for d in scen["devices"] if d["name"] == "lidar_bow")
+        lidar_dev.clear()
+        if lidar == "hesai_xt32":
+            lidar_dev.update(name="lidar_bow", sim="hesai_xt32", mount=mount,
+                             target=f"127.0.0.1:{self.lidar_port}",
+                             gps_target=f"127.0.0.1:{self.aux_port}")
+            block = {"driver": "hesai_xt32", "listen": f"127.0.0.1:{self.lidar_port}",
+                     "gps_listen": f"127.0.0.1:{self.aux_port}"}
+        else:  # a simulated OS1-64 1024x10; the driver reads its metadata over HTTP
+            lidar_dev.update(name="lidar_bow", sim="ouster", mount=mount, model="OS1-64",
+                             lidar_mode="1024x10", target=f"127.0.0.1:{self.lidar_port}",
+                             imu_target=f"127.0.0.1:{self.aux_port}",
+                             http=f"127.0.0.1:{http_port}",
+                             timestamp_mode="TIME_FROM_SYNC_PULSE_IN")
+            block = {"driver": "ouster", "sensor_host": f"127.0.0.1:{http_port}",
+                     "lidar_listen": f"127.0.0.1:{self.lidar_port}",
+                     "imu_listen": f"127.0.0.1:{self.aux_port}"}
         self.scenario = tmp / "scenario.yaml"
         self.scenario.write_text(yaml.safe_dump(scen))
-        cfg = yaml.safe_load(DEMO_CONFIG.read_text())
-        cfg["sensors"]["lidar_bow"]["listen"] = f"127.0.0.1:{self.lidar_port}"
-        cfg["sensors"]["lidar_bow"]["gps_listen"] = f"127.0.0.1:{self.gps_port}"
+        # The sensor block is the only thing that differs between LiDAR models.
+        cfg["sensors"]["lidar_bow"] = {**block, "mount": mount, "max_range_m": 200.0}
         cfg["sensors"]["gnss"]["listen"] = f"127.0.0.1:{self.gnss_port}"
         cfg["outputs"][0]["target"] = f"127.0.0.1:{self.nmea_port}"
         cfg["outputs"][0]["target_rate_hz"] = 2.0
@@ -163,10 +181,12 @@ def _truth_at(tracks, tid: str, t_ns: int) -> tuple[float, float]:
     return float(np.interp(t_ns, t, lat)), float(np.interp(t_ns, t, lon))
 
 
-def test_every_target_reaches_the_plotter_within_3_m(harness):
-    harness.start_sim(seconds=40)
+def check_plotter_feed(harness: Harness, seconds: float) -> dict[str, tuple[int, float]]:
+    """Run simulator + daemon; every target in the feed within 3 m, one number each, TTM
+    consistent with TLL and own ship. Returns {target: (reports, worst error m)}."""
+    harness.start_sim(seconds=seconds + 20)
     harness.start_daemon()
-    sentences = harness.collect(16.0)
+    sentences = harness.collect(seconds)
     assert sentences, harness.logs()
     parsed = []
     for rx_time, s in sentences:
@@ -216,6 +236,30 @@ def test_every_target_reaches_the_plotter_within_3_m(harness):
     assert ttm_checked >= len(tracks)
     gga = [m for _, m in parsed if m.sentence_type == "GGA"]
     assert gga, "own ship position must keep flowing to the plotter"
+    return report
+
+
+def test_every_target_reaches_the_plotter_within_3_m(harness):
+    check_plotter_feed(harness, 16.0)
+
+
+def test_swapping_hesai_for_ouster_is_one_sensor_block(tmp_path):
+    """The same scenario seen by a simulated OS1-64 1024x10: the same targets, in 3 m."""
+    hesai = Harness(tmp_path / "hesai")
+    ouster = Harness(tmp_path / "ouster", lidar="ouster")
+    try:
+        a = yaml.safe_load(hesai.config.read_text())
+        b = yaml.safe_load(ouster.config.read_text())
+        ports = ("outputs", "status")  # loopback ports and files differ per harness
+        assert {k for k in a if a[k] != b[k]} - set(ports) == {"sensors"}
+        assert a["sensors"]["gnss"].keys() == b["sensors"]["gnss"].keys()
+        assert a["sensors"]["lidar_bow"]["driver"] == "hesai_xt32"
+        assert b["sensors"]["lidar_bow"]["driver"] == "ouster"
+        report = check_plotter_feed(ouster, 12.0)
+        assert len(report) == 5
+    finally:
+        ouster.close()
+        hesai.close()
 
 
 def test_lidar_loss_flood_and_recovery(harness):

@@ -158,6 +158,13 @@ def test_point_extraction_agrees_with_the_xyz_image(shared):
     assert (rng > 0).all()
     np.testing.assert_array_equal(pts.reflectivity, image.field("reflectivity")[pts.channel,
                                                                                   pts.column])
+    payloads = lidar_payloads(base / "OS-2-128-U1_v2.3.0_1024x10.pcap", info)
+    some = decode_packets(b"".join(payloads[5:10]), layout_for(info), 1024)  # columns 80..159
+    part = frame_points(some, lut)
+    assert part.column.min() >= 80
+    assert part.column.max() < 160
+    np.testing.assert_array_equal(part.xyz, pts.xyz[(pts.column >= 80) & (pts.column < 160)])
+    np.testing.assert_array_equal(part.t_sensor_ns, some.timestamp[part.column].astype(np.int64))
     near = frame_points(image, lut, min_range_mm=1000, max_range_mm=5000)
     r = image.range_mm[near.channel, near.column]
     assert r.min() >= 1000

@@ -261,22 +261,28 @@ def test_shot_limiting_and_thermal_state_in_notes(shared):
 
 # -- time ---------------------------------------------------------------------------------------
 
-def _timed_info(mode: str | None):
+def _timed_info(mode: str | None, **config):
     extra = {"timestamp_mode": mode} if mode else {}
-    return synthetic_info(RNG19, 16, extra=extra)
+    doc = {"beam_intrinsics": {"beam_altitude_angles": np.linspace(20, -20, 16).tolist(),
+                               "beam_azimuth_angles": [0.0] * 16},
+           "lidar_data_format": {"columns_per_frame": 1024, "udp_profile_lidar": RNG19},
+           "sensor_info": {"build_rev": "v3.1.0"},
+           "config_params": {"lidar_mode": "1024x10", **extra, **config}}
+    return parse_metadata(doc)
 
 
-@pytest.mark.parametrize(("mode", "now", "quality"), [
-    ("TIME_FROM_SYNC_PULSE_IN", True, TimeQuality.GNSS),
-    ("TIME_FROM_PTP_1588", True, TimeQuality.GNSS),
-    (None, True, TimeQuality.SENSOR),
-    ("TIME_FROM_PTP_1588", False, TimeQuality.HOST),  # PTP not locked yet: 1970-ish
-    ("TIME_FROM_INTERNAL_OSC", True, TimeQuality.HOST),  # counts from power-on: never trusted
+@pytest.mark.parametrize(("mode", "config", "ahead_s", "quality"), [
+    ("TIME_FROM_SYNC_PULSE_IN", {}, 0, TimeQuality.GNSS),  # PPS + NMEA: UTC
+    ("TIME_FROM_SYNC_PULSE_IN", {"nmea_leap_seconds": 37}, 37, TimeQuality.GNSS),  # TAI
+    ("TIME_FROM_PTP_1588", {}, 37, TimeQuality.GNSS),  # PTP carries TAI
+    (None, {}, 0, TimeQuality.SENSOR),
+    ("TIME_FROM_PTP_1588", {}, None, TimeQuality.HOST),  # PTP not locked yet: 1970-ish
+    ("TIME_FROM_INTERNAL_OSC", {}, 0, TimeQuality.HOST),  # counts from power-on: never trusted
 ])
-def test_timestamp_modes(caplog, mode, now, quality):
-    info = _timed_info(mode)
+def test_timestamp_modes(caplog, mode, config, ahead_s, quality):
+    info = _timed_info(mode, **config)
     host = time.time_ns()
-    ts0 = host - 150_000_000 if now else 5 * 10**9
+    ts0 = host - 150_000_000 + (ahead_s or 0) * 10**9 if ahead_s is not None else 5 * 10**9
     payloads, _ = build_frame(layout_for(info), 1024, ts0=ts0)
     asm = assembler(info)
     with caplog.at_level(logging.WARNING):
@@ -292,7 +298,7 @@ def test_timestamp_modes(caplog, mode, now, quality):
         assert abs(int(f.t_ns.max()) - host) < 10**6  # the last column arrived at ``host``
         assert len([r for r in caplog.records if "host receive time" in r.getMessage()]) == 1
     else:
-        assert f.stamp_ns == ts0
+        assert f.stamp_ns == ts0 - ahead_s * 10**9  # on UTC
 
 
 def test_host_offset_follows_the_fastest_packets():

@@ -51,3 +51,15 @@ def test_lost_reported_exactly_once():
     tr.update(0, OWN, [det(30, 30)])
     assert [t.status for t in tr.update(1_000_000_000, OWN, [])] == ["L"]
     assert tr.update(1_100_000_000, OWN, []) == []
+
+
+def test_a_fragment_within_a_long_hull_does_not_start_a_target():
+    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1, fragment_m=3))
+    ship = det(100, 0)
+    ship.length_m = 20.0
+    tr.update(0, OWN, [ship])
+    bow = det(100, 11)  # 11 m from the centre: inside the hull's 10 m half-length + 3 m
+    out = tr.update(100_000_000, OWN, [det(100, 0), bow])
+    assert len(out) == 1
+    far = det(100, 16)
+    assert len(tr.update(200_000_000, OWN, [det(100, 0), far])) == 2

@@ -82,11 +82,12 @@ class SensorClock:
     RESET_NS = 500_000_000
 
     def __init__(self, sensor: str, mode: str | None, tolerance_s: float,
-                 counters: Counter[str]) -> None:
+                 counters: Counter[str], ahead_of_utc_s: float = 0.0) -> None:
         self.sensor = sensor
         self.mode = mode
         self.tolerance_s = tolerance_s
         self.counters = counters
+        self.ahead_ns = int(round(ahead_of_utc_s * 1e9))  # sensor timescale minus UTC
         self._offset: int | None = None
         self._last_sensor_ns = 0
         self._logged = False
@@ -94,10 +95,10 @@ class SensorClock:
     def verdict(self, sensor_ns: int, host_rx_ns: int) -> ClockVerdict:
         sensor_ns = min(max(int(sensor_ns), 0), _INT64_MAX)
         if self.mode != INTERNAL_OSC:
-            v = judge_sensor_clock(sensor_ns, host_rx_ns, self.tolerance_s,
+            v = judge_sensor_clock(sensor_ns - self.ahead_ns, host_rx_ns, self.tolerance_s,
                                    locked=self.mode in LOCKED_MODES)
             if v.quality != TimeQuality.HOST:
-                return v
+                return ClockVerdict(v.offset_ns - self.ahead_ns, v.quality)
         candidate = host_rx_ns - sensor_ns
         if self._offset is None or abs(candidate - self._offset) > self.RESET_NS:
             if self._offset is not None:
@@ -117,6 +118,23 @@ class SensorClock:
         return ClockVerdict(self._offset, TimeQuality.HOST)
 
 
+def utc_lead_s(info: SensorInfo, ptp_utc_offset_s: float = 37.0) -> float:
+    """How far the sensor's timescale runs ahead of UTC in its timestamp mode.
+
+    PTP carries TAI (37 s ahead of UTC since 2017; the Ouster HTTP API's time status shows
+    ``ptp_1588`` that far ahead of ``realtime``); a sync pulse with NMEA adds the configured
+    ``nmea_leap_seconds`` (0 gives UTC).
+    """
+    if info.timestamp_mode == "TIME_FROM_PTP_1588":
+        return ptp_utc_offset_s
+    if info.timestamp_mode == "TIME_FROM_SYNC_PULSE_IN":
+        try:
+            return float(info.config.get("nmea_leap_seconds") or 0)
+        except (TypeError, ValueError):
+            return 0.0
+    return 0.0
+
+
 def crc_policy(info: SensorInfo, verify: bool = True) -> str:
     """"drop" (fw >= 3 writes a CRC), "placeholder" (fw 2.x footer), "count" (fw unknown), ""."""
     if not verify or info.profile != RNG19:
@@ -132,13 +150,14 @@ class FrameAssembler:
     def __init__(self, sensor: str, info: SensorInfo, *, counters: Counter[str] | None = None,
                  notes: dict[str, Any] | None = None, min_range_m: float = 0.0,
                  max_range_m: float = 2000.0, clock_tolerance_s: float = 86_400.0,
-                 verify_crc: bool = True) -> None:
+                 verify_crc: bool = True, ptp_utc_offset_s: float = 37.0) -> None:
         self.sensor = sensor
         self.info = info
         self.counters: Counter[str] = counters if counters is not None else Counter()
         self.notes: dict[str, Any] = notes if notes is not None else {}
         self.mismatch = MismatchLog(sensor, self.counters, self.notes)
-        self.clock = SensorClock(sensor, info.timestamp_mode, clock_tolerance_s, self.counters)
+        self.clock = SensorClock(sensor, info.timestamp_mode, clock_tolerance_s, self.counters,
+                                 utc_lead_s(info, ptp_utc_offset_s))
         self.layout = lay = layout_for(info)
         self.lut = make_xyz_lut(info)
         self._min_mm = max(1, int(round(min_range_m * 1000)))
@@ -153,7 +172,7 @@ class FrameAssembler:
         self._expected[np.unique(window // cpp)] = True
         self._n_expected = int(self._expected.sum())
         self._buf = np.empty((self._packets, lay.size), dtype=np.uint8)
-        self._rows = memoryview(self._buf).cast("B")  # plain slice copies: the cheapest
+        self._rows = memoryview(self._buf.data).cast("B")  # plain slice copies: cheapest
         self._have = bytearray(self._packets)  # per packet index: 1 once it arrived
         self._expected_b = self._expected.astype(np.uint8).tobytes()
         self._n = 0  # packets in the open frame

@@ -20,7 +20,13 @@ from typing import Any, BinaryIO, ClassVar
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.ouster.assembler import FrameAssembler, SensorClock
-from drivers.ouster.metadata import MetadataError, SensorInfo, fetch_metadata, load_metadata
+from drivers.ouster.metadata import (
+    MetadataError,
+    SensorInfo,
+    fetch_metadata,
+    load_metadata,
+    parse_metadata,
+)
 from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
@@ -53,6 +59,8 @@ class OusterOptions(BaseModel):
     min_range_m: float = Field(0.0, ge=0)
     max_range_m: float = Field(2000.0, gt=0)
     verify_crc: bool = Field(True, description="check the fw 3.x packet CRC-64")
+    ptp_utc_offset_s: float = Field(
+        37.0, ge=0, le=100, description="PTP time (TAI) minus UTC, used in TIME_FROM_PTP_1588")
     http_timeout_s: float = Field(5.0, gt=0)
 
     @field_validator("lidar_listen", "imu_listen")
@@ -91,7 +99,7 @@ class OusterDecoder:
         self.assembler = FrameAssembler(
             sensor, info, counters=self.counters, notes=self.notes, min_range_m=o.min_range_m,
             max_range_m=o.max_range_m, clock_tolerance_s=o.clock_tolerance_s,
-            verify_crc=o.verify_crc)
+            verify_crc=o.verify_crc, ptp_utc_offset_s=o.ptp_utc_offset_s)
         self.clock: SensorClock = self.assembler.clock  # one sensor clock for both streams
         self.imu: deque[ImuSample] = deque(maxlen=self.IMU_HISTORY)
         self._imu_size = imu_packet_size(info.imu_profile, info.imu_measurements_per_packet)
@@ -103,6 +111,8 @@ class OusterDecoder:
             return list(self.assembler.feed(payload, rx_ns))
         if stream == "imu":
             self.feed_imu(payload, rx_ns)
+            return []
+        if stream == "metadata":  # recorded at start-up; this decoder already has it
             return []
         self.counters[f"unknown_stream_{stream}"] += 1
         return []
@@ -139,6 +149,34 @@ class OusterDecoder:
         return self.imu[-1] if self.imu else None
 
 
+class RecordedMetadataDecoder:
+    """Replay of a sensor whose metadata came over HTTP: the recording holds it as the
+    "metadata" stream (tapped at start-up), and decoding begins once it has been read."""
+
+    def __init__(self, sensor: str, options: OusterOptions) -> None:
+        self.sensor = sensor
+        self.options = options
+        self.counters: Counter[str] = Counter()
+        self.inner: OusterDecoder | None = None
+
+    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
+        if stream == "metadata":
+            try:
+                info = parse_metadata(payload, f"{self.sensor} recording")
+            except MetadataError:
+                self.counters["metadata_rejected"] += 1
+                return []
+            self.inner = OusterDecoder(self.sensor, info, self.options, counters=self.counters)
+            return []
+        if self.inner is None:
+            self.counters["before_metadata"] += 1
+            return []
+        return self.inner.feed(stream, payload, rx_ns)
+
+    def flush(self) -> list[Message]:
+        return self.inner.flush() if self.inner is not None else []
+
+
 class OusterDriver(Driver):
     """Listens for an Ouster's lidar and IMU packets and publishes one PointCloud per frame."""
 
@@ -154,40 +192,49 @@ class OusterDriver(Driver):
             self.info = load_metadata(self.options.metadata)
             self.notes["metadata"] = str(self.options.metadata)
         self._decoder: OusterDecoder | None = None
+        self._metadata_json: bytes | None = None  # what the sensor's HTTP API answered
 
     def _sensor_info(self) -> SensorInfo:
         """The metadata: from the file, else fetched once from the sensor (blocking)."""
         if self.info is None:
             host = self.options.sensor_host
             assert host is not None  # the options insist on one of the two
-            self.info, _ = fetch_metadata(host, self.options.http_timeout_s)
+            self.info, self._metadata_json = fetch_metadata(host, self.options.http_timeout_s)
             self.notes["metadata"] = self.info.source
             _LOG.info("%s: metadata from %s: %s", self.name, self.info.source,
                       self.info.describe())
         return self.info
 
-    def make_decoder(self) -> OusterDecoder:
-        """A fresh decoder, of the kind the live path runs, with its own counters."""
+    def make_decoder(self) -> OusterDecoder | RecordedMetadataDecoder:
+        """A fresh decoder, of the kind the live path runs, with its own counters.
+
+        Without a metadata file the recording's "metadata" stream supplies it: replay never
+        reaches out to a sensor.
+        """
+        if self.info is None and self.options.metadata is None:
+            return RecordedMetadataDecoder(self.name, self.options)
         return OusterDecoder(self.name, self._sensor_info(), self.options)
 
     async def run(self, publish: Publish) -> None:
         opts = self.options
-        if self.info is None:
-            loop = asyncio.get_running_loop()
-            await loop.run_in_executor(None, self._sensor_info)  # MetadataError: a DriverError
+        loop = asyncio.get_running_loop()
+        if self.info is None:  # MetadataError (a DriverError): the supervisor retries
+            await loop.run_in_executor(None, self._sensor_info)
         info = self._sensor_info()
+        if self._metadata_json is not None:  # recorded first, so replay can decode
+            self.raw("metadata", self._metadata_json, time.time_ns())
         if self._decoder is None:  # kept across restarts: mismatches are told once
             self._decoder = OusterDecoder(self.name, info, opts, counters=self.counters,
                                           notes=self.notes)
         decoder = self._decoder
         decoder.flush()  # a frame cut by the last failure is not glued to new packets
-        loop = asyncio.get_running_loop()
         failed: asyncio.Future[None] = loop.create_future()
-        last_rx = [time.monotonic()]
+        last_lidar = [time.monotonic()]  # when the last lidar datagram came
 
         def receiver(stream: str) -> Callable[[bytes, int], None]:
             def on_datagram(data: bytes, rx_ns: int) -> None:
-                last_rx[0] = time.monotonic()
+                if stream == "lidar":
+                    last_lidar[0] = time.monotonic()
                 try:
                     self.raw(stream, data, rx_ns)
                     messages = decoder.feed(stream, data, rx_ns)
@@ -225,16 +272,19 @@ class OusterDriver(Driver):
                 self.notes[f"{stream}_rcvbuf_granted"] = report.granted
                 self.notes[f"{stream}_rcvbuf_clamped"] = report.clamped
             period = 1.0 / info.fps
+            next_drops = 0.0
             while True:
                 done, _ = await asyncio.wait({failed}, timeout=max(period / 2, 0.02))
                 if done:
                     failed.result()
-                if decoder.assembler.open and time.monotonic() - last_rx[0] > 2 * period:
+                if decoder.assembler.open and time.monotonic() - last_lidar[0] > 2 * period:
                     self.counters["flushed_on_silence"] += 1  # the sensor went quiet mid-frame
                     for message in decoder.flush():
                         publish(message)
                         self.mark_published()
-                self._read_kernel_drops(socks)
+                if time.monotonic() >= next_drops:  # /proc/net/udp: once a second is plenty
+                    self._read_kernel_drops(socks)
+                    next_drops = time.monotonic() + 1.0
         finally:
             self._read_kernel_drops(socks)
             for transport in transports:

@@ -334,26 +334,31 @@ def frame_points(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
                  max_range_mm: int = 0xFFFFFFFF) -> Points:
     """Every pixel with min_range_mm <= range <= max_range_mm (and never a zero range).
 
-    Points come column by column (staggered order). XYZ is computed for the whole image in
-    flat contiguous passes and the valid rows gathered once: on numpy, per-axis work on an
+    Points come column by column (staggered order). XYZ is computed over the span of columns
+    that arrived (all of a full frame, a slice of a partial or azimuth-windowed one) in flat
+    contiguous passes, then the valid rows are gathered once: on numpy, per-axis work on an
     (M, 3) array costs more than computing the pixels that are then dropped.
     """
-    rng = image.fields_t["range"].reshape(-1)
+    h, w = lut.height, lut.width
+    got = np.flatnonzero(image.received)
+    c0, c1 = (int(got[0]), int(got[-1]) + 1) if len(got) else (0, 0)
+    rng = image.fields_t["range"][c0:c1].reshape(-1)
     keep = rng >= max(min_range_mm, 1)
     if max_range_mm < RANGE_MASK[LEGACY]:
         keep &= rng <= max_range_mm
     idx = np.flatnonzero(keep)
-    bounds = np.searchsorted(idx, np.arange(0, lut.width * lut.height + 1, lut.height))
-    per_column = np.diff(bounds)
+    per_column = np.zeros(w, dtype=np.intp)
+    per_column[c0:c1] = np.diff(np.searchsorted(idx, np.arange(0, (c1 - c0) * h + 1, h)))
     r3 = np.repeat(rng.astype(np.float32), 3)
-    r3 *= lut.direction_flat
-    r3 += lut.offset_flat
+    r3 *= lut.direction_flat[c0 * h * 3:c1 * h * 3]
+    r3 += lut.offset_flat[c0 * h * 3:c1 * h * 3]
     xyz = np.take(r3.view(_ROW), idx).view(np.float32).reshape(-1, 3)
     t = np.repeat(image.timestamp.astype(np.int64), per_column)
     refl = image.fields_t.get("reflectivity")
-    reflectivity = (np.take(refl.reshape(-1), idx) if refl is not None
+    reflectivity = (np.take(refl[c0:c1].reshape(-1), idx) if refl is not None
                     else np.zeros(len(idx), dtype=np.uint8))
-    return Points(xyz, t, reflectivity, np.take(lut.channel_of_pixel, idx), per_column)
+    channel = np.take(lut.channel_of_pixel[c0 * h:c1 * h], idx)
+    return Points(xyz, t, reflectivity, channel, per_column)
 
 
 _ROW = np.dtype("V12")  # one xyz row of float32, moved as a unit
