@@ -40,6 +40,8 @@ def add_demo_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
     p.add_argument("--truth", type=Path, default=None,
                    help="write the scenario ground truth (target id, time, lat, lon) as JSONL")
     p.add_argument("--quiet", action="store_true", help="no live table")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="also record every sensor's raw packets (MCAP) for `edge replay`")
     return run_demo
 
 
@@ -86,7 +88,12 @@ def run_demo(args: argparse.Namespace) -> int:
         sys.stdout.write(format_table(report) + "\n")
         sys.stdout.flush()
 
-    daemon = Daemon(config, registry, on_report=on_report)
+    recorder = None
+    if args.record is not None:
+        from edge.recording import Recorder
+
+        recorder = Recorder.from_config(config, directory=args.record)
+    daemon = Daemon(config, registry, on_report=on_report, recorder=recorder)
 
     async def main() -> int:
         loop = asyncio.get_running_loop()

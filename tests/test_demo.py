@@ -1,0 +1,56 @@
+"""`edge demo` runs the built-in scenario, writes its ground truth, and a recording made
+during it replays to targets where the truth says they are."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge.geo import range_bearing
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.integration
+
+
+def test_demo_recording_replays_to_the_truth(tmp_path):
+    rec, truth, targets = tmp_path / "rec", tmp_path / "truth.jsonl", tmp_path / "t.jsonl"
+    demo = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "WARNING", "demo",
+                           "--seconds", "6", "--quiet", "--record", str(rec),
+                           "--truth", str(truth)], cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert demo.returncode == 0, demo.stderr[-3000:]
+    assert list(rec.glob("*.mcap"))
+    replay = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "WARNING",
+                             "replay", str(rec), "--fast", "--no-outputs", "--targets",
+                             str(targets)], cwd=REPO, capture_output=True, text=True,
+                            timeout=120)
+    assert replay.returncode == 0, replay.stderr[-3000:]
+
+    tracks: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
+    for line in truth.read_text().splitlines():
+        r = json.loads(line)
+        tracks[r["id"]].append((r["t_ns"], r["lat"], r["lon"]))
+    truth_at = {k: np.array(v) for k, v in tracks.items()}
+    reports = [json.loads(line) for line in targets.read_text().splitlines()]
+    placed = [(rep["t_ns"], t) for rep in reports for t in rep["targets"] if t["status"] == "T"]
+    assert len(placed) > 20
+    near = 0
+    for t_ns, tgt in placed:
+        d = min(range_bearing(float(np.interp(t_ns, a[:, 0], a[:, 1])),
+                              float(np.interp(t_ns, a[:, 0], a[:, 2])),
+                              tgt["lat_deg"], tgt["lon_deg"])[0] for a in truth_at.values())
+        near += d < 5.0  # the long quay and ship fragment into several targets (issue 4)
+    assert near / len(placed) > 0.6
+    buoy = truth_at["buoy_red"]
+    t0, t1 = placed[0][0], placed[-1][0]
+    assert any(
+        range_bearing(float(np.interp(t, buoy[:, 0], buoy[:, 1])),
+                      float(np.interp(t, buoy[:, 0], buoy[:, 2])),
+                      g["lat_deg"], g["lon_deg"])[0] < 2.0
+        for t, g in placed if t0 <= t <= t1)
