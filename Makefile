@@ -28,6 +28,7 @@ typecheck: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_xt32_decode.py
+	$(BIN)/python bench/bench_ouster_decode.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

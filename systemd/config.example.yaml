@@ -10,6 +10,10 @@ sensors:
     driver: hesai_xt32
     listen: "0.0.0.0:2368"
     max_range_m: 200.0
+    gps_listen: "0.0.0.0:10112"   # push dest_gps_port 10112 with firmware_configs: 10110 is NMEA out
+    ptc_host: "192.168.1.201"     # reads the unit's own angle calibration at start-up
+    rpm: 600
+    return_mode: dual
     mount: {x: 2.1, y: 0.0, z: -1.8}
   gnss:
     driver: nmea_gnss
@@ -21,6 +25,12 @@ fusion: {strategy: lidar, master: lidar_bow}
 
 outputs:
   - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
+
+# An Ouster instead of the Hesai is this one block:
+#  lidar_bow: {driver: ouster, sensor_host: "192.168.1.202", max_range_m: 200.0,
+#              mount: {x: 2.1, y: 0.0, z: -1.8}}
+
+recording: {enabled: false, dir: /var/lib/edge/recordings, rotate_mb: 512}
 
 scheduler: {profile: orin_nx_16gb}
 status: {file: /run/edge/status.json, interval_s: 1.0}

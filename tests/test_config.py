@@ -131,3 +131,10 @@ def test_check_config_cli_exit_codes(tmp_path):
     assert "'nowhere'" in res.stderr
     assert "sensors.gnss.driver" in res.stderr
     assert "hesai_xt32" in res.stderr  # the known drivers are listed
+
+
+def test_shipped_configurations_validate(registry):
+    full = build_registry(load_entry_points=False)
+    for path in (REPO / "systemd" / "config.example.yaml",
+                 REPO / "simulators" / "scenarios" / "harbour.edge.yaml"):
+        assert load_config(path, full).master == "lidar_bow"
