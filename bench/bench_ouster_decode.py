@@ -37,6 +37,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
+from bench.common import cpu_model, find_data, measure, pin_one_core  # noqa: E402
 from drivers.ouster import OusterDecoder, load_metadata, replay_pcap  # noqa: E402
 from drivers.ouster.crc import crc64_xz  # noqa: E402
 from drivers.ouster.protocol import layout_for  # noqa: E402
@@ -51,31 +52,10 @@ RECORDINGS = [
 ]
 
 
-def find_data() -> Path:
-    for base in (REPO.parent / "shared", REPO.parent.parent / "shared"):
-        if (base / "data/ouster").exists():
-            return base / "data/ouster"
-    raise SystemExit("shared/data/ouster not found beside the repository")
 
 
-def pin_one_core() -> int | None:
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return core
 
 
-def measure(fn: Callable[[], object], seconds: float, min_runs: int = 20) -> list[float]:
-    for _ in range(3):
-        fn()  # warm caches, tables and allocator
-    times: list[float] = []
-    end = time.perf_counter() + seconds
-    while len(times) < min_runs or time.perf_counter() < end:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return times
 
 
 def with_frame_id(payload: bytes, fid: int, legacy: bool, crc: bool) -> bytes:
@@ -160,7 +140,7 @@ def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], i
 
 
 def run(seconds: float) -> dict[str, object]:
-    data = find_data()
+    data = find_data("ouster")
     results: dict[str, object] = {}
     for label, pcap, meta in RECORDINGS:
         cases = our_cases(data / pcap, data / meta)
@@ -170,7 +150,7 @@ def run(seconds: float) -> dict[str, object]:
             print("ouster-sdk not installed: only our side is measured", file=sys.stderr)
         rows: dict[str, dict[str, float]] = {}
         for name, (fn, n_packets, n_points) in cases.items():
-            t = measure(fn, seconds)
+            t = measure(fn, seconds, min_runs=20, warmup=3)
             med = statistics.median(t)
             rows[name] = {"runs": len(t), "median_s": med, "best_s": min(t),
                           "packets": n_packets, "points": n_points,
@@ -199,14 +179,6 @@ def table(results: dict[str, dict[str, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> int:

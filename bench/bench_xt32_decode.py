@@ -21,8 +21,6 @@ import platform
 import statistics
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,6 +28,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
+from bench.common import cpu_model, find_data, measure, pin_one_core  # noqa: E402
 from drivers.hesai_xt32.calibration import Xt32Calibration  # noqa: E402
 from drivers.hesai_xt32.driver import FrameAssembler, replay_pcap  # noqa: E402
 from drivers.hesai_xt32.protocol import block_azimuths, decode_packets  # noqa: E402
@@ -41,35 +40,14 @@ DUAL_PACKET_RATE = 5_000  # packets/s, dual return, 600 rpm
 TOP_PAD = str(64 * 1024 * 1024)
 
 
-def find_data() -> Path:
-    for base in (REPO.parent / "shared", REPO.parent.parent / "shared"):
-        path = base / "data/hesai/nebula_xt32_dual"
-        if path.exists():
-            return path
-    raise SystemExit("shared/data/hesai/nebula_xt32_dual not found beside the repository")
 
 
-def pin_one_core() -> int | None:
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return core
 
 
-def measure(fn: Callable[[], object], seconds: float, min_runs: int = 5) -> list[float]:
-    fn()  # warm up caches and scratch buffers
-    times: list[float] = []
-    end = time.perf_counter() + seconds
-    while len(times) < min_runs or time.perf_counter() < end:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return times
 
 
 def run_cases(seconds: float) -> dict[str, object]:
-    data = find_data()
+    data = find_data("hesai/nebula_xt32_dual")
     payloads = [p.payload for p in read_udp(data / "xt32_dual_4scans.pcap", dst_port=2368)]
     times_ns = [p.t_ns for p in read_udp(data / "xt32_dual_4scans.pcap", dst_port=2368)]
     calib = Xt32Calibration.load(data / "PandarXT32.csv")
@@ -110,7 +88,7 @@ def run_cases(seconds: float) -> dict[str, object]:
     }
     results: dict[str, object] = {}
     for name, (fn, n_packets, n_points, n_frames) in cases.items():
-        t = measure(fn, seconds)
+        t = measure(fn, seconds, min_runs=5, warmup=1)
         med, best = statistics.median(t), min(t)
         results[name] = {
             "runs": len(t), "median_s": med, "best_s": best, "packets": n_packets,
@@ -134,14 +112,6 @@ def table(results: dict[str, dict[str, float]], title: str) -> str:
     return "\n".join(lines)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> int:
