@@ -20,6 +20,7 @@ from simulators.raycast import SPRAY
 from simulators.runner import parse_scenario
 from simulators.world import World
 from tests.conftest import drain_into
+from tests.sim_geometry import distance_to_own_solids
 
 T0 = 1_750_000_000 * NS + 123_000  # not on a whole millisecond on purpose
 PCAP = Path("hesai/nebula_xt32_dual/xt32_dual_4scans.pcap")
@@ -204,22 +205,7 @@ def test_points_land_on_the_target_solids() -> None:
     r_att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
     ned = np.einsum("nij,nj->ni", r_att, body) + st["ned"]
     # distance from each point to the nearest solid of its target, where that target is then
-    scene = dev.world.scene(int(f.firing_ns[0]))
-    dt = (t - scene.t_ref_ns) / 1e9
-    lab = label[valid]
-    best = np.full(len(ned), np.inf)
-    for row in scene.boxes:
-        p = ned - row[:3] - dt[:, None] * [row[7], row[8], 0.0]
-        c, s = np.cos(row[6]), np.sin(row[6])
-        loc = np.column_stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]])
-        q = np.abs(loc) - row[3:6]
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-        best = np.where(lab == row[9], np.minimum(best, np.abs(sdf)), best)
-    for row in scene.cylinders:
-        p = ned - row[:3] - dt[:, None] * [row[5], row[6], 0.0]
-        q = np.column_stack([np.hypot(p[:, 0], p[:, 1]) - row[4], np.abs(p[:, 2]) - row[3]])
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-        best = np.where(lab == row[7], np.minimum(best, np.abs(sdf)), best)
+    best = distance_to_own_solids(dev, ned, label[valid], t, int(f.firing_ns[0]))
     assert np.all(best < 0.005), np.max(best)  # 4 mm distance quantisation
     assert np.all(d["refl"].reshape(-1, 32)[valid] >= 11)
 

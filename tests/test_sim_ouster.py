@@ -27,6 +27,7 @@ from simulators.raycast import WATER
 from simulators.runner import load_scenario, parse_scenario
 from simulators.world import World, attitude_matrix
 from tests.conftest import drain_into, free_udp_port
+from tests.sim_geometry import distance_to_own_solids
 
 T0 = 1_750_000_000 * NS + 123_000
 RNG19 = "RNG19_RFL8_SIG16_NIR16"
@@ -114,27 +115,6 @@ def xyz_sensor(rng_mm: np.ndarray, mid: np.ndarray, meta: dict[str, Any]) -> np.
                     -d[..., 2] * n], axis=-1)
     p = (rng_mm[..., None] * (d @ t[:3, :3].T) + off @ t[:3, :3].T + t[:3, 3]) * 0.001
     return np.where(rng_mm[..., None] > 0, p, 0.0)
-
-
-def distance_to_own_solids(dev: OusterSim, ned: np.ndarray, lab: np.ndarray, t: np.ndarray,
-                           t_ref: int) -> np.ndarray:
-    """|signed distance| from each point to the nearest solid of its target at its time."""
-    scene = dev.world.scene(t_ref)
-    dt = (t - t_ref) / 1e9
-    best = np.full(len(ned), np.inf)
-    for row in scene.boxes:
-        p = ned - row[:3] - dt[:, None] * [row[7], row[8], 0.0]
-        c, s = np.cos(row[6]), np.sin(row[6])
-        loc = np.column_stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]])
-        q = np.abs(loc) - row[3:6]
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-        best = np.where(lab == row[9], np.minimum(best, np.abs(sdf)), best)
-    for row in scene.cylinders:
-        p = ned - row[:3] - dt[:, None] * [row[5], row[6], 0.0]
-        q = np.column_stack([np.hypot(p[:, 0], p[:, 1]) - row[4], np.abs(p[:, 2]) - row[3]])
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-        best = np.where(lab == row[7], np.minimum(best, np.abs(sdf)), best)
-    return best
 
 
 # --- layout --------------------------------------------------------------------------------------
