@@ -76,9 +76,27 @@ class VesselConfig(StrictModel):
 
 
 class ClusterConfig(StrictModel):
-    method: Literal["grid"] = "grid"
-    cell_m: float = Field(1.0, gt=0, description="grid cell size for connected components")
-    min_points: int = Field(5, ge=1)
+    """Which clustering method runs and its parameters (edge.perception.clustering).
+
+    ``grid``: 8-connected cells of ``cell_m`` in the horizontal plane, clusters of at least
+    ``min_points``. ``dbscan``: paper 001's baseline (``eps_m``, ``min_samples``).
+    ``voxel_cc``: DBSCAN's rule with the same parameters, its neighbours found through
+    voxels. ``pca_kmeans``: ``voxel_cc`` objects, each summarised by paper 000's
+    Algorithm 1 (``pca_segment_m``, ``pca_max_k``). The last three keep
+    clusters of at least ``min_cluster_points`` raw points (paper 001: "more than 50").
+    """
+
+    method: Literal["grid", "dbscan", "voxel_cc", "pca_kmeans"] = "grid"
+    cell_m: float = Field(1.0, gt=0, description="grid: cell size for connected components")
+    min_points: int = Field(5, ge=1, description="grid: smallest cluster kept (raw points)")
+    eps_m: float = Field(1.0, gt=0, description="dbscan, voxel_cc: neighbourhood radius")
+    min_samples: int = Field(5, ge=1, description="dbscan, voxel_cc: points (raw, self "
+                                                  "included) within eps of a core point")
+    min_cluster_points: int = Field(51, ge=1, description="dbscan, voxel_cc, pca_kmeans: "
+                                                          "smallest cluster kept (raw points)")
+    pca_segment_m: float = Field(10.0, gt=0, description="pca_kmeans: length along PC1 "
+                                                         "each centroid stands for")
+    pca_max_k: int = Field(8, ge=1, description="pca_kmeans: most centroids per object")
     max_extent_m: float = Field(400.0, gt=0)
 
 
@@ -92,6 +110,10 @@ class LidarPerceptionConfig(StrictModel):
     water_band_m: float = Field(0.6, ge=0, description="half-height of the band around sea level")
     below_water_m: float = Field(1.0, ge=0, description="points this far under the sea are dropped")
     spray_radius_m: float = Field(10.0, ge=0, description="weak returns this close are spray")
+    sor: bool = Field(False, description="statistical outlier removal after the voxel grid")
+    sor_k: int = Field(20, ge=1, description="SOR: nearest neighbours averaged per point")
+    sor_std_ratio: float = Field(1.5, gt=0, description="SOR: drop mean distances above "
+                                                        "global mean + this many std (paper 000)")
     cluster: ClusterConfig = ClusterConfig()
 
     @model_validator(mode="after")

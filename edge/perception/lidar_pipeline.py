@@ -1,19 +1,34 @@
-"""The first LiDAR pipeline: body frame -> filters -> voxels -> clusters -> detections."""
+"""The LiDAR pipeline: body frame -> filters -> voxels -> (SOR) -> clusters -> detections.
+
+Split in two so strategies can reuse the segmentation: :func:`segment` gives the clusters
+(points, intensities, voxel weights), :func:`detections_from` measures and, given a
+classifier, labels them. :func:`detect_obstacles` is the two in a row.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from typing import Protocol
 
 import numpy as np
 
 from edge.config import LidarPerceptionConfig, Mount, VesselConfig
 from edge.geo import transform_points
 from edge.messages import Detection, NavState, PointCloud
+from edge.perception.cluster import Cluster
+from edge.perception.clustering import cluster, pca_kmeans_clusters
 from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
-from edge.perception.grid_clusters import grid_labels
 from edge.perception.obstacles import measure_cluster
+from edge.perception.sor import sor_mask
 from edge.perception.voxel import voxel_downsample
 from edge.strategy import StageClock
+
+
+class ClusterClassifier(Protocol):
+    """What :func:`detections_from` needs of a classifier: one class and probability per
+    cluster, in order."""
+
+    def predict(self, clusters: Sequence[Cluster]) -> tuple[list[str], list[float]]: ...
 
 
 def merge_to_body(clouds: Iterable[PointCloud], mounts: dict[str, Mount]
@@ -29,12 +44,11 @@ def merge_to_body(clouds: Iterable[PointCloud], mounts: dict[str, Mount]
     return np.concatenate(xyzs), np.concatenate(intens)
 
 
-def detect_obstacles(
-    xyz: np.ndarray, intensity: np.ndarray, t_ns: int, sensor: str,
-    cfg: LidarPerceptionConfig, vessel: VesselConfig, nav: NavState | None,
-    clock: StageClock, voxel_scale: float = 1.0,
-) -> list[Detection]:
-    """One detection per obstacle cluster, in the body frame."""
+def segment(
+    xyz: np.ndarray, intensity: np.ndarray, cfg: LidarPerceptionConfig, vessel: VesselConfig,
+    nav: NavState | None, clock: StageClock, voxel_scale: float = 1.0,
+) -> list[Cluster]:
+    """The obstacle clusters of one body-frame cloud, in label order."""
     with clock.stage("filter"):
         keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
         if vessel.hull_box is not None:
@@ -47,19 +61,64 @@ def detect_obstacles(
         xyz, intensity = xyz[keep], intensity[keep]
     with clock.stage("voxel"):
         vox = voxel_downsample(xyz, intensity, cfg.voxel_m * voxel_scale)
+    pts, inten, count = vox.xyz, vox.intensity, vox.count
+    if cfg.sor:
+        with clock.stage("sor"):
+            ok = sor_mask(pts, cfg.sor_k, cfg.sor_std_ratio)
+            pts, inten, count = pts[ok], inten[ok], count[ok]
     with clock.stage("cluster"):
-        labels = grid_labels(vox.xyz[:, :2], cfg.cluster.cell_m, vox.count,
-                             cfg.cluster.min_points)
-    with clock.stage("measure"):
-        detections = []
+        extremities: np.ndarray | None = None
+        centroids: list[np.ndarray] | None = None
+        if cfg.cluster.method == "pca_kmeans":
+            frame = pca_kmeans_clusters(pts, cfg.cluster, count)
+            labels, extremities, centroids = frame.labels, frame.extremities, frame.centroids
+        else:
+            labels = cluster(pts, cfg.cluster, count)
         order = np.argsort(labels, kind="stable")
-        order = order[labels[order] >= 0]  # -1: points in clusters too small to keep
-        sl = labels[order]
-        for idx in np.split(order, np.flatnonzero(np.diff(sl)) + 1) if order.size else []:
-            shape = measure_cluster(vox.xyz[idx], vox.count[idx])
-            if shape.extent[:2].max() > cfg.cluster.max_extent_m:
-                continue
-            detections.append(Detection(
-                t_ns=t_ns, sensor=sensor, position=shape.centre, centroid=shape.centroid,
-                nearest=shape.nearest, extent=shape.extent, n_points=shape.n_points))
-    return detections
+        order = order[labels[order] >= 0]  # -1: noise, clusters too small to keep
+        groups = np.split(order, np.flatnonzero(np.diff(labels[order])) + 1) if order.size else []
+        return [Cluster(pts[idx], inten[idx], count[idx],
+                        None if extremities is None else extremities[i],
+                        None if centroids is None else centroids[i])
+                for i, idx in enumerate(groups)]
+
+
+def detections_from(
+    clusters: Sequence[Cluster], t_ns: int, sensor: str,
+    classifier: ClusterClassifier | None = None, max_extent_m: float | None = None,
+) -> list[Detection]:
+    """One detection per cluster: box centre, centroid, nearest point, extent, count.
+
+    ``nearest`` is the cluster's point nearest the vessel, or, when the clustering method
+    gives one (``pca_kmeans``), its principal-axis extremity. Clusters longer than
+    ``max_extent_m`` are dropped before the classifier sees them.
+    """
+    shapes, kept = [], []
+    for c in clusters:
+        shape = measure_cluster(c.xyz, c.weights)
+        if max_extent_m is not None and shape.extent[:2].max() > max_extent_m:
+            continue
+        shapes.append(shape)
+        kept.append(c)
+    names: list[str] = ["unknown"] * len(kept)
+    probs: list[float] = [0.0] * len(kept)
+    if classifier is not None and kept:
+        names, probs = classifier.predict(kept)
+    return [Detection(t_ns=t_ns, sensor=sensor, position=s.centre, centroid=s.centroid,
+                      nearest=s.nearest if c.extremity is None else
+                      np.asarray(c.extremity, np.float64),
+                      extent=s.extent, n_points=s.n_points, class_name=str(name),
+                      class_prob=float(prob))
+            for s, c, name, prob in zip(shapes, kept, names, probs, strict=True)]
+
+
+def detect_obstacles(
+    xyz: np.ndarray, intensity: np.ndarray, t_ns: int, sensor: str,
+    cfg: LidarPerceptionConfig, vessel: VesselConfig, nav: NavState | None,
+    clock: StageClock, voxel_scale: float = 1.0,
+    classifier: ClusterClassifier | None = None,
+) -> list[Detection]:
+    """One detection per obstacle cluster, in the body frame."""
+    clusters = segment(xyz, intensity, cfg, vessel, nav, clock, voxel_scale)
+    with clock.stage("measure"):
+        return detections_from(clusters, t_ns, sensor, classifier, cfg.cluster.max_extent_m)

@@ -1,0 +1,145 @@
+"""Training of the cluster classifier: paper 001's Random Forest, grouped 5-fold CV, ONNX export.
+
+Training-only: needs scikit-learn, skl2onnx and onnx (the ``train`` extra); the appliance
+only runs the exported file (``edge.perception.classifier``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge.perception.classifier import (
+    FEATURE_K,
+    META_CLASSES,
+    META_FEATURES,
+    META_SCHEMA,
+    META_TRAINING,
+    feature_schema,
+)
+from edge.perception.dataset import CLASSES, ClusterSet
+from edge.perception.features import FEATURE_NAMES
+
+# Paper 001, section on the classifier: 128 trees, depth 10, sqrt features, leaf 2, split 5.
+PAPER_RF: dict[str, Any] = {"n_estimators": 128, "max_depth": 10, "max_features": "sqrt",
+                            "min_samples_leaf": 2, "min_samples_split": 5}
+
+
+def make_forest(seed: int = 0, jobs: int = 1) -> Any:
+    from sklearn.ensemble import RandomForestClassifier
+
+    return RandomForestClassifier(**PAPER_RF, random_state=seed, n_jobs=jobs)
+
+
+def class_order(y: np.ndarray) -> list[str]:
+    """The known classes present in ``y`` in ``CLASSES`` order, then any others sorted."""
+    present = set(np.unique(y).tolist())
+    return [c for c in CLASSES if c in present] + sorted(present - set(CLASSES))
+
+
+def cross_validate(data: ClusterSet, folds: int = 5, seed: int = 0, jobs: int = 1,
+                   verbose: bool = True) -> dict[str, Any]:
+    """Grouped stratified k-fold (no scenario on both sides): accuracy per fold, and the
+    out-of-fold predictions' classification report and confusion matrix."""
+    from sklearn.metrics import classification_report, confusion_matrix
+    from sklearn.model_selection import StratifiedGroupKFold
+
+    classes = class_order(data.y)
+    y = np.array([classes.index(c) for c in data.y])
+    oof = np.full(len(y), -1)
+    accs = []
+    cv = StratifiedGroupKFold(n_splits=folds, shuffle=True, random_state=seed)
+    for i, (tr, te) in enumerate(cv.split(data.X, y, data.groups)):
+        t0 = time.monotonic()
+        rf = make_forest(seed, jobs).fit(data.X[tr], y[tr])
+        oof[te] = rf.predict(data.X[te])
+        accs.append(float(np.mean(oof[te] == y[te])))
+        if verbose:
+            sys.stderr.write(f"fold {i + 1}/{folds}: accuracy {accs[-1]:.4f} "
+                             f"({len(tr)} train / {len(te)} test, "
+                             f"{time.monotonic() - t0:.1f} s)\n")
+            sys.stderr.flush()
+    report = classification_report(y, oof, labels=range(len(classes)), target_names=classes,
+                                   digits=3, output_dict=True, zero_division=0)
+    text = classification_report(y, oof, labels=range(len(classes)), target_names=classes,
+                                 digits=3, zero_division=0)
+    return {"folds": folds, "fold_accuracy": accs, "accuracy_mean": float(np.mean(accs)),
+            "accuracy_std": float(np.std(accs)), "report": report, "report_text": text,
+            "confusion": confusion_matrix(y, oof, labels=range(len(classes))).tolist(),
+            "classes": classes}
+
+
+def export_onnx(forest: Any, classes: list[str], path: str | Path,
+                summary: dict[str, Any]) -> Path:
+    """Write the forest as ONNX (float features in, int64 label and (M, C) probabilities out,
+    no ZipMap) with class names, feature names, schema id and training summary as metadata."""
+    import onnx
+    from skl2onnx import convert_sklearn
+    from skl2onnx.common.data_types import FloatTensorType
+
+    model = convert_sklearn(
+        forest, initial_types=[("features", FloatTensorType([None, len(FEATURE_NAMES)]))],
+        options={id(forest): {"zipmap": False}}, target_opset={"": 17, "ai.onnx.ml": 3})
+    model.doc_string = "edge LiDAR cluster classifier (paper 001 Random Forest)"
+    meta = {META_CLASSES: json.dumps(classes), META_FEATURES: json.dumps(list(FEATURE_NAMES)),
+            META_SCHEMA: feature_schema(), META_TRAINING: json.dumps(summary)}
+    del model.metadata_props[:]
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_bytes(model.SerializeToString())
+    tmp.replace(out)
+    return out
+
+
+def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: int = 0,
+                     jobs: int = 1, verbose: bool = True) -> dict[str, Any]:
+    """Cross-validate, fit on everything, export; returns the summary stored in the model."""
+    t0 = time.monotonic()
+    cv = cross_validate(data, folds, seed, jobs, verbose) if folds > 1 else None
+    classes = cv["classes"] if cv else class_order(data.y)
+    y = np.array([classes.index(c) for c in data.y])
+    if verbose:
+        sys.stderr.write(f"fitting the final forest on {len(y)} clusters\n")
+    forest = make_forest(seed, jobs).fit(data.X, y)
+    summary: dict[str, Any] = {
+        "hyperparameters": PAPER_RF, "clusters": len(y), "class_counts": data.counts(),
+        "dataset": data.params, "feature_k": FEATURE_K,
+        "median_points": float(np.median(data.n_points)) if len(data) else 0.0,
+        "train_s": round(time.monotonic() - t0, 1)}
+    if cv:
+        summary.update(cv_folds=folds, cv_accuracy_mean=round(cv["accuracy_mean"], 4),
+                       cv_accuracy_std=round(cv["accuracy_std"], 4),
+                       cv_fold_accuracy=[round(a, 4) for a in cv["fold_accuracy"]],
+                       cv_per_class={c: {k: round(float(v), 4) for k, v in cv["report"][c].items()}
+                                     for c in classes},
+                       cv_confusion=cv["confusion"])
+    export_onnx(forest, classes, path, summary)
+    summary["report_text"] = cv["report_text"] if cv else ""
+    summary["classes"] = classes
+    return summary
+
+
+def format_report(summary: dict[str, Any]) -> str:
+    lines = [f"training set: {summary['clusters']} clusters "
+             f"{json.dumps(summary['class_counts'])}, median {summary['median_points']:.0f} "
+             "points per cluster"]
+    if "cv_accuracy_mean" in summary:
+        lines.append(f"{summary['cv_folds']}-fold accuracy (grouped by scenario): "
+                     f"{summary['cv_accuracy_mean']:.4f} +- {summary['cv_accuracy_std']:.4f} "
+                     f"(folds {summary['cv_fold_accuracy']})")
+        lines.append(summary["report_text"].rstrip())
+        classes = summary["classes"]
+        lines.append("confusion (rows true, columns predicted): " + " ".join(classes))
+        for c, row in zip(classes, summary["cv_confusion"], strict=True):
+            lines.append(f"  {c:<13}" + " ".join(f"{v:>6d}" for v in row))
+    return "\n".join(lines)

@@ -1,0 +1,116 @@
+"""``edge train-classifier``: labelled clusters from simulated scenarios -> Random Forest -> ONNX.
+
+The renderer lives here rather than in ``edge.perception.dataset`` because ``edge`` never
+imports ``simulators``. It ray-casts each scenario with the Hesai XT32 simulator, reads the
+returns back from the very packets the simulator would send (distance and reflectivity as
+quantised on the wire), turns them into body-frame points with the simulator's beam angles
+and the device block's mount, and keeps the simulator's per-return target label.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge.hookspecs import hookimpl
+from edge.perception.dataset import LabelledFrame
+
+_LOG = logging.getLogger(__name__)
+T0_NS = 1_750_000_000 * 1_000_000_000
+FRAME_STEP = 12  # revolutions between the frames kept of one scenario (1.2 s at 10 Hz)
+
+
+@hookimpl
+def edge_register_commands(catalog: Any) -> None:
+    catalog.add("train-classifier", add_train_command,
+                summary="train the LiDAR cluster classifier on simulated scenarios (ONNX)")
+
+
+def render_xt32(scenario: dict[str, Any], frames: int) -> list[LabelledFrame]:
+    """``frames`` revolutions of the scenario's first ``hesai_xt32`` device (default mount
+    2 m forward, 2.5 m up), as body-frame points with their ground-truth target labels."""
+    from edge.config import Mount
+    from simulators.clock import SimClock
+    from simulators.device import SimDeviceSpec
+    from simulators.hesai_xt32 import PACKET_DTYPE, HesaiXt32Sim, Xt32SimOptions
+    from simulators.raycast import SPRAY
+    from simulators.runner import parse_scenario
+    from simulators.world import World
+
+    data = dict(scenario)
+    blocks = [d for d in data.pop("devices", []) if d.get("sim") == "hesai_xt32"]
+    block = dict(blocks[0]) if blocks else {}
+    mount = Mount(**block.pop("mount", {"x": 2.0, "z": -2.5}))
+    for key in ("sim", "target", "name"):
+        block.pop(key, None)
+    block.update(gps_target=None, ptc_listen=None)
+    sc = parse_scenario(data)
+    clock = SimClock(T0_NS, speed=0)
+    world = World(sc, clock.start_ns)
+    sim = HesaiXt32Sim(SimDeviceSpec("lidar", "hesai_xt32", mount, None,
+                                     Xt32SimOptions(**block)), world, clock)
+    classes = tuple(t.cls for t in sc.targets)
+    rot, trans = mount.rotation(), mount.translation()
+    out = []
+    for k in range(frames):
+        fr = sim.render_frame(k * FRAME_STEP)
+        pk = fr.packets.view(PACKET_DTYPE).reshape(-1)
+        units = pk["blocks"]["units"]  # (n, 8, 32) in firing order (single return)
+        dist = units["distance"].reshape(-1, 32).astype(np.float64) * 0.004
+        refl = units["reflectivity"].reshape(-1, 32).astype(np.float32)
+        label = fr.label.astype(np.int64)
+        # strongest return: where the packet holds a spray droplet rather than the surface
+        # behind it, the label must say so
+        moved = np.abs(dist - np.where(np.isfinite(fr.range_m), fr.range_m, 0.0)) > 0.05
+        label = np.where(moved & (dist > 0), SPRAY, label)
+        alpha = np.radians(fr.azimuth_deg[:, None] + sim.azimuth_offset[None, :])
+        omega = np.radians(sim.elevation)[None, :]
+        d = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
+                                         np.cos(omega) * np.sin(alpha), -np.sin(omega)), -1)
+        has = dist > 0
+        p_sensor = d[has] * dist[has][:, None]
+        xyz = (p_sensor @ rot.T + trans).astype(np.float32)
+        out.append(LabelledFrame(xyz, refl[has], label[has], classes))
+    return out
+
+
+def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
+    from edge.perception.classifier import DEFAULT_MODEL
+
+    p = subparsers.add_parser(
+        "train-classifier",
+        help="build labelled clusters from random simulated scenarios, train the Random "
+             "Forest (paper 001), report 5-fold accuracy and write the ONNX model")
+    p.add_argument("--scenarios", type=int, default=3000, help="random scenarios to render")
+    p.add_argument("--frames-per-scenario", type=int, default=2,
+                   help="revolutions kept per scenario (1.2 s apart)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the random scenarios")
+    p.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="worker processes for rendering and features, and for the forest")
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    p.add_argument("--min-points", type=int, default=20, help="smallest cluster kept")
+    return run_train
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from edge.perception.dataset import build_dataset
+    from edge.perception.training import format_report, train_and_export
+
+    print(f"rendering {args.scenarios} scenarios x {args.frames_per_scenario} frames "
+          f"(seed {args.seed}, {args.jobs} jobs)", flush=True)
+    data = build_dataset(args.scenarios, args.frames_per_scenario, args.seed, render_xt32,
+                         jobs=args.jobs, min_points=args.min_points)
+    if len(data) == 0:
+        print("no clusters: nothing to train on")
+        return 1
+    summary = train_and_export(data, args.out, folds=args.folds, jobs=args.jobs)
+    print(format_report(summary))
+    print(f"model written to {args.out} ({args.out.stat().st_size / 1e6:.2f} MB)")
+    return 0
