@@ -33,7 +33,7 @@ class Pipeline:
                 pts = np.array([d.position for d in detections])
                 lat, lon, _ = body_to_geodetic(pts, nav)
                 geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name,
-                                    float(max(d.extent[0], d.extent[1])))
+                                    float(max(d.extent[0], d.extent[1])), d.class_prob)
                        for a, o, d in zip(lat, lon, detections, strict=True)]
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)

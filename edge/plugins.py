@@ -25,6 +25,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.ouster",
     "plugins.lidar_strategy",
     "plugins.nmea_udp",
+    "plugins.train_classifier",
     "simulators.plugin",
     "simulators.demo",
 )

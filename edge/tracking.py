@@ -9,7 +9,7 @@ replaces it behind the same ``update`` call.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -31,6 +31,7 @@ class GeoDetection:
     n_points: int
     class_name: str = "unknown"
     length_m: float = 0.0  # longest horizontal extent of its box
+    class_prob: float = 0.0
 
 
 @dataclass
@@ -45,6 +46,7 @@ class _Track:
     n_points: int
     class_name: str
     length_m: float = 0.0
+    votes: dict[str, float] = field(default_factory=dict)  # class -> summed probability
 
 
 class NearestTracker:
@@ -111,9 +113,10 @@ class NearestTracker:
                 continue
             occupied.append(det_ne[i])
             reach.append(self.cfg.fragment_m + det.length_m / 2)
-            self._tracks.append(_Track(self._next_id, self._free_number(), det.lat_deg,
-                                       det.lon_deg, t_ns, np.zeros(2), 1, det.n_points,
-                                       det.class_name, det.length_m))
+            track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
+                           np.zeros(2), 1, det.n_points, det.class_name, det.length_m)
+            self._vote(track, det)
+            self._tracks.append(track)
             self._next_id += 1
 
         out: list[Target] = []
@@ -153,8 +156,17 @@ class NearestTracker:
         tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
         tr.hits += 1
         tr.n_points = det.n_points
-        tr.class_name = det.class_name
+        self._vote(tr, det)
         tr.length_m = max(det.length_m, 0.9 * tr.length_m)  # fragments must not shrink it
+
+    @staticmethod
+    def _vote(tr: _Track, det: GeoDetection) -> None:
+        """The track's class is the one with the most probability over its sightings, so a
+        frame that sees only a sail or only a hull does not flip it."""
+        if det.class_name != "unknown":
+            tr.votes[det.class_name] = tr.votes.get(det.class_name, 0.0) + max(det.class_prob,
+                                                                                1e-3)
+            tr.class_name = max(tr.votes, key=tr.votes.__getitem__)
 
     def _target(self, tr: _Track, own: NavState, status: str, t_ns: int | None = None
                 ) -> Target:

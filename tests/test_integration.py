@@ -181,7 +181,8 @@ def _truth_at(tracks, tid: str, t_ns: int) -> tuple[float, float]:
     return float(np.interp(t_ns, t, lat)), float(np.interp(t_ns, t, lon))
 
 
-def check_plotter_feed(harness: Harness, seconds: float) -> dict[str, tuple[int, float]]:
+def check_plotter_feed(harness: Harness, seconds: float, classes: bool = False
+                       ) -> dict[str, tuple[int, float]]:
     """Run simulator + daemon; every target in the feed within 3 m, one number each, TTM
     consistent with TLL and own ship. Returns {target: (reports, worst error m)}."""
     harness.start_sim(seconds=seconds + 20)
@@ -197,6 +198,7 @@ def check_plotter_feed(harness: Harness, seconds: float) -> dict[str, tuple[int,
 
     errors: dict[str, list[float]] = defaultdict(list)
     numbers: dict[str, set[int]] = defaultdict(set)
+    names: dict[str, list[str]] = defaultdict(list)
     ttm_checked = 0
     own = None
     last_ttm: dict[int, pynmea2.TalkerSentence] = {}
@@ -226,6 +228,7 @@ def check_plotter_feed(harness: Harness, seconds: float) -> dict[str, tuple[int,
                 assert abs(d) < 2.0
                 assert ttm.data[3] == "T"
                 assert ttm.data[9] == "N"
+                names[tid].append(ttm.data[10])
                 ttm_checked += 1
 
     report = {tid: (len(e), round(float(np.max(e)), 2)) for tid, e in errors.items()}
@@ -234,13 +237,20 @@ def check_plotter_feed(harness: Harness, seconds: float) -> dict[str, tuple[int,
         assert np.max(e) < 3.0, f"{tid} off by up to {np.max(e):.2f} m: {report}"
         assert len(numbers[tid]) == 1, f"{tid} changed target number: {numbers[tid]}"
     assert ttm_checked >= len(tracks)
+    if classes:  # the Random Forest's class names the target on the plotter
+        truth_class = {json.loads(line)["id"]: json.loads(line)["class"]
+                       for line in harness.truth.read_text().splitlines()[:50]}
+        for tid, seen in names.items():
+            want = truth_class[tid].replace("_", "").upper()
+            right = sum(n.startswith(want) for n in seen)
+            assert right / len(seen) >= 0.7, f"{tid} named {seen}"
     gga = [m for _, m in parsed if m.sentence_type == "GGA"]
     assert gga, "own ship position must keep flowing to the plotter"
     return report
 
 
 def test_every_target_reaches_the_plotter_within_3_m(harness):
-    check_plotter_feed(harness, 16.0)
+    check_plotter_feed(harness, 16.0, classes=True)
 
 
 def test_swapping_hesai_for_ouster_is_one_sensor_block(tmp_path):

@@ -63,3 +63,14 @@ def test_a_fragment_within_a_long_hull_does_not_start_a_target():
     assert len(out) == 1
     far = det(100, 16)
     assert len(tr.update(200_000_000, OWN, [det(100, 0), far])) == 2
+
+
+def test_the_class_is_voted_over_sightings():
+    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1))
+    seen = []
+    for k, (cls, p) in enumerate([("sailing_boat", 0.9), ("motor_boat", 0.6),
+                                  ("sailing_boat", 0.8), ("motor_boat", 0.55)]):
+        d = det(40, 10)
+        d.class_name, d.class_prob = cls, p
+        seen += [t.class_name for t in tr.update(k * 100_000_000, OWN, [d])]
+    assert seen == ["sailing_boat"] * 4

@@ -24,7 +24,7 @@ targets:
     position: {range: 135, bearing_deg: 60}
     course_deg: 345.0
     speed_mps: 2.0
-    size: {length: 18.0, width: 5.0, height: 12.0}
+    size: {length: 32.0, width: 5.5, height: 11.0}   # a small coaster
   - {id: buoy_far, class: buoy, position: {range: 70, bearing_deg: 130},
      size: {length: 2.0, width: 2.0, height: 3.0}}
 water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
