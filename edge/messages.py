@@ -169,6 +169,8 @@ class Detection:
     n_points: int
     class_name: str = "unknown"
     class_prob: float = 0.0
+    orientation_rad: float = 0.0  # the box's long axis in the body frame (from x, to starboard)
+    extremity: F64 | None = None  # PCA-K-Means: the PC1 end nearest the vessel (paper 000)
 
 
 @dataclass(frozen=True)

@@ -280,12 +280,13 @@ def test_segment_then_detections_with_a_classifier(method):
     np.testing.assert_allclose(by_name["motor_boat"].position[:2], [40, -10], atol=0.5)
     assert [d.class_prob for d in dets] == pytest.approx([0.5, 0.6])
     for c, d in zip(clusters, dets, strict=True):
-        if method == "pca_kmeans":  # the extremity is what Detection.nearest carries
+        if method == "pca_kmeans":  # the detection carries the PCA-K-Means extremity
             assert c.extremity is not None
             assert c.centroids is not None
-            np.testing.assert_allclose(d.nearest, c.extremity)
+            np.testing.assert_allclose(d.extremity, c.extremity)
         else:
             assert c.extremity is None
+            assert d.extremity is None
     assert all(d.class_name == "unknown" for d in detections_from(clusters, 5, "l"))
 
 

@@ -89,9 +89,9 @@ def detections_from(
 ) -> list[Detection]:
     """One detection per cluster: box centre, centroid, nearest point, extent, count.
 
-    ``nearest`` is the cluster's point nearest the vessel, or, when the clustering method
-    gives one (``pca_kmeans``), its principal-axis extremity. Clusters longer than
-    ``max_extent_m`` are dropped before the classifier sees them.
+    ``nearest`` is the cluster's point nearest the vessel; ``extremity`` its principal-axis
+    end nearest the vessel when the clustering method gives one (``pca_kmeans``). Clusters
+    longer than ``max_extent_m`` are dropped before the classifier sees them.
     """
     shapes, kept = [], []
     for c in clusters:
@@ -105,10 +105,11 @@ def detections_from(
     if classifier is not None and kept:
         names, probs = classifier.predict(kept)
     return [Detection(t_ns=t_ns, sensor=sensor, position=s.centre, centroid=s.centroid,
-                      nearest=s.nearest if c.extremity is None else
-                      np.asarray(c.extremity, np.float64),
-                      extent=s.extent, n_points=s.n_points, class_name=str(name),
-                      class_prob=float(prob))
+                      nearest=s.nearest, extent=s.extent, n_points=s.n_points,
+                      class_name=str(name), class_prob=float(prob),
+                      orientation_rad=s.heading_rad,
+                      extremity=None if c.extremity is None else
+                      np.asarray(c.extremity, np.float64))
             for s, c, name, prob in zip(shapes, kept, names, probs, strict=True)]
 
 
