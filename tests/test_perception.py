@@ -75,6 +75,7 @@ def test_box_measurement_recovers_centre_and_extent_from_l_shaped_view():
     shape = measure_cluster(pts[seen])
     np.testing.assert_allclose(shape.centre[:2], [40, 10], atol=0.3)
     np.testing.assert_allclose(shape.extent, [8, 3, 3], atol=0.3)
+    assert abs(np.degrees(shape.heading_rad) - 30.0) < 1.5  # the long axis, to starboard
     assert np.linalg.norm(shape.centroid[:2] - [40, 10]) > 0.5  # the centroid is biased
     assert np.hypot(*shape.nearest[:2]) <= np.hypot(*pts[seen][:, :2].T).min() + 1e-6
 
