@@ -51,7 +51,7 @@ VESSEL = VesselConfig(hull_box={"min": (-6.0, -2.0, -4.0), "max": (3.0, 2.0, 0.5
 BASE = LidarPerceptionConfig(min_range_m=3.0, max_range_m=200.0)
 
 
-def harbour_frames(n: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
+def harbour_frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` body-frame clouds of the OS1-64 harbour scenario, decoded by the driver."""
     registry = build_registry(load_entry_points=False)
     sim = Simulation(load_scenario("harbour_ouster"), registry.simulators, speed=0)
@@ -60,8 +60,8 @@ def harbour_frames(n: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
     doc = metadata_document(dev.model, snap.params, snap.init_id, dev.prod_sn, dev.firmware)
     decoder = OusterDecoder("lidar_bow", parse_metadata(doc), OusterOptions(max_range_m=200.0,
                                                                              sensor_host="sim"))
-    frames, first = [], dev.first_frame(snap)
-    k = first
+    frames = []
+    k = dev.first_frame(snap)
     while len(frames) < n:
         f = dev.render_frame(k, snap)
         for p, t in zip(f.packets, f.ready_ns, strict=True):
@@ -69,7 +69,7 @@ def harbour_frames(n: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
                 if cloud.complete:
                     frames.append(merge_to_body([cloud], {"lidar_bow": dev.spec.mount}))
         k += 3  # frames 0.3 s apart: different views
-    return frames[:n], int(f.packets.shape[0])
+    return frames[:n]
 
 
 def recorded_frame() -> list[tuple[np.ndarray, np.ndarray]]:
@@ -176,7 +176,7 @@ def run_workload(frames: list[tuple[np.ndarray, np.ndarray]], seconds: float,
 def run(n_frames: int, seconds: float) -> dict[str, object]:
     rf = ClusterClassifier()
     print("workload: simulated OS1-64 1024x10, harbour scenario")
-    harbour, _ = harbour_frames(n_frames)
+    harbour = harbour_frames(n_frames)
     out = {"harbour_os1_64": run_workload(harbour, seconds, rf)}
     print("workload: recorded OS-2-128 frame (ouster-sdk sample, dense land scene)")
     out["recorded_os2_128"] = run_workload(recorded_frame(), seconds, rf)
