@@ -24,6 +24,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.nmea_gnss",
     "drivers.ouster",
     "plugins.lidar_strategy",
+    "plugins.bench_command",
     "plugins.nmea_udp",
     "plugins.train_classifier",
     "simulators.plugin",

@@ -169,7 +169,7 @@ def load_firetimes(path: str | Path) -> tuple[np.ndarray, str]:
 
 
 def _packaged(name: str) -> tuple[str, str]:
-    ref = resources.files("drivers").joinpath("data", name)
+    ref = resources.files("drivers").joinpath("data").joinpath(name)  # one part: Python 3.10
     return ref.read_text(encoding="utf-8"), f"drivers/data/{name}"
 
 
