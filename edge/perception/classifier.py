@@ -55,8 +55,13 @@ class ModelError(EdgeError):
 
 
 class HasPoints(Protocol):
-    xyz: np.ndarray
-    intensity: np.ndarray
+    """A cluster: its body-frame points and their intensities (read-only is enough)."""
+
+    @property
+    def xyz(self) -> np.ndarray: ...
+
+    @property
+    def intensity(self) -> np.ndarray: ...
 
 
 class ClusterClassifier:

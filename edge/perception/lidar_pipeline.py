@@ -24,7 +24,7 @@ from edge.perception.voxel import voxel_downsample
 from edge.strategy import StageClock
 
 
-class ClusterClassifier(Protocol):
+class Classifier(Protocol):
     """What :func:`detections_from` needs of a classifier: one class and probability per
     cluster, in order."""
 
@@ -85,7 +85,7 @@ def segment(
 
 def detections_from(
     clusters: Sequence[Cluster], t_ns: int, sensor: str,
-    classifier: ClusterClassifier | None = None, max_extent_m: float | None = None,
+    classifier: Classifier | None = None, max_extent_m: float | None = None,
 ) -> list[Detection]:
     """One detection per cluster: box centre, centroid, nearest point, extent, count.
 
@@ -117,7 +117,7 @@ def detect_obstacles(
     xyz: np.ndarray, intensity: np.ndarray, t_ns: int, sensor: str,
     cfg: LidarPerceptionConfig, vessel: VesselConfig, nav: NavState | None,
     clock: StageClock, voxel_scale: float = 1.0,
-    classifier: ClusterClassifier | None = None,
+    classifier: Classifier | None = None,
 ) -> list[Detection]:
     """One detection per obstacle cluster, in the body frame."""
     clusters = segment(xyz, intensity, cfg, vessel, nav, clock, voxel_scale)
