@@ -138,7 +138,7 @@ def test_bench_command_registers_and_reports_missing_modules(
     from edge.plugins import build_registry
     from plugins import bench_command
 
-    reg = build_registry(extra_plugins=["plugins.bench_command"], load_entry_points=False)
+    reg = build_registry(load_entry_points=False)  # bench is a built-in
     assert "bench" in [e.name for e in reg.commands]
     parser, handlers = build_parser(reg)
     args = parser.parse_args(["bench", "rfe", "--quick", "--trees", "64,128"])
