@@ -28,8 +28,16 @@ typecheck: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
+	@# Open3D's wheel links libusb; Debian names the package libusb-1.0-0
+	-@ldconfig -p | grep -q libusb-1.0 || apt-get install -y -q libusb-1.0-0 >/dev/null
 	$(BIN)/python bench/bench_xt32_decode.py
 	$(BIN)/python bench/bench_ouster_decode.py
+	$(BIN)/python bench/bench_features.py
+	$(BIN)/python bench/bench_lidar_pipeline.py
+	$(BIN)/edge bench clustering
+	$(BIN)/edge bench rfe
+	$(BIN)/edge bench truncation
+	$(BIN)/edge bench plan-view
 
 clean:
 	rm -rf $(VENV) build *.egg-info
