@@ -127,3 +127,11 @@ def test_pipeline_finds_boxes_and_ignores_water_and_hull():
     np.testing.assert_allclose(pos[0], [25, 8], atol=0.5)
     np.testing.assert_allclose(pos[1], [40, -10], atol=0.5)
     assert {"filter", "voxel", "cluster", "measure"} <= set(clock.costs)
+
+
+def test_a_hull_seen_broadside_is_placed_half_a_beam_behind_its_face():
+    # only the port face of a 30 m x 5 m hull centred 100 m to starboard is visible
+    face = np.c_[RNG.uniform(-15, 15, 600), np.full(600, 100 - 2.5), RNG.uniform(-4, 0, 600)]
+    shape = measure_cluster(face.astype(np.float32))
+    assert abs(shape.extent[0] - 30) < 0.5
+    np.testing.assert_allclose(shape.centre[:2], [0, 100 - 2.5 + 0.15 * 30 / 2], atol=0.3)

@@ -17,6 +17,10 @@ class ClusterShape:
     n_points: int
 
 
+# Vessels are about a sixth as wide as they are long (beam/length 0.13-0.4 for ships to
+# motor boats): the prior used for the hidden far side of a hull seen from one side only.
+BEAM_RATIO = 0.15
+MIN_PRIOR_LENGTH_M = 3.0
 _ANGLES = np.radians(np.arange(0.0, 90.0, 1.0))
 _DIRS = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)])  # (2, K) candidate long axes
 
@@ -59,6 +63,14 @@ def measure_cluster(xyz: np.ndarray, weights: np.ndarray | None = None) -> Clust
     length, width = u1 - u0, v1 - v0
     if width > length:
         length, width, theta = width, length, theta + np.pi / 2
+        axis, perp = perp, -axis
+    beam = BEAM_RATIO * length
+    if length >= MIN_PRIOR_LENGTH_M and width < 0.25 * beam:
+        # One face seen (a hull broadside on): the hull's far side is hidden, so the centre
+        # lies about half a beam behind the face, away from the vessel.
+        away = perp if float(np.dot(perp, centre_xy)) > 0 else -perp
+        centre_xy = centre_xy + away * (beam - width) / 2
+        width = beam
     z0, z1 = p[:, 2].min(), p[:, 2].max()
     centre = np.array([centre_xy[0], centre_xy[1], (z0 + z1) / 2])
     return ClusterShape(centroid, nearest, centre, np.array([length, width, z1 - z0]),
