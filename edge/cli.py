@@ -199,7 +199,8 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
 
 def _plugins(args: argparse.Namespace, registry: Registry) -> int:
     for title, catalog in (("drivers", registry.drivers), ("strategies", registry.strategies),
-                           ("sinks", registry.sinks), ("simulators", registry.simulators),
+                           ("sinks", registry.sinks), ("detectors", registry.detectors),
+                           ("simulators", registry.simulators),
                            ("commands", registry.commands)):
         print(f"{title}:")
         for entry in catalog:

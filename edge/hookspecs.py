@@ -36,6 +36,11 @@ class EdgeSpecs:
         """Add output sink factories: ``factory(spec: SinkSpec) -> Sink``."""
 
     @hookspec
+    def edge_register_detectors(self, catalog: Catalog[Any]) -> None:
+        """Add 2D image detector factories: ``factory(options) -> detector`` with
+        ``detect(image) -> list[Box2D]``."""
+
+    @hookspec
     def edge_register_simulators(self, catalog: Catalog[Any]) -> None:
         """Add simulated devices: ``factory(spec: SimDeviceSpec, world, clock) -> SimDevice``."""
 

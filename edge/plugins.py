@@ -100,6 +100,7 @@ class Registry:
     drivers: Catalog[Any]
     strategies: Catalog[Any]
     sinks: Catalog[Any]
+    detectors: Catalog[Any]
     simulators: Catalog[Any]
     commands: Catalog[Any]
     plugin_names: list[str]
@@ -132,12 +133,13 @@ def build_registry(
     pm.check_pending()
 
     kinds = {"drivers": "driver", "strategies": "strategy", "sinks": "sink",
-             "simulators": "simulator", "commands": "command"}
+             "detectors": "detector", "simulators": "simulator", "commands": "command"}
     catalogs = {key: Catalog[Any](kind) for key, kind in kinds.items()}
     hooks = {
         "drivers": pm.hook.edge_register_drivers,
         "strategies": pm.hook.edge_register_strategies,
         "sinks": pm.hook.edge_register_sinks,
+        "detectors": pm.hook.edge_register_detectors,
         "simulators": pm.hook.edge_register_simulators,
         "commands": pm.hook.edge_register_commands,
     }
