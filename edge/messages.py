@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -200,7 +201,39 @@ class TargetReport:
     targets: tuple[Target, ...] = field(default_factory=tuple)
 
 
-Message = PointCloud | GnssFix | Velocity | Attitude
+Encoding = Literal["bgr8", "mono8", "mono16"]
+
+
+@dataclass(frozen=True, eq=False)
+class ImageFrame:
+    """One camera image. ``image`` is (H, W, 3) uint8 for bgr8, (H, W) uint8 for mono8,
+    (H, W) uint16 for mono16; ``t_ns`` the capture time (UTC ns) judged by ``time_quality``."""
+
+    sensor: str
+    t_ns: int
+    image: np.ndarray
+    encoding: Encoding
+    time_quality: TimeQuality = TimeQuality.HOST
+    frame_id: int = 0
+
+    def __post_init__(self) -> None:
+        want = {"bgr8": (3, np.uint8), "mono8": (2, np.uint8), "mono16": (2, np.uint16)}
+        ndim, dtype = want[self.encoding]
+        if self.image.ndim != ndim or self.image.dtype != dtype or \
+                (ndim == 3 and self.image.shape[2] != 3):
+            raise ValueError(f"{self.encoding} image must be {ndim}-D {np.dtype(dtype).name}, "
+                             f"got {self.image.shape} {self.image.dtype}")
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+
+Message = PointCloud | GnssFix | Velocity | Attitude | ImageFrame
 
 
 @dataclass(frozen=True)

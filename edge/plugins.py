@@ -21,6 +21,7 @@ ENTRY_POINT_GROUP = "edge.plugins"
 # Built-in plugin modules, registered by name (like pytest's default_plugins).
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.hesai_xt32",
+    "drivers.camera",
     "drivers.nmea_gnss",
     "drivers.ouster",
     "plugins.lidar_strategy",

@@ -14,6 +14,7 @@ from typing import Any
 
 from edge.errors import ConfigError, PluginError
 from edge.hookspecs import hookimpl
+from simulators.camera import CameraSimOptions, make_camera
 from simulators.hesai_xt32 import Xt32SimOptions, make_hesai_xt32
 from simulators.nmea_gnss import NmeaGnssSimOptions, make_nmea_gnss
 from simulators.ouster import OusterSimOptions, make_ouster
@@ -23,6 +24,8 @@ _LOG = logging.getLogger(__name__)
 
 @hookimpl
 def edge_register_simulators(catalog: Any) -> None:
+    catalog.add("camera", make_camera, options=CameraSimOptions,
+                summary="camera: rendered world as an MJPEG stream over HTTP on loopback")
     catalog.add("hesai_xt32", make_hesai_xt32, options=Xt32SimOptions,
                 summary="Hesai Pandar XT32, point-cloud protocol 6.1 over UDP")
     catalog.add("nmea_gnss", make_nmea_gnss, options=NmeaGnssSimOptions,

@@ -1,0 +1,134 @@
+"""The real camera driver reading the simulated camera's MJPEG stream over loopback HTTP."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from drivers.camera import CameraDriver, CameraOptions, ImageFrame
+from edge.config import Mount, SensorSpec
+from edge.errors import DeviceOpenError, DriverError
+from simulators.camera import CameraSim, CameraSimOptions
+from simulators.clock import SimClock
+from simulators.device import SimDeviceSpec
+from simulators.runner import parse_scenario
+from simulators.world import World
+
+
+def make_sim(**opts: object) -> CameraSim:
+    scen = parse_scenario({"origin": {"lat": 54.0, "lon": 10.0}, "targets": [
+        {"id": "q", "class": "ship", "position": {"north": 60.0, "east": 0.0}}]})
+    clock = SimClock(speed=1.0)
+    spec = SimDeviceSpec("cam", "camera", Mount(z=-3.0), None,
+                         CameraSimOptions(width=160, height=120, fx=150, fy=150, fps=20, **opts))
+    return CameraSim(spec, World(scen, clock.start_ns), clock)
+
+
+def driver(url: str, **opts: object) -> CameraDriver:
+    return CameraDriver(SensorSpec("cam", "camera", Mount(), CameraOptions(url=url, **opts)))
+
+
+async def collect(drv: CameraDriver, n: int) -> list[ImageFrame]:
+    got: list[ImageFrame] = []
+    done = asyncio.Event()
+
+    def publish(m: object) -> None:
+        got.append(m)  # type: ignore[arg-type]
+        if len(got) >= n:
+            done.set()
+
+    task = asyncio.create_task(drv.run(publish))
+    await asyncio.wait_for(done.wait(), 10)
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    return got
+
+
+def test_driver_reads_the_simulated_stream() -> None:
+    async def main() -> None:
+        sim = make_sim()
+        st = asyncio.create_task(sim.run())
+        try:
+            drv = driver(sim.url, stall_s=2.0)
+            raw: list[tuple[str, int]] = []
+            drv.tap = lambda name, stream, payload, t: raw.append((stream, len(payload)))
+            frames = await collect(drv, 3)
+        finally:
+            st.cancel()
+            sim.close()
+        truth = sim.last[0]
+        f = frames[-1]
+        assert (f.width, f.height, f.encoding, f.image.shape) == (160, 120, "bgr8", (120, 160, 3))
+        assert [x.frame_id for x in frames] == [1, 2, 3]
+        target = f.image[truth.mask == 0].astype(float).mean(0)
+        sea = f.image[(truth.mask == -1) & np.isfinite(truth.depth)].astype(float).mean(0)
+        assert np.abs(target - sea).max() > 30  # a red hull on a blue sea
+        assert raw
+        assert raw[0][0] == "frames"
+        assert raw[0][1] > 500
+        assert drv.counters["corrupt_frames"] == 0
+    asyncio.run(main())
+
+
+def test_side_by_side_stream_is_split() -> None:
+    async def main() -> None:
+        sim = make_sim(side_by_side=True)
+        st = asyncio.create_task(sim.run())
+        try:
+            frames = await collect(driver(sim.url, side_by_side=True), 2)
+        finally:
+            st.cancel()
+            sim.close()
+        assert [f.sensor for f in frames] == ["cam/left", "cam/right"]
+        assert frames[0].image.shape == frames[1].image.shape == (120, 160, 3)
+    asyncio.run(main())
+
+
+def test_corrupt_jpeg_is_counted_and_dropped_and_a_stall_raises() -> None:
+    async def main() -> None:
+        sim = make_sim()
+        sim.serve()
+        drv = driver(sim.url, stall_s=0.5)
+        got: list[object] = []
+        task = asyncio.create_task(drv.run(got.append))
+        try:
+            await asyncio.sleep(0.3)  # connected; nothing sent yet
+            sim.publish(b"\xff\xd8 not a jpeg at all")
+            await asyncio.sleep(0.1)
+            sim.publish(b"")
+            with pytest.raises(DriverError, match="no (frame|data)"):
+                await asyncio.wait_for(task, 5)  # the stream has stopped: a stall
+        finally:
+            sim.close()
+        assert got == []
+        assert drv.counters["corrupt_frames"] == 2
+    asyncio.run(main())
+
+
+def test_missing_device_is_a_clear_error() -> None:
+    drv = CameraDriver(SensorSpec("cam", "camera", Mount(),
+                                  CameraOptions(device="/dev/video-does-not-exist")))
+    with pytest.raises(DeviceOpenError, match="does not exist"):
+        asyncio.run(drv.run(lambda m: None))
+
+
+def test_gstreamer_without_support_says_so() -> None:
+    from drivers.camera import gstreamer_available
+
+    if gstreamer_available():
+        pytest.skip("this OpenCV has GStreamer")
+    drv = CameraDriver(SensorSpec("cam", "camera", Mount(),
+                                  CameraOptions(gstreamer="videotestsrc ! appsink")))
+    with pytest.raises(DeviceOpenError, match="GStreamer"):
+        asyncio.run(drv.run(lambda m: None))
+
+
+def test_options_need_exactly_one_source() -> None:
+    with pytest.raises(ValueError, match="exactly one"):
+        CameraOptions(device="/dev/video0", url="http://127.0.0.1:1/")
+    with pytest.raises(ValueError, match="url must be"):
+        CameraOptions(url="ftp://x/")
+    o = CameraOptions(file="x.mp4", mode="thermal16", kelvin_gain=0.01)
+    assert o.to_kelvin(np.array([30000], np.uint16))[0] == pytest.approx(300.0)
