@@ -27,6 +27,8 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "plugins.lidar_strategy",
     "plugins.bench_command",
     "plugins.nmea_udp",
+    "plugins.onnx_detector",
+    "plugins.thermal_hotspot",
     "plugins.train_classifier",
     "simulators.plugin",
     "simulators.demo",
