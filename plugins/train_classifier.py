@@ -16,8 +16,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from edge.hookspecs import hookimpl
 from edge.perception.dataset import LabelledFrame
 
@@ -38,8 +36,7 @@ def render_xt32(scenario: dict[str, Any], frames: int) -> list[LabelledFrame]:
     from edge.config import Mount
     from simulators.clock import SimClock
     from simulators.device import SimDeviceSpec
-    from simulators.hesai_xt32 import PACKET_DTYPE, HesaiXt32Sim, Xt32SimOptions
-    from simulators.raycast import SPRAY
+    from simulators.hesai_xt32 import HesaiXt32Sim, Xt32SimOptions
     from simulators.runner import parse_scenario
     from simulators.world import World
 
@@ -56,27 +53,10 @@ def render_xt32(scenario: dict[str, Any], frames: int) -> list[LabelledFrame]:
     sim = HesaiXt32Sim(SimDeviceSpec("lidar", "hesai_xt32", mount, None,
                                      Xt32SimOptions(**block)), world, clock)
     classes = tuple(t.cls for t in sc.targets)
-    rot, trans = mount.rotation(), mount.translation()
     out = []
     for k in range(frames):
-        fr = sim.render_frame(k * FRAME_STEP)
-        pk = fr.packets.view(PACKET_DTYPE).reshape(-1)
-        units = pk["blocks"]["units"]  # (n, 8, 32) in firing order (single return)
-        dist = units["distance"].reshape(-1, 32).astype(np.float64) * 0.004
-        refl = units["reflectivity"].reshape(-1, 32).astype(np.float32)
-        label = fr.label.astype(np.int64)
-        # strongest return: where the packet holds a spray droplet rather than the surface
-        # behind it, the label must say so
-        moved = np.abs(dist - np.where(np.isfinite(fr.range_m), fr.range_m, 0.0)) > 0.05
-        label = np.where(moved & (dist > 0), SPRAY, label)
-        alpha = np.radians(fr.azimuth_deg[:, None] + sim.azimuth_offset[None, :])
-        omega = np.radians(sim.elevation)[None, :]
-        d = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
-                                         np.cos(omega) * np.sin(alpha), -np.sin(omega)), -1)
-        has = dist > 0
-        p_sensor = d[has] * dist[has][:, None]
-        xyz = (p_sensor @ rot.T + trans).astype(np.float32)
-        out.append(LabelledFrame(xyz, refl[has], label[has], classes))
+        xyz, refl, label = sim.labelled_points(sim.render_frame(k * FRAME_STEP))
+        out.append(LabelledFrame(xyz, refl, label, classes))
     return out
 
 

@@ -249,6 +249,26 @@ class HesaiXt32Sim(SimDevice):
                 self.opts.gps_target is not None)
 
     # --- rendering (pure; runs in a worker thread) --------------------------------------------
+    def labelled_points(self, frame: Xt32Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ground truth for perception tests and training: every return the packets of a
+        single-return ``frame`` hold, in the vessel body frame (float32), with the
+        reflectivity read back from the packets and the label of what it hit (target index,
+        WATER, SPRAY). A spray droplet that won the strongest-return slot is labelled SPRAY.
+        """
+        units = frame.packets.view(PACKET_DTYPE).reshape(-1)["blocks"]["units"]
+        dist = units["distance"].reshape(-1, 32).astype(np.float64) * 0.004
+        refl = units["reflectivity"].reshape(-1, 32).astype(np.float32)
+        truth = np.where(np.isfinite(frame.range_m), frame.range_m, 0.0)
+        label = np.where((np.abs(dist - truth) > 0.05) & (dist > 0), SPRAY,
+                         frame.label.astype(np.int64))
+        alpha = np.radians(frame.azimuth_deg[:, None] + self.azimuth_offset[None, :])
+        omega = np.radians(self.elevation)[None, :]
+        d = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
+                                         np.cos(omega) * np.sin(alpha), -np.sin(omega)), -1)
+        has = dist > 0
+        xyz = (d[has] * dist[has][:, None]) @ self._rmount.T + self._tmount
+        return xyz.astype(np.float32), refl[has], label[has]
+
     def render_frame(self, rev: int) -> Xt32Frame:
         w0 = time.perf_counter()
         F, C = self.firings, 32

@@ -122,18 +122,7 @@ def xt32_frame(rev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     opts = Xt32SimOptions(rpm=dev["rpm"], return_mode="last")
     sim = HesaiXt32Sim(SimDeviceSpec("lidar_bow", "hesai_xt32", mount, None, opts),
                        World(parse_scenario(data), clock.start_ns), clock)
-    f = sim.render_frame(rev)
-    units = f.packets[:, 12:12 + 8 * 130].reshape(-1, 8, 130)[:, :, 2:].reshape(-1, 8, 32, 4)
-    raw = (units[..., 0].astype(np.int64) | (units[..., 1].astype(np.int64) << 8)).reshape(-1, 32)
-    refl = units[..., 2].reshape(-1, 32).astype(np.float32)
-    r = raw * 0.004
-    az = np.radians(f.azimuth_deg[:, None] + sim.azimuth_offset[None, :])
-    el = np.radians(sim.elevation)[None, :]
-    frd = np.stack(np.broadcast_arrays(r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az),
-                                       -r * np.sin(el)), axis=-1)
-    ok = raw > 0
-    xyz = frd[ok] @ mount.rotation().T + mount.translation()
-    return xyz.astype(np.float32), refl[ok], f.label[ok]
+    return sim.labelled_points(sim.render_frame(rev))
 
 
 @pytest.fixture(scope="module")

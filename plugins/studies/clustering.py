@@ -89,24 +89,14 @@ def render_xt32(scenario: Path, rev: int) -> tuple[np.ndarray, np.ndarray, np.nd
     opts = Xt32SimOptions(rpm=dev.get("rpm", 600), return_mode="last")
     world = World(parse_scenario(data), clock.start_ns)
     sim = HesaiXt32Sim(SimDeviceSpec("lidar_bow", "hesai_xt32", mount, None, opts), world, clock)
-    f = sim.render_frame(rev)
-    units = f.packets[:, 12:12 + 8 * 130].reshape(-1, 8, 130)[:, :, 2:].reshape(-1, 8, 32, 4)
-    raw = (units[..., 0].astype(np.int64) | (units[..., 1].astype(np.int64) << 8)).reshape(-1, 32)
-    refl = units[..., 2].reshape(-1, 32).astype(np.float32)
-    r = raw * 0.004
-    az = np.radians(f.azimuth_deg[:, None] + sim.azimuth_offset[None, :])
-    el = np.radians(sim.elevation)[None, :]
-    frd = np.stack(np.broadcast_arrays(r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az),
-                                       -r * np.sin(el)), axis=-1)
-    ok = raw > 0
-    xyz = frd[ok] @ mount.rotation().T + mount.translation()
+    xyz, refl, label = sim.labelled_points(sim.render_frame(rev))
     t_mid = sim.rev_start_ns(rev) + int(30e9 / opts.rpm)
     st = world.own_state(t_mid)
     rot = attitude_matrix(st["heading"], st["pitch"], st["roll"])  # body -> NED
     tgt = world.target_ned(t_mid).reshape(-1, 2)
     rel = np.c_[tgt - st["ned"][:2], np.full(len(tgt), -st["ned"][2])]
     centres = rel @ rot  # R^T (ned - own): NED -> body
-    return xyz.astype(np.float32), refl[ok], f.label[ok].astype(np.int64), centres, world
+    return xyz, refl, label, centres, world
 
 
 def sim_frame(scenario: Path, rev: int) -> SimFrame:
