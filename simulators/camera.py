@@ -299,7 +299,7 @@ class CameraSim(SimDevice):
             while True:
                 t = t0 + round(k * period)
                 await self.clock.sleep_until(t)
-                views = self.render(t)
+                views = await asyncio.to_thread(self.render, t)  # keep the loop free
                 self.last = views
                 img = np.concatenate([v.image for v in views], axis=1)
                 ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY,

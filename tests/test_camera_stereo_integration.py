@@ -1,0 +1,89 @@
+"""Simulated side-by-side stereo camera -> MJPEG on loopback -> the real camera driver ->
+stereo depth: the target's depth at 20 m within 5 % of the simulator's ground truth, and
+the left-right check flags the band beside it that only one camera sees."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from drivers.camera import CameraDriver, CameraOptions
+from edge.config import Mount, SensorSpec
+from edge.messages import ImageFrame
+from edge.perception.stereo import SgbmParams, StereoMatcher, stereo_confidence
+from simulators.camera import CameraSim, CameraSimOptions
+from simulators.clock import SimClock
+from simulators.device import SimDeviceSpec
+from simulators.runner import parse_scenario
+from simulators.world import World
+
+FX, BASELINE, W, H = 800.0, 0.3, 640, 480
+
+
+def make_sim() -> CameraSim:
+    scen = parse_scenario({"origin": {"lat": 54.0, "lon": 10.0}, "targets": [
+        {"id": "boat", "class": "motor_boat", "position": {"north": 20.0, "east": 0.0},
+         "course_deg": 90.0, "size": {"length": 7.0, "width": 2.6, "height": 2.6}}]})
+    clock = SimClock(speed=1.0)
+    spec = SimDeviceSpec("stereo", "camera", Mount(z=-2.0), None, CameraSimOptions(
+        width=W, height=H, fx=FX, fy=FX, fps=5, side_by_side=True, baseline_m=BASELINE,
+        jpeg_quality=95))
+    return CameraSim(spec, World(scen, clock.start_ns), clock)
+
+
+async def frames_from_driver(sim: CameraSim, n: int) -> list[ImageFrame]:
+    drv = CameraDriver(SensorSpec("stereo", "camera", Mount(), CameraOptions(
+        url=sim.url, side_by_side=True, stall_s=3.0)))
+    got: list[ImageFrame] = []
+    done = asyncio.Event()
+
+    def publish(m: object) -> None:
+        got.append(m)  # type: ignore[arg-type]
+        if len(got) >= 2 * n:
+            done.set()
+
+    task = asyncio.create_task(drv.run(publish))
+    await asyncio.wait_for(done.wait(), 15)
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    return got
+
+
+def test_stereo_depth_of_the_target_from_the_real_stream():
+    async def main() -> tuple[list[ImageFrame], object]:
+        sim = make_sim()
+        st = asyncio.create_task(sim.run())
+        try:
+            frames = await frames_from_driver(sim, 2)
+        finally:
+            st.cancel()
+            sim.close()
+        return frames, sim.last
+
+    frames, truth = asyncio.run(main())
+    left = next(f for f in reversed(frames) if f.sensor.endswith("/left"))
+    right = next(f for f in reversed(frames)
+                 if f.sensor.endswith("/right") and f.frame_id == left.frame_id)
+    t_left = truth[0]
+    matcher = StereoMatcher(SgbmParams(num_disparities=64, block_size=5), focal_px=FX,
+                            baseline_m=BASELINE)
+    res = matcher.compute(left.image, right.image)
+    target = (t_left.mask == 0) & np.isfinite(t_left.depth)
+    # the hull's interior (away from its outline, where block matching smears)
+    import cv2
+    inner = cv2.erode(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    ok = inner & res.valid & np.isfinite(res.depth)
+    assert ok.sum() > 0.3 * inner.sum()
+    measured = float(np.median(res.depth[ok]))
+    expected = float(np.median(t_left.depth[inner]))
+    assert abs(measured - expected) / expected < 0.05, (measured, expected)
+    # the occluded band: background just left of the hull is seen by the left camera only
+    assert res.inconsistent is not None
+    cols = np.flatnonzero(target.any(axis=0))
+    rows = np.flatnonzero(target.any(axis=1))
+    d_px = FX * BASELINE / expected
+    band = (int(rows[0]), int(cols[0] - d_px), int(rows[-1]), int(cols[0]) - 1)
+    inside = (int(rows[0]), int(cols[0] + 10), int(rows[-1]), int(cols[-1] - 10))
+    assert stereo_confidence(res.inconsistent, band) < stereo_confidence(res.inconsistent,
+                                                                         inside)
