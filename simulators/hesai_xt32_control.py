@@ -1,7 +1,7 @@
 """The simulated XT32's side channels: the 512-byte GPS packet and a PTC (TCP) server.
 
-Written from ``shared/reference/lidar-formats.md`` sections 2.3 and 2.4 only (simulators never
-import drivers): GPS packet header 0xFF 0xEE, ASCII date and time with the units digit first,
+Written from ``shared/reference/lidar-formats.md`` sections 2.3 and 2.4 only (the simulator
+and the driver meet on the wire, never in code): GPS packet header 0xFF 0xEE, ASCII date and time with the units digit first,
 the NMEA sentence at byte 18, positioning status at 506 and the PPS lock flag at 507; PTC
 frames ``0x47 0x74 | cmd | return code | u32 BE length | payload``, big-endian fields, the
 XT32 get_config_info and get_lidar_status layouts.
