@@ -215,6 +215,14 @@ class ImageFrame:
     encoding: Encoding
     time_quality: TimeQuality = TimeQuality.HOST
     frame_id: int = 0
+    radiometric: tuple[float, float] | None = None  # mono16 thermal: (K per count, K at 0)
+
+    def kelvin(self) -> np.ndarray:
+        """A radiometric frame's temperatures (float32 K); ValueError for any other frame."""
+        if self.radiometric is None:
+            raise ValueError(f"{self.sensor}: not a radiometric frame")
+        gain, offset = self.radiometric
+        return self.image.astype(np.float32) * np.float32(gain) + np.float32(offset)
 
     def __post_init__(self) -> None:
         want = {"bgr8": (3, np.uint8), "mono8": (2, np.uint8), "mono16": (2, np.uint16)}
