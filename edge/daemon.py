@@ -42,7 +42,15 @@ import numpy as np
 from edge.channel import Latest
 from edge.config import Config
 from edge.driver import Driver
-from edge.messages import Attitude, GnssFix, Message, PointCloud, TargetReport, Velocity
+from edge.messages import (
+    Attitude,
+    GnssFix,
+    ImageFrame,
+    Message,
+    PointCloud,
+    TargetReport,
+    Velocity,
+)
 from edge.plugins import Registry
 from edge.scheduler import PROFILES, Scheduler, TickPipeline
 from edge.sdnotify import Notifier
@@ -162,6 +170,7 @@ class Daemon:
             pipeline, budget_ms / 1e3, self._fan_out,
             nav=lambda t: self.nav.at(t),
             lidars=[n for n, s in cfg.sensors.items() if n != cfg.master and _role(s) == "lidar"],
+            cameras=[n for n, s in cfg.sensors.items() if _role(s) == "camera"],
             missing=lambda: self.health.missing() if self.health else (),
             sync_tolerance_s=fusion.sync_tolerance_ms / 1e3,
             ewma_alpha=cfg.raw.scheduler.ewma_alpha)
@@ -194,6 +203,9 @@ class Daemon:
                         self.scheduler.on_cloud(msg)
                 elif isinstance(msg, (GnssFix, Velocity, Attitude)):
                     self._push_nav(name, msg)
+                elif isinstance(msg, ImageFrame):
+                    assert self.scheduler is not None
+                    self.scheduler.on_image(msg)
                 else:
                     self.counters["unrouted"] += 1
             except Exception:  # whatever a driver hands us must not crash the driver

@@ -252,3 +252,5 @@ class Bundle:
     clouds: dict[str, PointCloud]  # LiDAR frames in their sensor frames, by sensor name
     nav: NavState | None  # own ship at t_ns, when known
     missing: tuple[str, ...] = ()  # sensors expected but absent or stale this tick
+    # camera images nearest t_ns within the sync tolerance, by stream ("cam", "stereo/left")
+    images: dict[str, ImageFrame] = field(default_factory=dict)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from edge.channel import Latest
-from edge.messages import Bundle, NavState, PointCloud, TargetReport
+from edge.messages import Bundle, ImageFrame, NavState, PointCloud, TargetReport
 from edge.strategy import StageClock
 
 _LOG = logging.getLogger(__name__)
@@ -53,6 +53,9 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (
     Profile("orin_nano_8gb", 70.0, "Jetson Orin Nano 8 GB: 6 Cortex-A78AE cores, 1024-core "
             "Ampere GPU, no DLA, shared 8 GB; 70 of 100 ms, expect the lower quality levels"),
 )}
+
+
+IMAGES_KEPT = 4  # per camera stream: 133 ms of a 30 Hz camera
 
 
 class TickPipeline(Protocol):
@@ -167,7 +170,9 @@ class Scheduler:
     ``on_master_frame`` and ``on_cloud`` are called on the event loop by the daemon; ``run``
     is the supervised task that executes ticks. ``nav(t_ns)`` gives the own-ship state for a
     bundle, ``missing()`` the sensors the daemon currently reports missing, ``lidars`` the
-    other LiDARs a bundle should hold. ``on_report`` receives each TargetReport on the loop.
+    other LiDARs a bundle should hold, ``cameras`` the cameras it should hold (a camera's
+    streams are named ``camera`` or ``camera/<side>``). ``on_report`` receives each
+    TargetReport on the loop.
     """
 
     def __init__(
@@ -178,6 +183,7 @@ class Scheduler:
         *,
         nav: Callable[[int], NavState | None] | None = None,
         lidars: Iterable[str] = (),
+        cameras: Iterable[str] = (),
         missing: Callable[[], Iterable[str]] | None = None,
         sync_tolerance_s: float = 0.15,
         ewma_alpha: float = 0.2,
@@ -195,6 +201,7 @@ class Scheduler:
         self._on_report = on_report
         self._nav = nav
         self._lidars = tuple(lidars)
+        self._cameras = tuple(cameras)
         self._missing = missing
         self._tol_ns = int(sync_tolerance_s * 1e9)
         self.alpha = ewma_alpha
@@ -209,6 +216,7 @@ class Scheduler:
         self._pending_since: float | None = None
         self._busy_since: float | None = None
         self._clouds: dict[str, PointCloud] = {}
+        self._images: dict[str, deque[ImageFrame]] = {}
         self.quality = 0
         self.ewma: dict[str, float] = {}  # per stage and "total", over all ticks (seconds)
         self._level_ewma: float | None = None  # total cost at the current level only
@@ -231,6 +239,17 @@ class Scheduler:
     def on_cloud(self, cloud: PointCloud) -> None:
         """Another LiDAR's frame: kept as that sensor's latest, for the next bundle."""
         self._clouds[cloud.sensor] = cloud
+
+    def on_image(self, frame: ImageFrame) -> None:
+        """A camera image: kept among its stream's last few, for the bundle nearest in time.
+
+        A few are kept, not one, because a camera at 30 Hz delivers several images while a
+        10 Hz LiDAR frame completes; the tick takes the one closest to the LiDAR's time.
+        """
+        ring = self._images.get(frame.sensor)
+        if ring is None:
+            ring = self._images[frame.sensor] = deque(maxlen=IMAGES_KEPT)
+        ring.append(frame)
 
     @property
     def dropped(self) -> int:
@@ -273,8 +292,35 @@ class Scheduler:
             if name != cloud.sensor and abs(other.stamp_ns - t) <= self._tol_ns:
                 clouds[name] = other
                 missing.discard(name)
+        images = self._nearest_images(t)
+        for name in self._cameras:
+            if not any(s == name or s.startswith(name + "/") for s in images):
+                missing.add(name)
         nav = self._nav(t) if self._nav is not None else None
-        return Bundle(t_ns=t, clouds=clouds, nav=nav, missing=tuple(sorted(missing)))
+        return Bundle(t_ns=t, clouds=clouds, nav=nav, missing=tuple(sorted(missing)),
+                      images=images)
+
+    def _nearest_images(self, t: int) -> dict[str, ImageFrame]:
+        """Each stream's image nearest ``t``, if within the sync tolerance. The two sides of
+        a stereo camera (``<cam>/left``, ``<cam>/right``) are taken as one pair: the right
+        image is the one with the chosen left image's frame id, or neither is taken."""
+        out: dict[str, ImageFrame] = {}
+        for stream, ring in self._images.items():
+            base, sep, side = stream.rpartition("/")
+            if sep and side == "right" and f"{base}/left" in self._images:
+                continue  # chosen with its left image below
+            best = min(ring, key=lambda f: abs(f.t_ns - t))
+            if abs(best.t_ns - t) > self._tol_ns:
+                continue
+            if sep and side == "left":
+                partner = next((f for f in self._images.get(f"{base}/right", ())
+                                if f.frame_id == best.frame_id), None)
+                if partner is None:
+                    self.counters["stereo_unpaired"] += 1
+                    continue
+                out[f"{base}/right"] = partner
+            out[stream] = best
+        return out
 
     def _timed(self, bundle: Bundle, quality: int, clock: StageClock) -> tuple[TargetReport, float]:
         t0 = self._timer()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from edge.config import SchedulerConfig
-from edge.messages import Bundle, NavState, PointCloud, TargetReport
+from edge.messages import Bundle, ImageFrame, NavState, PointCloud, TargetReport
 from edge.scheduler import PROFILES, Scheduler, WorkerThread, choose_quality
 from edge.strategy import StageClock
 
@@ -244,6 +244,46 @@ def test_bundle_holds_synchronised_clouds_nav_and_missing():
     assert b.nav is not None
     assert b.nav.t_ns == T0
     assert b.missing == ("gnss", "stbd")
+
+
+def image(stream: str, t_ns: int, frame_id: int) -> ImageFrame:
+    return ImageFrame(stream, t_ns, np.zeros((4, 6, 3), np.uint8), "bgr8", frame_id=frame_id)
+
+
+def test_bundle_takes_each_camera_image_nearest_the_lidar_frame_and_stereo_as_pairs():
+    async def main() -> tuple[FakePipeline, Scheduler]:
+        timer = FakeTimer()
+        pipe = FakePipeline(timer)
+        sched, reports = make(pipe, timer, cameras=["eo", "stereo", "thermal", "dead"],
+                              sync_tolerance_s=0.05)
+        task = asyncio.create_task(sched.run())
+        for k in range(-3, 3):  # a 30 Hz camera around the LiDAR frame's time
+            sched.on_image(image("eo", T0 + k * 33 * MS + 4 * MS, k))
+        sched.on_image(image("thermal", T0 - 120 * MS, 1))  # too old
+        # stereo: the right image nearest in time belongs to another pair; the pair is kept
+        sched.on_image(image("stereo/left", T0 + 2 * MS, 7))
+        sched.on_image(image("stereo/right", T0 + 2 * MS, 7))
+        sched.on_image(image("stereo/right", T0 + 1 * MS, 8))
+        sched.on_master_frame(cloud("bow", T0))
+        await asyncio.wait_for(reports.get(), 5)
+        # a left image whose right partner never came: neither side is taken
+        sched.on_image(image("stereo/left", T0 + 100 * MS, 9))
+        sched.on_master_frame(cloud("bow", T0 + 100 * MS))
+        await asyncio.wait_for(reports.get(), 5)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        sched.close()
+        return pipe, sched
+
+    pipe, sched = asyncio.run(main())
+    first, second = pipe.bundles
+    assert sorted(first.images) == ["eo", "stereo/left", "stereo/right"]
+    assert first.images["eo"].frame_id == 0  # 4 ms away, the others 29 ms and more
+    assert first.images["stereo/left"].frame_id == first.images["stereo/right"].frame_id == 7
+    assert first.missing == ("dead", "thermal")
+    assert "stereo/left" not in second.images and "stereo/right" not in second.images
+    assert "stereo" in second.missing
+    assert sched.counters["stereo_unpaired"] == 1
 
 
 def test_failing_ticks_are_counted_then_escalate_to_the_supervisor():
