@@ -27,7 +27,16 @@ from edge.daemon import EXIT_CONFIG, EXIT_ESCALATION, EXIT_OK, Daemon
 from edge.driver import Driver, Publish
 from edge.errors import DriverError
 from edge.hookspecs import hookimpl
-from edge.messages import Attitude, Bundle, GnssFix, NavState, PointCloud, Target, TargetReport
+from edge.messages import (
+    Attitude,
+    Bundle,
+    GnssFix,
+    ImageFrame,
+    NavState,
+    PointCloud,
+    Target,
+    TargetReport,
+)
 from edge.plugins import build_registry
 from edge.sdnotify import Notifier
 from edge.sink import Sink
@@ -46,6 +55,13 @@ class GnssOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     ROLE: ClassVar[str] = "gnss"
     period_s: float = 0.02
+
+
+class CameraOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    ROLE: ClassVar[str] = "camera"
+    period_s: float = 0.005
+    stereo: bool = False
 
 
 class FakeDriver(Driver):
@@ -87,6 +103,26 @@ class FakeGnss(FakeDriver):
         t = time.time_ns()
         return Attitude(self.name, t, 0.5) if self.sent % 2 == 0 else GnssFix(self.name, t, 59.9,
                                                                              10.7)
+
+
+class FakeCamera(FakeDriver):
+    """Images stamped now; a stereo camera sends its two sides with one frame id."""
+
+    sent = 0
+
+    def message(self) -> Any:
+        raise NotImplementedError  # run() below publishes images itself
+
+    async def run(self, publish: Publish) -> None:
+        opts: Any = self.spec.options
+        while True:
+            self.sent += 1
+            t = time.time_ns()
+            img = np.zeros((4, 6, 3), np.uint8)
+            sides = ("/left", "/right") if opts.stereo else ("",)
+            for side in sides:
+                publish(ImageFrame(self.name + side, t, img, "bgr8", frame_id=self.sent))
+            await asyncio.sleep(opts.period_s)
 
 
 class FakeSink(Sink):
@@ -132,6 +168,7 @@ class Plugin:
     def edge_register_drivers(self, catalog: Any) -> None:
         catalog.add("fake_lidar", self._driver(FakeDriver), options=LidarOptions)
         catalog.add("fake_gnss", self._driver(FakeGnss), options=GnssOptions)
+        catalog.add("fake_camera", self._driver(FakeCamera), options=CameraOptions)
 
     @hookimpl
     def edge_register_sinks(self, catalog: Any) -> None:
@@ -438,6 +475,31 @@ def test_messages_are_routed_to_bundles_nav_and_sinks(plugin, tmp_path):
     assert st["nav"]["lat_deg"] == 59.9
     assert sorted(st["sinks"]) == ["fake_sink#0", "fake_sink#1"]
     assert st["targets"][0]["bearing_deg"] == pytest.approx(17.19, abs=0.01)
+
+
+def test_camera_images_reach_the_bundles_beside_the_lidar_frame(plugin, tmp_path):
+    sensors = {"lidar": {"driver": "fake_lidar", "period_s": 0.05},
+               "eo": {"driver": "fake_camera"},
+               "stereo": {"driver": "fake_camera", "stereo": True},
+               "thermal": {"driver": "fake_camera", "period_s": 3600.0}}  # one image, then none
+    cfg = make_config(plugin, tmp_path, sensors)
+    pipe = FakePipeline()
+    daemon = make_daemon(cfg, pipeline=pipe)
+
+    async def main() -> int:
+        run = asyncio.create_task(daemon.run())
+        await until(lambda: len(pipe.bundles) >= 5)
+        daemon.request_shutdown()
+        return await run
+
+    assert asyncio.run(main()) == EXIT_OK
+    late = pipe.bundles[-1]
+    assert {"eo", "stereo/left", "stereo/right"} <= set(late.images)
+    assert late.images["stereo/left"].frame_id == late.images["stereo/right"].frame_id
+    assert all(abs(f.t_ns - late.t_ns) <= 150_000_000 for f in late.images.values())
+    assert "thermal" in late.missing
+    assert "eo" not in late.missing
+    assert daemon.counters["unrouted"] == 0
 
 
 def test_a_component_that_cannot_be_built_is_a_config_exit(plugin, tmp_path):
