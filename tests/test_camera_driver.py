@@ -1,4 +1,5 @@
-"""The real camera driver reading the simulated camera's MJPEG stream over loopback HTTP."""
+"""The real camera driver reading the simulated camera's MJPEG stream over loopback HTTP (the
+driver against its own tiny test server: tests/test_camera_http.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import pytest
 
 from drivers.camera import CameraDriver, CameraOptions, ImageFrame
 from edge.config import Mount, SensorSpec
-from edge.errors import DeviceOpenError, DriverError
+from edge.errors import DeviceOpenError
+from edge.messages import TimeQuality
 from simulators.camera import CameraSim, CameraSimOptions
 from simulators.clock import SimClock
 from simulators.device import SimDeviceSpec
@@ -65,9 +67,10 @@ def test_driver_reads_the_simulated_stream() -> None:
         target = f.image[truth.mask == 0].astype(float).mean(0)
         sea = f.image[(truth.mask == -1) & np.isfinite(truth.depth)].astype(float).mean(0)
         assert np.abs(target - sea).max() > 30  # a red hull on a blue sea
-        assert raw
-        assert raw[0][0] == "frames"
-        assert raw[0][1] > 500
+        sizes = [n for stream, n in raw if stream == "frames"]
+        assert sizes
+        assert min(sizes) > 500  # JPEG payloads, recorded raw
+        assert {stream for stream, _ in raw} <= {"frames", "stamps"}
         assert drv.counters["corrupt_frames"] == 0
     asyncio.run(main())
 
@@ -83,27 +86,6 @@ def test_side_by_side_stream_is_split() -> None:
             sim.close()
         assert [f.sensor for f in frames] == ["cam/left", "cam/right"]
         assert frames[0].image.shape == frames[1].image.shape == (120, 160, 3)
-    asyncio.run(main())
-
-
-def test_corrupt_jpeg_is_counted_and_dropped_and_a_stall_raises() -> None:
-    async def main() -> None:
-        sim = make_sim()
-        sim.serve()
-        drv = driver(sim.url, stall_s=0.5)
-        got: list[object] = []
-        task = asyncio.create_task(drv.run(got.append))
-        try:
-            await asyncio.sleep(0.3)  # connected; nothing sent yet
-            sim.publish(b"\xff\xd8 not a jpeg at all")
-            await asyncio.sleep(0.1)
-            sim.publish(b"")
-            with pytest.raises(DriverError, match="no (frame|data)"):
-                await asyncio.wait_for(task, 5)  # the stream has stopped: a stall
-        finally:
-            sim.close()
-        assert got == []
-        assert drv.counters["corrupt_frames"] == 2
     asyncio.run(main())
 
 
@@ -132,3 +114,25 @@ def test_options_need_exactly_one_source() -> None:
         CameraOptions(url="ftp://x/")
     o = CameraOptions(file="x.mp4", mode="thermal16", kelvin_gain=0.01)
     assert o.to_kelvin(np.array([30000], np.uint16))[0] == pytest.approx(300.0)
+
+
+def test_simulated_thermal16_stream_with_header_time_stamps() -> None:
+    async def main() -> tuple[list[ImageFrame], CameraDriver]:
+        sim = make_sim(mode="thermal16", trigger_aligned=True)
+        st = asyncio.create_task(sim.run())
+        try:
+            drv = driver(sim.url, mode="thermal16", timestamps="header", stall_s=2.0)
+            return await collect(drv, 3), drv
+        finally:
+            st.cancel()
+            sim.close()
+
+    frames, drv = asyncio.run(main())
+    for f in frames:
+        assert (f.encoding, f.image.dtype) == ("mono16", np.uint16)
+        assert f.time_quality == TimeQuality.SENSOR
+        assert f.t_ns % 50_000_000 == 0  # the render instants: 20 fps aligned to UTC
+        assert f.radiometric == (0.01, 0.0)
+        k = f.kelvin()
+        assert 250.0 < float(np.median(k)) < 320.0  # sea and sky, in kelvin
+    assert drv.counters["wrong_pixel_format"] == drv.counters["corrupt_frames"] == 0

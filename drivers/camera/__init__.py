@@ -4,17 +4,25 @@ from __future__ import annotations
 
 from typing import Any
 
-from drivers.camera.driver import CameraDriver, CameraOptions, gstreamer_available, open_capture
-from drivers.camera.frames import JpegDecoder, MjpegReader
+from drivers.camera.decoder import CameraDecoder
+from drivers.camera.driver import CameraDriver, gstreamer_available, open_capture
+from drivers.camera.frames import MjpegReader, Part, decode_image
+from drivers.camera.options import CameraOptions, SourceOptions, TriggerOptions
+from drivers.camera.pairing import StereoPairer, pair_times
+from drivers.camera.rectify import Rectifier, load_calibration
+from drivers.camera.trigger import Stamper, TriggerClock
 from edge.hookspecs import hookimpl
 from edge.messages import ImageFrame
 
-__all__ = ["CameraDriver", "CameraOptions", "ImageFrame", "JpegDecoder", "MjpegReader",
-           "gstreamer_available", "open_capture"]
+__all__ = ["CameraDecoder", "CameraDriver", "CameraOptions", "ImageFrame", "MjpegReader",
+           "Part", "Rectifier", "SourceOptions", "Stamper", "StereoPairer", "TriggerClock",
+           "TriggerOptions", "decode_image", "gstreamer_available", "load_calibration",
+           "open_capture", "pair_times"]
 
 
 @hookimpl
 def edge_register_drivers(catalog: Any) -> None:
     catalog.add("camera", CameraDriver, options=CameraOptions,
-                summary="camera via OpenCV: V4L2 device, GStreamer, RTSP/HTTP MJPEG, file; "
-                        "visual or thermal, side-by-side stereo")
+                summary="camera via OpenCV: V4L2 device, GStreamer, RTSP/HTTP MJPEG/PNG, file; "
+                        "visual or thermal (16-bit radiometric), side-by-side or two-stream "
+                        "stereo, rectified; host, trigger or header time stamps")

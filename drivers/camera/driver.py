@@ -1,14 +1,20 @@
 """Cameras on OpenCV capture (driver "camera"): a V4L2 device, a GStreamer pipeline, a
-network stream or a file; visual, 8-bit thermal or 16-bit radiometric thermal.
+network stream or a file; visual, 8-bit thermal or 16-bit radiometric thermal; mono, one
+side-by-side stereo stream, or a left and a ``right`` stream paired by time stamp.
 
-``cv2.VideoCapture.read`` blocks, so a worker thread grabs frames and hands them to the
-event loop with ``call_soon_threadsafe``; ``run`` publishes them. An http(s) URL is read as
-an MJPEG multipart stream by the driver itself (http.client), so the JPEG bytes are kept
-for recordings (``raw("frames", jpeg, t)``) and replay decodes them with ``make_decoder``;
-any other source goes through VideoCapture and records nothing raw. Capture time is host
-UTC at the grab (TimeQuality.HOST): hardware-trigger timestamps need the timebase's trigger
-clock, which does not exist yet. No frame for ``stall_s``, a disconnect or the end of a
-file raises DriverError, and the supervisor reopens the camera with backoff.
+``cv2.VideoCapture.read`` blocks, so a worker thread per source grabs frames and hands them
+to the event loop with ``call_soon_threadsafe``; ``run`` publishes them. An http(s) URL is
+read as a multipart stream (JPEG or 16-bit PNG parts) by the driver itself (http.client), so
+the payloads are kept for recordings (``raw("frames"|"right", payload, t)``, plus the
+``X-Timestamp`` header values on ``stamps``/``right_stamps``) and replay decodes them with
+``make_decoder``; any other source goes through VideoCapture and records nothing raw.
+
+Capture time (``timestamps``): host UTC at the receive (TimeQuality.HOST, the default), the
+hardware-trigger instant (GNSS), or the part's ``X-Timestamp`` header (SENSOR); see
+``drivers.camera.trigger``. No frame (or no stereo pair) for ``stall_s``, a disconnect or
+the end of a file raises DriverError, and the supervisor reopens the camera with backoff. A
+stream whose size disagrees with the calibration raises DriverError with both sizes (it is
+warned once; replay counts and drops those frames).
 """
 
 from __future__ import annotations
@@ -19,73 +25,24 @@ import http.client
 import os
 import threading
 import time
-from typing import Any, Literal
+from typing import Any
 from urllib.parse import urlsplit
 
 import cv2
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.camera.frames import JpegDecoder, MjpegReader, boundary_of
+from drivers.camera.decoder import FRAME_STREAM, STAMP_STREAM, CameraDecoder
+from drivers.camera.frames import MjpegReader, boundary_of
+from drivers.camera.options import ENCODING, CameraOptions, Mode, SourceOptions
+from drivers.camera.pairing import Side
+from drivers.camera.rectify import rectifier_for
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
-from edge.messages import Encoding, ImageFrame, TimeQuality
+from edge.messages import ImageFrame
 
-Mode = Literal["visual", "thermal8", "thermal16"]
-ENCODING: dict[str, Encoding] = {"visual": "bgr8", "thermal8": "mono8", "thermal16": "mono16"}
-QUEUE = 4  # frames waiting for the loop; older ones are dropped when it lags
-
-
-class CameraOptions(BaseModel):
-    """Exactly one source: ``device``, ``gstreamer``, ``url`` or ``file``."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    device: str | None = Field(None, description="V4L2 device, e.g. /dev/video0")
-    width: int | None = Field(None, gt=0)
-    height: int | None = Field(None, gt=0)
-    fps: float | None = Field(None, gt=0)
-    fourcc: str | None = Field(None, description="pixel format, e.g. MJPG, YUYV, Y16 ")
-    gstreamer: str | None = Field(None, description="pipeline ending in appsink")
-    url: str | None = Field(None, description="rtsp://, http:// (MJPEG) ...")
-    file: str | None = None
-    side_by_side: bool = Field(False, description="one stream holding left|right halves")
-    mode: Mode = "visual"
-    kelvin_gain: float = Field(0.01, gt=0, description="thermal16: K per raw count")
-    kelvin_offset: float = Field(0.0, description="thermal16: K at raw 0")
-    stall_s: float = Field(3.0, gt=0, description="no frame this long = a stalled camera")
-
-    @field_validator("fourcc")
-    @classmethod
-    def _fourcc(cls, v: str | None) -> str | None:
-        if v is not None and (len(v) != 4 or not v.isascii()):
-            raise ValueError(f"fourcc is four ASCII characters, got {v!r}")
-        return v
-
-    @field_validator("url")
-    @classmethod
-    def _url(cls, v: str | None) -> str | None:
-        if v is not None and urlsplit(v).scheme not in ("rtsp", "rtsps", "http", "https"):
-            raise ValueError(f"url must be rtsp://, rtsps://, http:// or https://, got {v!r}")
-        return v
-
-    @model_validator(mode="after")
-    def _one_source(self) -> CameraOptions:
-        n = sum(x is not None for x in (self.device, self.gstreamer, self.url, self.file))
-        if n != 1:
-            raise ValueError("set exactly one of 'device', 'gstreamer', 'url' or 'file'; "
-                             f"got {n}")
-        return self
-
-    @property
-    def mjpeg_http(self) -> bool:
-        return self.url is not None and urlsplit(self.url).scheme in ("http", "https")
-
-    def to_kelvin(self, raw: np.ndarray) -> np.ndarray:
-        """Radiometric raw counts -> kelvin (float32), the linear TLinear-style mapping."""
-        return (raw.astype(np.float32) * np.float32(self.kelvin_gain)
-                + np.float32(self.kelvin_offset))
+__all__ = ["ENCODING", "CameraDriver", "CameraOptions", "Mode", "gstreamer_available",
+           "open_capture"]
+QUEUE = 4  # frame batches waiting for the loop; older ones are dropped when it lags
 
 
 def gstreamer_available() -> bool:
@@ -95,32 +52,29 @@ def gstreamer_available() -> bool:
     return False
 
 
-def open_capture(o: CameraOptions) -> cv2.VideoCapture:
+def open_capture(o: SourceOptions, mode: Mode | None = None) -> cv2.VideoCapture:
     """A VideoCapture for a non-MJPEG source, configured; DeviceOpenError when it fails."""
+    mode = mode if mode is not None else getattr(o, "mode", "visual")
     if o.gstreamer is not None:
         if not gstreamer_available():
             raise DeviceOpenError("this OpenCV build has no GStreamer support "
                                   "(cv2.getBuildInformation() says 'GStreamer: NO'); "
                                   "install an OpenCV built with GStreamer to read pipelines")
         cap = cv2.VideoCapture(o.gstreamer, cv2.CAP_GSTREAMER)
-        what = f"GStreamer pipeline {o.gstreamer!r}"
     elif o.device is not None:
         if not os.path.exists(o.device):
             raise DeviceOpenError(f"camera device {o.device} does not exist (unplugged?)")
         cap = cv2.VideoCapture(o.device, cv2.CAP_V4L2)
-        what = f"camera device {o.device}"
     elif o.file is not None:
         if not os.path.isfile(o.file):
             raise DeviceOpenError(f"video file {o.file} does not exist")
         cap = cv2.VideoCapture(o.file)
-        what = f"video file {o.file}"
     else:
         assert o.url is not None  # the options insist on exactly one source
         cap = cv2.VideoCapture(o.url, cv2.CAP_FFMPEG)
-        what = f"stream {o.url}"
     if not cap.isOpened():
         cap.release()
-        raise DeviceOpenError(f"cannot open {what}")
+        raise DeviceOpenError(f"cannot open {o.describe()}")
     if o.device is not None:
         if o.fourcc:
             cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*o.fourcc))  # type: ignore[attr-defined]
@@ -137,28 +91,50 @@ def open_capture(o: CameraOptions) -> cv2.VideoCapture:
                 cap.release()
                 raise DeviceOpenError(f"{o.device} does not deliver pixel format "
                                       f"{o.fourcc!r} (it gives {name!r})")
-    if o.mode == "thermal16":
+    if mode == "thermal16":
         cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)  # keep Y16 raw
     return cap
 
 
 class CameraDriver(Driver):
-    streams = ("frames",)
-
     def __init__(self, spec: SensorSpec) -> None:
         super().__init__(spec)
         self.opts: CameraOptions = spec.options  # type: ignore[assignment]
         o = self.opts
-        size = (o.width, o.height) if o.width and o.height else None
-        self._decoder = JpegDecoder(self.name, ENCODING[o.mode], o.side_by_side, size,
-                                    self.counters, TimeQuality.HOST)
+        self.sources: dict[Side, SourceOptions] = {"left": o.left_source()}
+        right = o.right_source()
+        if right is not None:
+            self.sources["right"] = right
+        # CalibrationError (a missing file, a bad key, a size that contradicts width/height)
+        # surfaces here, when the daemon builds the driver: a configuration error.
+        self.rectifier = rectifier_for(self.name, o)
+        self.streams = tuple(s for side in self.sources
+                             for s in (FRAME_STREAM[side], STAMP_STREAM[side]))
+        self._decoder = CameraDecoder(self.name, o, self.rectifier, self.counters)
+        self.notes["timestamps"] = o.timestamps
+        if o.right is not None:
+            self.notes["max_skew_ms"] = o.skew_ns / 1e6
+        if self.rectifier is not None:
+            self.notes["rectification"] = self.rectifier.describe()
 
-    def make_decoder(self) -> JpegDecoder:
-        if not self.opts.mjpeg_http:
-            raise NotImplementedError("only MJPEG camera streams are recorded raw")
+    @property
+    def expected_period_s(self) -> float | None:
+        """The trigger or configured frame period, when known: the daemon reports a camera
+        missing after 1.5 periods of silence (the stall timeout reopens it)."""
         o = self.opts
-        size = (o.width, o.height) if o.width and o.height else None
-        return JpegDecoder(self.name, ENCODING[o.mode], o.side_by_side, size)
+        rate = o.trigger.rate_hz if o.trigger is not None else o.fps
+        return 1.0 / rate if rate else None
+
+    def make_decoder(self) -> CameraDecoder:
+        if not all(s.mjpeg_http for s in self.sources.values()):
+            raise NotImplementedError("only http(s) MJPEG/PNG camera streams are recorded raw")
+        return CameraDecoder(self.name, self.opts, self.rectifier)
+
+    def status(self) -> dict[str, Any]:
+        out = super().status()
+        if self._decoder.problem:
+            out["problem"] = self._decoder.problem
+        return out
 
     async def run(self, publish: Publish) -> None:
         loop = asyncio.get_running_loop()
@@ -178,20 +154,31 @@ class CameraDriver(Driver):
                 with contextlib.suppress(RuntimeError):  # the loop has closed
                     loop.call_soon_threadsafe(deliver, item)
 
-        target = self._read_mjpeg if self.opts.mjpeg_http else self._read_capture
-        if not self.opts.mjpeg_http:  # open on the loop's side so open errors raise here
-            closers.append(await loop.run_in_executor(None, open_capture, self.opts))
-        worker = threading.Thread(target=self._guard, args=(target, hand, stop, closers),
-                                  name=f"camera-{self.name}", daemon=True)
-        worker.start()
+        workers = []
+        self._decoder.problem = None  # a restart looks again
         try:
+            for side, src in self.sources.items():
+                target: Any
+                if src.mjpeg_http:
+                    target, arg = self._read_mjpeg, None
+                else:  # open on the loop's side so open errors raise here
+                    arg = await loop.run_in_executor(None, open_capture, src, self.opts.mode)
+                    closers.append(arg)
+                    target = self._read_capture
+                workers.append(threading.Thread(
+                    target=self._guard, args=(target, side, src, arg, hand, stop, closers),
+                    name=f"camera-{self.name}-{side}", daemon=True))
+            for w in workers:
+                w.start()
             while True:
                 try:
                     item = await asyncio.wait_for(queue.get(), self.opts.stall_s)
                 except asyncio.TimeoutError:
                     self.counters["stalls"] += 1
-                    raise DriverError(f"{self.name}: no frame for {self.opts.stall_s:g} s "
-                                      "(camera stalled)") from None
+                    what = "stereo pair" if "right" in self.sources else "frame"
+                    raise DriverError(f"{self.name}: no {what} for {self.opts.stall_s:g} s "
+                                      f"(camera stalled){self._decoder.unpaired_hint()}"
+                                      ) from None
                 if isinstance(item, BaseException):
                     raise item
                 for frame in item:
@@ -203,32 +190,38 @@ class CameraDriver(Driver):
                 with contextlib.suppress(Exception):
                     (c.release if hasattr(c, "release") else c.close)()
 
-    def _guard(self, target: Any, hand: Any, stop: threading.Event, closers: list[Any]) -> None:
+    def _guard(self, target: Any, side: Side, src: SourceOptions, arg: Any, hand: Any,
+               stop: threading.Event, closers: list[Any]) -> None:
         try:
-            target(hand, stop, closers)
+            target(side, src, arg, hand, stop, closers)
         except BaseException as err:  # noqa: BLE001 - everything goes to the loop
             if not stop.is_set():
                 hand(err if isinstance(err, DriverError) else
                      DriverError(f"{self.name}: camera read failed: {err!r}"))
 
-    def _read_capture(self, hand: Any, stop: threading.Event, closers: list[Any]) -> None:
-        cap: cv2.VideoCapture = closers[0]
+    def _emit(self, frames: list[ImageFrame], hand: Any) -> None:
+        if self._decoder.problem is not None:
+            raise DriverError(self._decoder.problem)
+        if frames:
+            hand(frames)
+
+    def _read_capture(self, side: Side, src: SourceOptions, cap: cv2.VideoCapture, hand: Any,
+                      stop: threading.Event, closers: list[Any]) -> None:
         while not stop.is_set():
             ok, img = cap.read()
             t = time.time_ns()
             if not ok:
-                if self.opts.file is not None:
-                    raise DriverError(f"{self.name}: end of video file {self.opts.file}")
-                self.counters["read_failures"] += 1
+                if src.file is not None:
+                    raise DriverError(f"{self.name}: end of video file {src.file}")
+                self._decoder.count("read_failures")
                 time.sleep(0.01)  # a failing device: the stall watchdog decides
                 continue
-            frames = self._decoder.accept(img, t)
-            if frames:
-                hand(frames)
+            self._emit(self._decoder.accept(img, t, side), hand)
 
-    def _read_mjpeg(self, hand: Any, stop: threading.Event, closers: list[Any]) -> None:
-        assert self.opts.url is not None
-        u = urlsplit(self.opts.url)
+    def _read_mjpeg(self, side: Side, src: SourceOptions, _: None, hand: Any,
+                    stop: threading.Event, closers: list[Any]) -> None:
+        assert src.url is not None
+        u = urlsplit(src.url)
         cls = http.client.HTTPSConnection if u.scheme == "https" else http.client.HTTPConnection
         conn = cls(u.hostname or "", u.port, timeout=self.opts.stall_s)
         closers.append(conn)
@@ -236,23 +229,29 @@ class CameraDriver(Driver):
             conn.request("GET", (u.path or "/") + (f"?{u.query}" if u.query else ""))
             resp = conn.getresponse()
         except OSError as err:
-            raise DeviceOpenError(f"{self.name}: cannot open stream {self.opts.url}: "
-                                  f"{err}") from err
+            raise DeviceOpenError(f"{self.name}: cannot open stream {src.url}: {err}") from err
         boundary = boundary_of(resp.getheader("Content-Type", ""))
         if resp.status != 200 or boundary is None:
-            raise DeviceOpenError(f"{self.name}: {self.opts.url} answered {resp.status} "
+            raise DeviceOpenError(f"{self.name}: {src.url} answered {resp.status} "
                                   f"{resp.getheader('Content-Type')!r}, not an MJPEG stream")
         reader = MjpegReader(resp, boundary)  # type: ignore[arg-type]
+        frames_stream, stamps_stream = FRAME_STREAM[side], STAMP_STREAM[side]
         while not stop.is_set():
             try:
-                jpeg = reader.next_part()
+                part = reader.read_part()
             except EOFError as err:
-                raise DriverError(f"{self.name}: stream {self.opts.url} closed") from err
+                raise DriverError(f"{self.name}: stream {src.url} closed") from err
             except TimeoutError as err:
-                raise DriverError(f"{self.name}: no data from {self.opts.url} for "
+                raise DriverError(f"{self.name}: no data from {src.url} for "
                                   f"{self.opts.stall_s:g} s (camera stalled)") from err
             t = time.time_ns()
-            self.raw("frames", jpeg, t)
-            frames = self._decoder.feed("frames", jpeg, t)
-            if frames:
-                hand(frames)
+            if not part.is_image:
+                self._decoder.count("skipped_parts")  # e.g. a camera's metadata parts
+                continue
+            stamp = part.headers.get("x-timestamp")
+            if stamp is not None:  # recorded whatever ``timestamps`` says; replay may use it
+                payload = stamp.encode("latin-1")
+                self.raw(stamps_stream, payload, t)
+                self._decoder.feed(stamps_stream, payload, t)
+            self.raw(frames_stream, part.body, t)
+            self._emit(self._decoder.feed(frames_stream, part.body, t), hand)  # type: ignore[arg-type]

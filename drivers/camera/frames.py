@@ -1,29 +1,70 @@
-"""The camera image message and the I/O-free pieces of the camera driver.
+"""I/O-free pieces of the camera driver: multipart parts and image payloads.
 
-``MjpegReader`` cuts a multipart/x-mixed-replace HTTP body into JPEG payloads; ``JpegDecoder``
-turns payloads into frames (the ``Decoder`` replay feeds recorded ``frames`` into).
+``MjpegReader`` cuts a multipart/x-mixed-replace HTTP body into parts (body, Content-Type,
+headers such as ``X-Timestamp``); ``decode_image`` turns a JPEG or PNG payload (told apart by
+their magic bytes, so a recorded payload decodes the same way on replay) into an array, and
+``convert`` brings it to the configured encoding or says it cannot (a wrong pixel format).
 """
 
 from __future__ import annotations
 
-from collections import Counter
+from dataclasses import dataclass, field
 from typing import BinaryIO
 
 import cv2
 import numpy as np
 
-from edge.messages import Encoding, ImageFrame, Message, TimeQuality
+from edge.messages import Encoding
 
-MAX_PART = 32 * 1024 * 1024  # no JPEG part is larger; a bigger Content-Length is garbage
+MAX_PART = 32 * 1024 * 1024  # no image part is larger; a bigger Content-Length is garbage
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8"
+
+
+def image_kind(payload: bytes) -> str | None:
+    """'png', 'jpeg' or None, from the payload's first bytes."""
+    if payload.startswith(PNG_MAGIC):
+        return "png"
+    if payload.startswith(JPEG_MAGIC):
+        return "jpeg"
+    return None
+
+
+def decode_image(payload: bytes, encoding: Encoding) -> np.ndarray | None:
+    """A JPEG or PNG payload as OpenCV decodes it, or None (not an image, or corrupt).
+
+    PNG is read unchanged (16-bit greyscale radiometric counts stay uint16); JPEG as grey
+    for mono8, colour for bgr8, and unchanged for mono16 (then 8-bit: a wrong format).
+    """
+    kind = image_kind(payload)
+    if kind is None:
+        return None
+    if kind == "png" or encoding == "mono16":
+        flag = cv2.IMREAD_UNCHANGED
+    else:
+        flag = cv2.IMREAD_GRAYSCALE if encoding == "mono8" else cv2.IMREAD_COLOR
+    try:
+        img = cv2.imdecode(np.frombuffer(payload, np.uint8), flag)
+    except cv2.error:
+        return None
+    return img if isinstance(img, np.ndarray) and img.size else None
+
+
+def describe_pixels(image: np.ndarray) -> str:
+    """'8-bit 3-channel' and the like, for messages."""
+    ch = 1 if image.ndim == 2 else image.shape[2]
+    return f"{image.dtype.itemsize * 8}-bit {ch}-channel"
 
 
 def convert(image: np.ndarray, encoding: Encoding) -> np.ndarray | None:
-    """``image`` in ``encoding``, or None when it cannot be (a corrupt frame)."""
+    """``image`` in ``encoding``, or None when its pixel format cannot be."""
     if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
         return None
     if encoding == "mono16":
         if image.dtype == np.uint16 and image.ndim == 2:
             return image
+        if image.dtype == np.uint16 and image.ndim == 3 and image.shape[2] == 1:
+            return image[..., 0]
         if image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 2:
             return np.ascontiguousarray(image).view("<u2")[..., 0]  # raw Y16 as 2 bytes/px
         return None
@@ -41,60 +82,30 @@ def convert(image: np.ndarray, encoding: Encoding) -> np.ndarray | None:
     return image if image.shape[2] == 3 else cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
 
 
-def split_frames(sensor: str, t_ns: int, image: np.ndarray, encoding: Encoding,
-                 quality: TimeQuality, frame_id: int, side_by_side: bool) -> list[ImageFrame]:
-    """One frame, or for a side-by-side stereo stream the ``/left`` and ``/right`` halves."""
-    if not side_by_side:
-        return [ImageFrame(sensor, t_ns, image, encoding, quality, frame_id)]
-    half = image.shape[1] // 2
-    return [ImageFrame(f"{sensor}/left", t_ns, image[:, :half], encoding, quality, frame_id),
-            ImageFrame(f"{sensor}/right", t_ns, image[:, half:2 * half], encoding, quality,
-                       frame_id)]
+@dataclass(frozen=True)
+class Part:
+    """One multipart part: its body and its headers (names lower-case)."""
 
+    body: bytes
+    headers: dict[str, str] = field(default_factory=dict)
 
-class JpegDecoder:
-    """JPEG payloads (one per ``frames`` chunk) -> ImageFrames; undecodable ones are counted
-    in ``counters["corrupt_frames"]`` and dropped, as are frames of the wrong size."""
+    @property
+    def content_type(self) -> str:
+        """The media type, lower-case, without parameters ('' when absent)."""
+        return self.headers.get("content-type", "").partition(";")[0].strip().lower()
 
-    def __init__(self, sensor: str, encoding: Encoding = "bgr8", side_by_side: bool = False,
-                 size: tuple[int, int] | None = None, counters: Counter[str] | None = None,
-                 quality: TimeQuality = TimeQuality.HOST) -> None:
-        self.sensor, self.encoding, self.side_by_side = sensor, encoding, side_by_side
-        self.size = size  # (width, height) expected; None = whatever the first frame has
-        self.counters: Counter[str] = Counter() if counters is None else counters
-        self.quality = quality
-        self.frame_id = 0
-
-    def feed(self, stream: str, payload: bytes, rx_ns: int) -> list[Message]:
-        if stream != "frames":
-            self.counters["unknown_stream"] += 1
-            return []
-        flag = cv2.IMREAD_GRAYSCALE if self.encoding == "mono8" else cv2.IMREAD_COLOR
-        img = cv2.imdecode(np.frombuffer(payload, np.uint8), flag) if payload else None
-        return list[Message](self.accept(img, rx_ns))
-
-    def accept(self, img: np.ndarray | None, t_ns: int) -> list[ImageFrame]:
-        """A decoded (or captured) image -> frames; None or a wrong shape is counted."""
-        out = None if img is None else convert(img, self.encoding)
-        if out is None:
-            self.counters["corrupt_frames"] += 1
-            return []
-        if self.size is None:
-            self.size = (out.shape[1], out.shape[0])
-        elif (out.shape[1], out.shape[0]) != self.size:
-            self.counters["wrong_size_frames"] += 1
-            return []
-        self.counters["frames"] += 1
-        self.frame_id += 1
-        return split_frames(self.sensor, t_ns, out, self.encoding, self.quality,
-                            self.frame_id, self.side_by_side)
+    @property
+    def is_image(self) -> bool:
+        """An image part, or one that does not say (cameras that omit Content-Type)."""
+        return self.content_type in ("", "application/octet-stream") or \
+            self.content_type.startswith("image/")
 
 
 class MjpegReader:
     """Parts of a multipart/x-mixed-replace body read from a blocking file object.
 
     Parts carry a Content-Length (as every camera we know sends); without one the part ends
-    at the next boundary line. ``next_part`` raises EOFError when the stream ends.
+    at the next boundary line. ``read_part`` raises EOFError when the stream ends.
     """
 
     def __init__(self, fp: BinaryIO, boundary: str) -> None:
@@ -109,23 +120,28 @@ class MjpegReader:
         return line
 
     def next_part(self) -> bytes:
+        """The next part's body."""
+        return self.read_part().body
+
+    def read_part(self) -> Part:
+        """The next part, body and headers."""
         if not self._pending_boundary:
             while not self._line().rstrip().startswith(self.boundary):
                 pass
         self._pending_boundary = False
-        length = None
+        headers: dict[str, str] = {}
         while (line := self._line().strip()):
             key, _, value = line.partition(b":")
-            if key.strip().lower() == b"content-length":
-                try:
-                    length = int(value.strip())
-                except ValueError:
-                    length = None
+            headers[key.strip().lower().decode("latin-1")] = value.strip().decode("latin-1")
+        try:
+            length: int | None = int(headers.get("content-length", ""))
+        except ValueError:
+            length = None
         if length is not None and 0 <= length <= MAX_PART:
             body = self.fp.read(length)
             if len(body) < length:
                 raise EOFError("MJPEG stream ended inside a part")
-            return body
+            return Part(body, headers)
         chunks: list[bytes] = []
         size = 0
         while True:
@@ -138,7 +154,7 @@ class MjpegReader:
             if size > MAX_PART:
                 chunks = []
                 size = 0
-        return b"".join(chunks).removesuffix(b"\r\n")
+        return Part(b"".join(chunks).removesuffix(b"\r\n"), headers)
 
 
 def boundary_of(content_type: str) -> str | None:
