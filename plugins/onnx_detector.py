@@ -19,7 +19,15 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from edge.errors import EdgeError
 from edge.hookspecs import hookimpl
-from edge.perception.detection2d import Box2D, decode, detect_layout, letterbox, to_blob, to_boxes
+from edge.perception.detection2d import (
+    DEFAULT_DETECTOR_MODEL,
+    Box2D,
+    decode,
+    detect_layout,
+    letterbox,
+    to_blob,
+    to_boxes,
+)
 
 _LOG = logging.getLogger(__name__)
 
@@ -33,7 +41,8 @@ class DetectorError(EdgeError):
 class OnnxDetectorOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    model: Path = Field(description="path of the .onnx file")
+    model: Path = Field(DEFAULT_DETECTOR_MODEL, description="path of the .onnx file "
+                        "(default: the shipped detector trained on simulated renders)")
     providers: list[str] = Field(list(DEFAULT_PROVIDERS),
                                  description="execution providers, most preferred first")
     input_size: int | tuple[int, int] | None = Field(

@@ -1,45 +1,51 @@
-"""A simulated camera: renders the scenario world from its mount with pinhole intrinsics and
-serves the frames as an MJPEG stream (multipart/x-mixed-replace over HTTP) on loopback, the
-way a network camera does, at its rate on the sim clock.
+"""A simulated camera: renders the scenario world from its mount (camera_render) and serves
+the frames as a multipart/x-mixed-replace stream over HTTP on loopback, the way a network
+camera does, at its rate on the sim clock.
 
-The picture: a sky gradient, a sea with wave texture and sun glint, every target's solids
-(boxes; cylinders as their bounding boxes) as flat-shaded polygons, z-buffered per pixel, and
-optional fog that blends to grey with distance. Per-pixel ground truth is kept with every
-render: ``depth`` is the distance along the optical axis (m, inf for sky) and ``mask`` the
-target index (-1 for sea and sky). Side-by-side stereo renders a second view ``baseline_m``
-to starboard and puts it right of the first. Darkness, glare, lens distortion and thermal
-rendering are not done yet.
+Modes: ``visual`` (BGR JPEG parts), ``thermal8`` (grey JPEG parts, a fixed-span AGC) and
+``thermal16`` (parts of ``Content-Type: image/png``, 16-bit greyscale PNGs of FLIR TLinear
+counts, 0.01 K each). Side-by-side stereo renders a second view ``baseline_m`` to starboard
+and puts it right of the first.
+
+Timing: frames are rendered at their instants on the sim clock and published
+``latency_ms`` later, as a real camera delivers them after exposure, readout and encoding.
+``trigger_aligned`` puts the instants on whole multiples of 1/fps of UTC (aligned to the
+second), as a camera hardware-triggered from a PPS-disciplined clock. Every part carries
+``X-Timestamp: <UTC ns of the render instant>``. Real network cameras differ here: most
+send no capture time at all, some an RTP/ONVIF time of their own unsynchronised clock, so a
+driver should trust this header only when configured to (for a triggered camera it knows
+the trigger times anyway).
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import functools
-import math
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from simulators.camera_lens import Intrinsics, project
+from simulators.camera_render import Render, camera_pose, render_view
+from simulators.camera_thermal import ThermalParams
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec
-from simulators.world import World, attitude_matrix
+from simulators.world import World
+
+__all__ = ["BOUNDARY", "CameraSim", "CameraSimOptions", "Intrinsics", "Render", "camera_pose",
+           "frame_times", "make_camera", "project", "render_view"]
 
 NS = 1_000_000_000
 BOUNDARY = "edgeframe"
-SEA = np.array([95.0, 70.0, 30.0])  # BGR
-SKY_TOP, SKY_HORIZON = np.array([200.0, 140.0, 80.0]), np.array([235.0, 215.0, 200.0])
-FOG_GREY = np.array([190.0, 190.0, 190.0])
-CLASS_COLOUR = {"motor_boat": (230, 230, 235), "sailing_boat": (240, 240, 240),
-                "ship": (40, 40, 160), "buoy": (20, 90, 240), "quay": (120, 130, 135)}
-# box faces as corner indices (corners: bit 0 = +x, bit 1 = +y, bit 2 = +z of the box frame)
-FACES = ((0, 2, 6, 4), (1, 3, 7, 5), (0, 1, 5, 4), (2, 3, 7, 6), (0, 1, 3, 2), (4, 5, 7, 6))
-FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
-                        dtype=np.float64)
+THERMAL_DEFAULTS = {"width": 640, "height": 512, "fx": 800.0, "fy": 800.0}
 
 
 def _newer_or_closed(dev: Any, seen: int) -> bool:
@@ -57,136 +63,95 @@ class CameraSimOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     listen: str = Field("127.0.0.1:0", description="HTTP server address (0 = any free port)")
+    mode: Literal["visual", "thermal8", "thermal16"] = "visual"
     fps: float = Field(10.0, gt=0, le=120)
-    width: int = Field(640, ge=16, le=4096)
-    height: int = Field(480, ge=16, le=4096)
-    fx: float = Field(500.0, gt=0)
-    fy: float = Field(500.0, gt=0)
+    width: int = Field(640, ge=16, le=4096, description="thermal modes default to 640")
+    height: int = Field(480, ge=16, le=4096, description="thermal modes default to 512")
+    fx: float = Field(500.0, gt=0, description="thermal modes default to 800")
+    fy: float = Field(500.0, gt=0, description="thermal modes default to 800")
     cx: float | None = Field(None, description="default: the image centre")
     cy: float | None = None
+    k1: float = Field(0.0, description="OpenCV plumb-bob distortion: k1, k2, p1, p2, k3")
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
     side_by_side: bool = False
     baseline_m: float = Field(0.12, gt=0, le=5)
     fog_visibility_m: float | None = Field(None, gt=0, description="None: clear air")
+    light: Literal["day", "dusk", "night"] | Annotated[float, Field(gt=0, le=1)] = Field(
+        "day", description="day, dusk, night or an illuminance factor relative to daylight")
+    deck_lights: bool = False
+    glare: bool = Field(True, description="sun disc, bloom and veiling glare near the sun")
     sun_azimuth_deg: float = 150.0
     sun_elevation_deg: float = Field(25.0, ge=-10, le=90)
     jpeg_quality: int = Field(90, ge=10, le=100)
+    trigger_aligned: bool = Field(False, description="frames on whole multiples of 1/fps UTC")
+    latency_ms: float = Field(30.0, ge=0, le=5000, description="render instant to publication")
+    ambient_k: float = Field(288.15, gt=200, lt=340, description="air temperature")
+    water_k: float = Field(286.15, gt=260, lt=320, description="sea skin temperature")
+    sky_zenith_k: float | None = Field(None, gt=150, lt=340, description="default ambient-38")
+    sky_horizon_k: float | None = Field(None, gt=150, lt=340, description="default ambient-18")
+    engine_k: float = Field(345.0, gt=200, lt=700, description="engines and funnels")
+    thermal8_low_k: float = Field(270.0, gt=0, description="thermal8: maps to 0")
+    thermal8_high_k: float = Field(350.0, gt=0, description="thermal8: maps to 255")
+    netd_k: float = Field(0.0, ge=0, le=2, description="thermal noise, 1 sigma (K)")
 
     _check_listen = field_validator("listen")(lambda cls, v: _listen(v))
 
+    @model_validator(mode="before")
+    @classmethod
+    def _thermal_lens(cls, data: Any) -> Any:
+        if isinstance(data, dict) and str(data.get("mode", "visual")).startswith("thermal"):
+            return {**THERMAL_DEFAULTS, **data}
+        return data
 
-@dataclass(frozen=True)
-class Intrinsics:
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
+    @model_validator(mode="after")
+    def _span(self) -> CameraSimOptions:
+        if self.thermal8_high_k <= self.thermal8_low_k:
+            raise ValueError("thermal8_high_k must be above thermal8_low_k")
+        return self
+
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(self.fx, self.fy, self.width / 2 if self.cx is None else self.cx,
+                          self.height / 2 if self.cy is None else self.cy, self.width,
+                          self.height, (self.k1, self.k2, self.p1, self.p2, self.k3))
+
+    def thermal(self) -> ThermalParams:
+        return ThermalParams(self.ambient_k, self.water_k, self.sky_horizon_k, self.sky_zenith_k,
+                             self.engine_k, self.thermal8_low_k, self.thermal8_high_k,
+                             self.netd_k)
+
+
+def frame_times(t0_ns: int, fps: float, aligned: bool) -> Iterator[int]:
+    """Render instants from ``t0_ns`` on: every 1/fps from t0, or (``aligned``) the UTC
+    instants n/fps (integer n, rounded to the ns) from the first at or after t0."""
+    if not aligned:
+        k = 0
+        while True:
+            yield t0_ns + round(k * NS / fps)
+            k += 1
+    rate = Fraction(fps).limit_denominator(1000)
+    p, q = rate.numerator, rate.denominator  # fps = p / q; t_n = n * NS * q / p
+
+    def at(n: int) -> int:
+        return (2 * n * NS * q + p) // (2 * p)  # rounded half up
+
+    n = -(-t0_ns * p // (NS * q))
+    while at(n) < t0_ns:
+        n += 1
+    while True:
+        yield at(n)
+        n += 1
 
 
 @dataclass(frozen=True, eq=False)
-class Render:
-    """One view: BGR image, z-depth (float32 m, inf = sky) and target mask (int16, -1)."""
-
-    image: np.ndarray
-    depth: np.ndarray
-    mask: np.ndarray
-
-
-def camera_pose(world: World, t_ns: int, mount_r: np.ndarray, mount_t: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """(camera centre in NED, rotation camera FRD -> NED) at ``t_ns``."""
-    st = world.own_state(t_ns)
-    att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
-    return st["ned"] + att @ mount_t, att @ mount_r
-
-
-def project(points_ned: np.ndarray, centre: np.ndarray, rot: np.ndarray,
-            k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection: (N, 2) pixel coordinates and (N,) z-depth of NED points."""
-    p = (np.asarray(points_ned, dtype=np.float64) - centre) @ rot  # camera FRD
-    z = p[:, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = np.stack([k.cx + k.fx * p[:, 1] / z, k.cy + k.fy * p[:, 2] / z], axis=-1)
-    return uv, z
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
-                k: Intrinsics, fog_m: float | None = None, sun_az_deg: float = 150.0,
-                sun_el_deg: float = 25.0) -> Render:
-    """The world seen from a camera at ``centre`` (NED) with orientation ``rot``."""
-    h, w = k.height, k.width
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    rays = np.stack([np.ones_like(u), (u - k.cx) / k.fx, (v - k.cy) / k.fy], axis=-1) @ rot.T
-    norm = np.linalg.norm(rays, axis=-1)  # metres per metre of z-depth
-    az, el = math.radians(sun_az_deg), math.radians(sun_el_deg)
-    sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)])
-    # sky: a gradient by elevation
-    elev = np.clip(-rays[..., 2] / norm, 0.0, 1.0)[..., None]
-    img = SKY_HORIZON + (SKY_TOP - SKY_HORIZON) * np.sqrt(elev)
-    depth = np.full((h, w), np.inf)
-    mask = np.full((h, w), -1, dtype=np.int16)
-    # sea: the plane d = 0, textured with two wave trains, and the sun's glint
-    sea = rays[..., 2] > 1e-9
-    s = np.where(sea, -centre[2] / np.where(sea, rays[..., 2], 1.0), np.inf)
-    sea &= s > 0
-    if np.any(sea):
-        ts = world.seconds(t_ns)
-        n = centre[0] + s[sea] * rays[..., 0][sea]
-        e = centre[1] + s[sea] * rays[..., 1][sea]
-        wave = 0.6 * np.sin(0.5 * n + 0.2 * e - 1.3 * ts) + 0.4 * np.sin(0.9 * e - 0.3 * n + ts)
-        slope = 0.08 * wave
-        refl = rays[sea] / norm[sea, None]
-        refl[:, 2] = -refl[:, 2]
-        refl[:, 0] += slope
-        glint = np.clip(_unit(refl) @ -sun, 0.0, 1.0) ** 200 * 255.0
-        img[sea] = SEA * (1.0 + 0.25 * wave[:, None]) + glint[:, None]
-        depth[sea] = s[sea]
-    scene = world.scene(t_ns)
-    boxes = [(r[:3], r[3:6], r[6], int(r[9])) for r in scene.boxes]
-    boxes += [(r[:3], np.array([r[4], r[4], r[3]]), 0.0, int(r[7])) for r in scene.cylinders]
-    corner_bits = np.array([[(i >> b) & 1 for b in range(3)] for i in range(8)]) * 2.0 - 1.0
-    for c, half, yaw, label in boxes:
-        cy_, sy_ = math.cos(yaw), math.sin(yaw)
-        rz = np.array([[cy_, -sy_, 0.0], [sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
-        corners = c + (corner_bits * half) @ rz.T
-        uv, z = project(corners, centre, rot, k)
-        colour = np.array(CLASS_COLOUR[world.targets[label].cls], dtype=np.float64)
-        for face, nrm in zip(FACES, FACE_NORMALS @ rz.T, strict=True):
-            p0 = corners[face[0]]
-            facing = nrm @ (p0 - centre)
-            if facing >= 0 or np.any(z[list(face)] < 0.05):
-                continue  # back face, or crossing the image plane (not clipped: dropped)
-            poly = uv[list(face)]
-            x0, y0 = np.floor(poly.min(axis=0)).astype(int)
-            x1, y1 = np.ceil(poly.max(axis=0)).astype(int)
-            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1 + 1, w), min(y1 + 1, h)
-            if x0 >= x1 or y0 >= y1:
-                continue
-            sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
-            pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
-            cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
-            ys, xs = np.nonzero(sub)
-            ys, xs = ys + y0, xs + x0
-            d = rays[ys, xs] @ nrm
-            sface = facing / d
-            near = sface < depth[ys, xs]
-            ys, xs, sface = ys[near], xs[near], sface[near]
-            depth[ys, xs] = sface
-            mask[ys, xs] = label
-            hit_d = centre[2] + sface * rays[ys, xs, 2]
-            shade = 0.45 + 0.55 * max(0.0, float(-nrm @ sun))
-            band = np.where(hit_d > -0.3, 0.55, 1.0)  # a dark boot-top at the waterline
-            grain = 1.0 + 0.06 * np.sin(3.0 * hit_d)  # plating
-            img[ys, xs] = colour * (shade * band * grain)[:, None]
-    if fog_m is not None:
-        trans = np.exp(-3.912 * depth * norm / fog_m)[..., None]
-        img = img * trans + FOG_GREY * (1.0 - trans)
-    return Render(np.clip(img, 0, 255).astype(np.uint8), depth.astype(np.float32), mask)
+class _Frame:
+    t_ns: int
+    due_ns: int
+    payload: bytes
+    content_type: str
+    views: list[Render]
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -212,9 +177,10 @@ class _Handler(BaseHTTPRequestHandler):
                         return
                     if dev.seq == last:
                         continue
-                    last, payload = dev.seq, dev.jpeg
-                self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\n"
-                                 f"Content-Length: {len(payload)}\r\n\r\n".encode())
+                    last, (payload, ctype, t_ns) = dev.seq, dev.part
+                self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: {ctype}\r\n"
+                                 f"Content-Length: {len(payload)}\r\n"
+                                 f"X-Timestamp: {t_ns}\r\n\r\n".encode())
                 self.wfile.write(payload + b"\r\n")
                 self.wfile.flush()
         except (BrokenPipeError, ConnectionResetError):
@@ -222,7 +188,10 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 class CameraSim(SimDevice):
-    """Renders at ``fps`` on the sim clock; clients of ``url`` get every frame from then on."""
+    """Renders at ``fps`` on the sim clock; clients of ``url`` get every frame from then on.
+
+    ``last`` holds the views (ground truth) of the last published frame, ``last_t_ns`` its
+    render instant."""
 
     default_target = "127.0.0.1:8080"  # unused: the server listens on options.listen
 
@@ -230,15 +199,16 @@ class CameraSim(SimDevice):
         super().__init__(spec, world, clock)
         o: CameraSimOptions = spec.options  # type: ignore[assignment]
         self.opts = o
-        self.intrinsics = Intrinsics(o.fx, o.fy, o.width / 2 if o.cx is None else o.cx,
-                                     o.height / 2 if o.cy is None else o.cy, o.width, o.height)
+        self.intrinsics = o.intrinsics()
+        self._thermal = o.thermal()
         self._mount_r = spec.mount.rotation()
         self._mount_t = spec.mount.translation()
         self.cond = threading.Condition()
         self.seq = 0
-        self.jpeg = b""
+        self.part: tuple[bytes, str, int] = (b"", "image/jpeg", 0)
         self.closed = False
-        self.last: list[Render] = []  # the views of the last frame (ground truth)
+        self.last: list[Render] = []
+        self.last_t_ns: int | None = None
         self._server: ThreadingHTTPServer | None = None
 
     @property
@@ -273,47 +243,74 @@ class CameraSim(SimDevice):
         offsets = [np.zeros(3)] + ([np.array([0.0, o.baseline_m, 0.0])]
                                    if o.side_by_side else [])
         views = []
-        for off in offsets:
+        for i, off in enumerate(offsets):
             centre, rot = camera_pose(self.world, t_ns, self._mount_r,
                                       self._mount_t + self._mount_r @ off)
-            views.append(render_view(self.world, t_ns, centre, rot, self.intrinsics,
-                                     o.fog_visibility_m, o.sun_azimuth_deg,
-                                     o.sun_elevation_deg))
+            views.append(render_view(
+                self.world, t_ns, centre, rot, self.intrinsics, o.fog_visibility_m,
+                o.sun_azimuth_deg, o.sun_elevation_deg, mode=o.mode, light=o.light,
+                glare=o.glare, deck_lights=o.deck_lights, thermal=self._thermal,
+                seed=(self.world.scenario.seed, max(int(t_ns), 0), i)))
         return views
 
-    def publish(self, payload: bytes) -> None:
-        """Send ``payload`` as the next part (tests use it to send corrupt bytes)."""
+    def encode(self, views: list[Render]) -> tuple[bytes, str] | None:
+        """The wire payload of a frame and its content type (None if encoding failed)."""
+        img = np.concatenate([v.image for v in views], axis=1)
+        if self.opts.mode == "thermal16":
+            ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            return (buf.tobytes(), "image/png") if ok else None
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.opts.jpeg_quality])
+        return (buf.tobytes(), "image/jpeg") if ok else None
+
+    def publish(self, payload: bytes, *, t_ns: int | None = None,
+                content_type: str | None = None) -> None:
+        """Send ``payload`` as the next part (tests use it to send corrupt bytes); ``t_ns``
+        goes into X-Timestamp (default: now on the sim clock)."""
+        ctype = content_type or ("image/png" if self.opts.mode == "thermal16" else "image/jpeg")
+        stamp = self.clock.now_ns() if t_ns is None else int(t_ns)
         with self.cond:
-            self.jpeg = payload
+            self.part = (payload, ctype, stamp)
             self.seq += 1
             self.cond.notify_all()
         self.counters["frames"] += 1
         self.counters["bytes"] += len(payload)
 
+    def _make_frame(self, t_ns: int, due_ns: int) -> _Frame | None:
+        views = self.render(t_ns)
+        enc = self.encode(views)
+        if enc is None:
+            self.counters["encode_errors"] += 1
+            return None
+        return _Frame(t_ns, due_ns, enc[0], enc[1], views)
+
+    async def _deliver(self, f: _Frame) -> None:
+        await self.clock.sleep_until(f.due_ns)
+        self.last, self.last_t_ns = f.views, f.t_ns
+        self.publish(f.payload, t_ns=f.t_ns, content_type=f.content_type)
+
     async def run(self) -> None:
         self.serve()
-        period = NS / self.opts.fps
-        t0 = self.clock.now_ns()
+        latency = round(self.opts.latency_ms * 1e6)
+        pending: collections.deque[_Frame] = collections.deque()
         k = 0
         try:
-            while True:
-                t = t0 + round(k * period)
+            for t in frame_times(self.clock.now_ns(), self.opts.fps, self.opts.trigger_aligned):
+                while pending and pending[0].due_ns <= t:
+                    await self._deliver(pending.popleft())
                 await self.clock.sleep_until(t)
-                views = await asyncio.to_thread(self.render, t)  # keep the loop free
-                self.last = views
-                img = np.concatenate([v.image for v in views], axis=1)
-                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY,
-                                                     self.opts.jpeg_quality])
-                if ok:
-                    self.publish(buf.tobytes())
+                frame = await asyncio.to_thread(self._make_frame, t, t + latency)  # loop stays free
                 k += 1
+                if frame is not None:
+                    pending.append(frame)
                 await asyncio.sleep(0)
         finally:
             self.counters["sim_frames"] = k
 
     def status(self) -> dict[str, Any]:
-        return {**super().status(), "url": self.url if self._server else None}
+        return {**super().status(), "url": self.url if self._server else None,
+                "mode": self.opts.mode}
 
 
 def make_camera(spec: SimDeviceSpec, world: World, clock: SimClock) -> CameraSim:
     return CameraSim(spec, world, clock)
+

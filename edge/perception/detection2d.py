@@ -15,11 +15,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
 
+# the camera detector trained on simulated renders by `edge train-detector` (YOLOv8 layout)
+DEFAULT_DETECTOR_MODEL = Path(__file__).resolve().parent / "models" / "camera_yolo.onnx"
 LAYOUTS = ("yolov8", "yolov8_nms", "yolov7_e2e", "yolov7_raw", "efficient_nms")
 PAD_VALUE = 114
 MAX_WH = 7680.0  # class offset for class-aware NMS (Ultralytics' max_wh)
