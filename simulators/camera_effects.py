@@ -1,0 +1,107 @@
+"""Light and lens effects of the visual camera: darkness (exposure and sensor noise) and sun
+glare (the sun's disc, a bloom around it and a veiling glare that lifts the blacks).
+
+Darkness is an illuminance factor relative to daylight (day 1, dusk 0.2, night 0.01); the
+camera's auto-exposure makes up part of it, so the picture keeps ``factor ** 0.55`` of its
+daylight brightness, and the gain it needed shows as noise.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from simulators.camera_lens import Intrinsics, pixel_grid
+
+LIGHT_FACTOR = {"day": 1.0, "dusk": 0.2, "night": 0.01}
+SUN_RADIUS = math.radians(0.27)
+GLARE_REACH_DEG = 30.0  # farther than this outside the view, no glare
+SUN_COLOUR = np.array([235.0, 248.0, 255.0], np.float32)  # BGR, slightly warm
+
+
+def light_factor(light: str | float) -> float:
+    if isinstance(light, str):
+        try:
+            return LIGHT_FACTOR[light]
+        except KeyError:
+            raise ValueError(f"light must be one of {sorted(LIGHT_FACTOR)} or a factor, "
+                             f"got {light!r}") from None
+    f = float(light)
+    if not 0.0 < f <= 1.0:
+        raise ValueError(f"light factor must be in (0, 1], got {f}")
+    return f
+
+
+def exposure(factor: float) -> float:
+    """Brightness left after auto-exposure, relative to daylight."""
+    return factor ** 0.55
+
+
+def noise_sigma(factor: float) -> float:
+    """Sensor noise (grey levels, 1 sigma) at that illuminance: none in daylight."""
+    return 5.0 * (1.0 - exposure(factor))
+
+
+def sun_vector(az_deg: float, el_deg: float) -> np.ndarray:
+    """Unit NED vector towards the sun."""
+    az, el = math.radians(az_deg), math.radians(el_deg)
+    return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)])
+
+
+def sun_off_view_deg(sun_ned: np.ndarray, rot: np.ndarray, k: Intrinsics) -> float:
+    """Angle from the sun to the nearest ray of the view (0 when it is in the picture)."""
+    s = rot.T @ sun_ned  # camera frame
+    if s[0] > 1e-9:
+        u, v = k.cx + k.fx * s[1] / s[0], k.cy + k.fy * s[2] / s[0]
+        if 0 <= u < k.width and 0 <= v < k.height:
+            return 0.0
+    u, v, _ = pixel_grid(k)
+    cols = np.concatenate([u, u, np.full(len(v), u[0]), np.full(len(v), u[-1])])
+    rows = np.concatenate([np.full(len(u), v[0]), np.full(len(u), v[-1]), v, v])
+    edge = np.stack([np.ones_like(cols), cols, rows], axis=1).astype(np.float64)
+    cos = (edge @ s) / np.linalg.norm(edge, axis=1)
+    return math.degrees(math.acos(float(np.clip(cos.max(), -1.0, 1.0))))
+
+
+def glare_strength(off_view_deg: float) -> float:
+    """0..1: how much veiling glare (and glint) the sun puts into the picture."""
+    if off_view_deg >= GLARE_REACH_DEG:
+        return 0.0
+    return math.exp(-off_view_deg / 8.0)
+
+
+def apply_glare(img: np.ndarray, rays: np.ndarray, norm: np.ndarray, sun_ned: np.ndarray,
+                sky: np.ndarray, strength: float) -> None:
+    """Sun disc on the sky, bloom and veiling glare, in place on an (N, 3) float image;
+    ``rays`` (3, N) planar with lengths ``norm``."""
+    sn, se, sd = (np.float32(c) for c in sun_ned)
+    cos = (rays[0] * sn + rays[1] * se + rays[2] * sd) / norm
+    g = 2.0 * (1.0 - cos)  # ~ angle squared (rad^2), cheap and monotonic
+    bloom = (1.2 * np.exp(g * np.float32(-1.0 / math.radians(1.5) ** 2))
+             + 0.5 / (1.0 + g * np.float32(1.0 / math.radians(5.0) ** 2)))
+    veil = np.float32(0.35 * strength)
+    img *= 1.0 - veil
+    img += veil * 235.0
+    img += bloom[:, None] * SUN_COLOUR
+    disc = sky & (g < SUN_RADIUS ** 2)
+    img[disc] = 255.0 * 4  # far over white, so a remap keeps it saturated
+
+
+@functools.lru_cache(maxsize=4)
+def _noise_bank(n: int) -> np.ndarray:
+    bank = np.random.default_rng(12345).standard_normal(3 * n, dtype=np.float32)
+    bank.flags.writeable = False
+    return bank
+
+
+def add_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> None:
+    """Gaussian noise, in place: a window at a random offset into a fixed bank of normal
+    deviates (three frames long), a fraction of the cost of drawing them afresh; two views
+    get horizontally uncorrelated noise unless their offsets fall within a row's width."""
+    if sigma <= 0:
+        return
+    n = img.size
+    off = int(rng.integers(0, 2 * n))
+    img += (_noise_bank(n)[off:off + n] * np.float32(sigma)).reshape(img.shape)

@@ -1,0 +1,279 @@
+"""Rendering the scenario world from a camera: visual (BGR) or thermal, with ground truth.
+
+One pass of geometry serves every mode: per-pixel rays, the sea plane (d = 0) with two wave
+trains, every target's solids (boxes; cylinders as their bounding boxes) as polygons
+z-buffered per pixel. Then either the visual picture (sky gradient, sea with the sun's glint,
+flat-shaded hulls with a boot-top and plating, fog; darkness, navigation lights and sun glare)
+or the thermal one (camera_thermal). A lens with distortion is rendered on an ideal canvas
+and resampled: image and temperature bilinear, depth and mask nearest.
+
+Ground truth with every render: ``depth`` is the z-depth along the optical axis (m, inf for
+sky), ``mask`` the target index (-1 for sea and sky), ``kelvin`` the apparent temperature
+(thermal modes; None for visual).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from simulators import camera_effects as fx
+from simulators import camera_thermal as th
+from simulators.camera_lens import Intrinsics, ideal_canvas, ned_rays, pixel_grid, project
+from simulators.camera_lights import draw_lights, visible_lights
+from simulators.world import World, attitude_matrix
+
+__all__ = ["MODES", "Intrinsics", "Render", "camera_pose", "project", "render_view"]
+
+MODES = ("visual", "thermal8", "thermal16")
+SEA = np.array([95.0, 70.0, 30.0], np.float32)  # BGR
+SKY_TOP = np.array([200.0, 140.0, 80.0], np.float32)
+SKY_HORIZON = np.array([235.0, 215.0, 200.0], np.float32)
+FOG_GREY = np.array([190.0, 190.0, 190.0], np.float32)
+CLASS_COLOUR = {"motor_boat": (230, 230, 235), "sailing_boat": (240, 240, 240),
+                "ship": (40, 40, 160), "buoy": (20, 90, 240), "quay": (120, 130, 135)}
+# box faces as corner indices (corners: bit 0 = +x, bit 1 = +y, bit 2 = +z of the box frame)
+FACES = ((0, 2, 6, 4), (1, 3, 7, 5), (0, 1, 5, 4), (2, 3, 7, 6), (0, 1, 3, 2), (4, 5, 7, 6))
+FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
+                        dtype=np.float64)
+CORNER_BITS = np.array([[(i >> b) & 1 for b in range(3)] for i in range(8)]) * 2.0 - 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Render:
+    """One view: ``image`` (BGR uint8 visual, grey uint8 thermal8, uint16 counts of 0.01 K
+    thermal16), z-depth (float32 m, inf = sky), target mask (int16, -1) and ``kelvin``
+    (float32 apparent temperature; None for visual)."""
+
+    image: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    kelvin: np.ndarray | None = None
+
+
+def camera_pose(world: World, t_ns: int, mount_r: np.ndarray, mount_t: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(camera centre in NED, rotation camera FRD -> NED) at ``t_ns``."""
+    st = world.own_state(t_ns)
+    att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+    return st["ned"] + att @ mount_t, att @ mount_r
+
+
+@dataclass(eq=False)
+class _Geometry:
+    rays: np.ndarray  # (3, N) float32 planar N, E, D, scaled to unit z-depth
+    norm: np.ndarray  # (N,) metres of path per metre of z-depth
+    depth: np.ndarray  # (N,) float32
+    mask: np.ndarray  # (N,) int16
+    face: np.ndarray  # (N,) int16 index into ``normals`` of the face hit, -1
+    normals: np.ndarray  # (F, 3) float32 outward face normals (NED)
+    sea: np.ndarray  # flat indices of sea pixels
+    wave: np.ndarray  # (n_sea,) wave height term, -1..1
+    refl: np.ndarray  # (3, n_sea) unit reflected rays off the wavy surface
+
+
+def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
+              k: Intrinsics) -> _Geometry:
+    h, w = k.height, k.width
+    rays = ned_rays(k, rot)
+    norm = pixel_grid(k)[2]
+    depth = np.full(h * w, np.inf, np.float32)
+    mask = np.full(h * w, -1, np.int16)
+    face_id = np.full(h * w, -1, np.int16)
+    cn, ce, cd = (float(c) for c in centre)
+    # the sea
+    sea = np.flatnonzero(rays[2] > 1e-6) if cd < 0 else np.zeros(0, np.int64)
+    rn, re, rd = rays[0, sea], rays[1, sea], rays[2, sea]
+    s = np.float32(-cd) / rd
+    depth[sea] = s
+    ts = float(world.seconds(t_ns))
+    n, e = cn + s * rn, ce + s * re
+    wave = 0.6 * np.sin(0.5 * n + 0.2 * e - 1.3 * ts) + 0.4 * np.sin(0.9 * e - 0.3 * n + ts)
+    inv = 1.0 / norm[sea]
+    refl = np.stack([rn * inv + 0.08 * wave, re * inv, -rd * inv])
+    refl /= np.sqrt(refl[0] ** 2 + refl[1] ** 2 + refl[2] ** 2)
+    # the targets
+    scene = world.scene(t_ns)
+    boxes = [(r[:3], r[3:6], r[6], int(r[9])) for r in scene.boxes]
+    boxes += [(r[:3], np.array([r[4], r[4], r[3]]), 0.0, int(r[7])) for r in scene.cylinders]
+    normals: list[np.ndarray] = []
+    for c, half, yaw, label in boxes:
+        cy_, sy_ = math.cos(yaw), math.sin(yaw)
+        rz = np.array([[cy_, -sy_, 0.0], [sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
+        corners = c + (CORNER_BITS * half) @ rz.T
+        uv, z = project(corners, centre, rot, k)  # k: an ideal pinhole here
+        for face, nrm in zip(FACES, FACE_NORMALS @ rz.T, strict=True):
+            facing = nrm @ (corners[face[0]] - centre)
+            if facing >= 0 or np.any(z[list(face)] < 0.05):
+                continue  # back face, or crossing the image plane (not clipped: dropped)
+            poly = uv[list(face)]
+            x0, y0 = np.floor(poly.min(axis=0)).astype(int)
+            x1, y1 = np.ceil(poly.max(axis=0)).astype(int)
+            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1 + 1, w), min(y1 + 1, h)
+            if x0 >= x1 or y0 >= y1:
+                continue
+            sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
+            cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
+            ys, xs = np.nonzero(sub)
+            idx = (ys + y0) * w + (xs + x0)
+            dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
+            sface = (facing / dot).astype(np.float32)
+            near = sface < depth[idx]
+            idx = idx[near]
+            depth[idx] = sface[near]
+            mask[idx] = label
+            face_id[idx] = len(normals)
+            normals.append(nrm)
+    return _Geometry(rays, norm, depth, mask, face_id,
+                     np.array(normals, np.float32).reshape(-1, 3), sea,
+                     wave.astype(np.float32), refl)
+
+
+def _sun_cos(vec: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """Cosines between planar (3, M) unit vectors and the sun."""
+    return vec[0] * np.float32(sun[0]) + vec[1] * np.float32(sun[1]) + vec[2] * np.float32(sun[2])
+
+
+def _visual(g: _Geometry, world: World, centre: np.ndarray, sun: np.ndarray,
+            fog_m: float | None, sun_up: bool, glare: float) -> np.ndarray:
+    """(N, 3) float32 daylight BGR radiance on the 0..255 scale (may exceed 255)."""
+    elev = np.clip(-g.rays[2] / g.norm, 0.0, 1.0)
+    img = SKY_HORIZON + (SKY_TOP - SKY_HORIZON) * np.sqrt(elev)[:, None]
+    if len(g.sea):
+        sea = SEA * (1.0 + 0.25 * g.wave[:, None])
+        if sun_up:  # glint: the reflected ray close to the sun; a wider, brighter path in glare
+            cos = _sun_cos(g.refl, sun)
+            hit = np.flatnonzero(cos > 0.9)
+            power = 200.0 / (1.0 + glare)
+            sea[hit] += (cos[hit] ** power * (255.0 * (1.0 + 1.5 * glare)))[:, None]
+        img[g.sea] = sea
+    tgt = np.flatnonzero(g.mask >= 0)
+    if len(tgt):
+        label = g.mask[tgt]
+        colour = np.array([CLASS_COLOUR[t.cls] for t in world.targets], np.float32)[label]
+        face_lit = np.clip(g.normals @ sun.astype(np.float32), 0.0, 1.0) if sun_up else (
+            np.zeros(len(g.normals), np.float32))
+        shade = (0.45 + 0.55 * face_lit)[g.face[tgt]]
+        hit_d = np.float32(centre[2]) + g.depth[tgt] * g.rays[2, tgt]
+        band = np.where(hit_d > -0.3, np.float32(0.55), np.float32(1.0))  # boot-top
+        grain = 1.0 + 0.06 * np.sin(3.0 * hit_d)  # plating
+        img[tgt] = colour * (shade * band * grain)[:, None]
+    if fog_m is not None:
+        trans = np.exp(g.depth * g.norm * np.float32(-3.912 / fog_m))[:, None]
+        img = img * trans + FOG_GREY * (1.0 - trans)
+    return np.asarray(img, np.float32)
+
+
+def _local_points(world: World, t_ns: int, centre: np.ndarray, g: _Geometry,
+                  tgt: np.ndarray) -> np.ndarray:
+    """Target-frame (forward, starboard, down) coordinates of the target pixels' hit points."""
+    label = g.mask[tgt]
+    d = g.depth[tgt].astype(np.float64)
+    pos = world.target_ned(t_ns)[label]
+    crs = np.radians([t.course_deg for t in world.targets])[label]
+    dn = centre[0] + d * g.rays[0, tgt] - pos[:, 0]
+    de = centre[1] + d * g.rays[1, tgt] - pos[:, 1]
+    c, s = np.cos(crs), np.sin(crs)
+    return np.stack([c * dn + s * de, -s * dn + c * de, centre[2] + d * g.rays[2, tgt]], axis=-1)
+
+
+def _thermal(g: _Geometry, world: World, t_ns: int, centre: np.ndarray, sun: np.ndarray,
+             fog_m: float | None, p: th.ThermalParams) -> np.ndarray:
+    kelvin = th.sky_kelvin(-g.rays[2] / g.norm, p)
+    if len(g.sea):
+        kelvin[g.sea] = th.water_kelvin(g.wave, -g.refl[2], p)
+    tgt = np.flatnonzero(g.mask >= 0)
+    if len(tgt):
+        classes = [t.cls for t in world.targets]
+        hot = [th.hot_spot(t.cls, *t.dims()) for t in world.targets]
+        lit = (g.normals @ sun.astype(np.float32))[g.face[tgt]]
+        kelvin[tgt] = th.target_kelvin(g.mask[tgt], _local_points(world, t_ns, centre, g, tgt),
+                                       lit, classes, hot, p, sun_up=bool(sun[2] < 0))
+    if fog_m is not None:
+        kelvin = th.fog(kelvin, g.depth * g.norm, fog_m, p)
+    return kelvin
+
+
+def _sun_hidden(g: _Geometry, sun: np.ndarray, centre: np.ndarray, rot: np.ndarray,
+                k: Intrinsics) -> bool:
+    """The sun's centre is in the picture but behind a target (no bloom then)."""
+    uv, z = project(centre + 1e6 * sun[None, :], centre, rot, k)
+    u, v = uv[0]
+    if not (z[0] > 0 and 0 <= u < k.width - 0.5 and 0 <= v < k.height - 0.5):
+        return False
+    return bool(g.mask[int(round(v)) * k.width + int(round(u))] >= 0)
+
+
+def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
+                k: Intrinsics, fog_m: float | None = None, sun_az_deg: float = 150.0,
+                sun_el_deg: float = 25.0, *, mode: str = "visual", light: str | float = "day",
+                glare: bool = False, deck_lights: bool = False,
+                thermal: th.ThermalParams | None = None,
+                seed: int | Sequence[int] | None = None) -> Render:
+    """The world seen from a camera at ``centre`` (NED) with orientation ``rot`` (camera FRD
+    -> NED) through the lens ``k`` (distortion included).
+
+    ``mode``: visual, thermal8 or thermal16. ``light``: day, dusk, night or an illuminance
+    factor in (0, 1] (visual only: at night there is no sun, only the targets' lights;
+    ``deck_lights`` adds floods and quay lamps). ``glare``: the sun's disc, bloom and veiling
+    glare when it is in or near the view (visual only). ``seed``: of the sensor noise
+    (default: scenario seed and ``t_ns``)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    centre = np.asarray(centre, np.float64)
+    rot = np.asarray(rot, np.float64)
+    canvas = ideal_canvas(k) if k.distorted else None
+    kc = canvas.ideal if canvas is not None else k
+    g = _geometry(world, t_ns, centre, rot, kc)
+    sun = fx.sun_vector(sun_az_deg, sun_el_deg)
+    rng = np.random.default_rng(seed if seed is not None
+                                else (world.scenario.seed, max(int(t_ns), 0)))
+    shape2 = (kc.height, kc.width)
+    kelvin: np.ndarray | None = None
+    if mode == "visual":
+        factor = fx.light_factor(light)
+        sun_up = sun_el_deg > -math.degrees(fx.SUN_RADIUS) and factor >= 0.1
+        strength = (fx.glare_strength(fx.sun_off_view_deg(sun, rot, kc))
+                    if glare and sun_up and not _sun_hidden(g, sun, centre, rot, kc) else 0.0)
+        img = _visual(g, world, centre, sun, fog_m, sun_up, strength)
+        if factor < 1.0:
+            img *= np.float32(fx.exposure(factor))
+        if strength > 0.0:
+            sky = (g.mask < 0) & np.isinf(g.depth)
+            fx.apply_glare(img, g.rays, g.norm, sun, sky, strength)
+        img = img.reshape(kc.height, kc.width, 3)
+        if factor < 0.5:
+            lights = visible_lights(world, t_ns, centre, rot, kc, g.depth.reshape(shape2),
+                                    deck_lights)
+            draw_lights(img, lights, 1.0 if factor < 0.05 else 0.6)
+        field: np.ndarray = img
+    else:
+        kelvin = _thermal(g, world, t_ns, centre, sun, fog_m,
+                          thermal or th.ThermalParams()).reshape(shape2)
+        field = kelvin
+    depth, mask = g.depth.reshape(shape2), g.mask.reshape(shape2)
+    if canvas is not None:
+        field = cv2.remap(field, canvas.map_x, canvas.map_y, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        near, ok = canvas.nearest, canvas.nearest >= 0
+        depth = np.where(ok, g.depth[near], np.float32(np.inf)).reshape(k.height, k.width)
+        mask = np.where(ok, g.mask[near], np.int16(-1)).reshape(k.height, k.width)
+        if kelvin is not None:
+            kelvin = field = np.where(ok.reshape(depth.shape), field, np.float32(0.0))
+    if mode == "visual":
+        fx.add_noise(field, fx.noise_sigma(fx.light_factor(light)), rng)
+        image = np.clip(field, 0, 255).astype(np.uint8)
+    else:
+        assert kelvin is not None
+        p = thermal or th.ThermalParams()
+        measured = kelvin
+        if p.netd_k > 0:
+            measured = kelvin + rng.standard_normal(kelvin.shape, dtype=np.float32) * np.float32(
+                p.netd_k)
+        image = th.raw16(measured) if mode == "thermal16" else th.agc8(measured, p)
+    return Render(image, depth.astype(np.float32, copy=False), mask, kelvin)
