@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 
+import cv2
 import numpy as np
 
 from drivers.camera import CameraDriver, CameraOptions
@@ -21,20 +22,23 @@ from simulators.world import World
 FX, BASELINE, W, H = 800.0, 0.3, 640, 480
 
 
-def make_sim() -> CameraSim:
+def make_sim(east: float = 0.0, **lens: float) -> CameraSim:
     scen = parse_scenario({"origin": {"lat": 54.0, "lon": 10.0}, "targets": [
-        {"id": "boat", "class": "motor_boat", "position": {"north": 20.0, "east": 0.0},
+        {"id": "boat", "class": "motor_boat", "position": {"north": 20.0, "east": east},
          "course_deg": 90.0, "size": {"length": 7.0, "width": 2.6, "height": 2.6}}]})
     clock = SimClock(speed=1.0)
     spec = SimDeviceSpec("stereo", "camera", Mount(z=-2.0), None, CameraSimOptions(
         width=W, height=H, fx=FX, fy=FX, fps=5, side_by_side=True, baseline_m=BASELINE,
-        jpeg_quality=95))
+        jpeg_quality=95, **lens))
     return CameraSim(spec, World(scen, clock.start_ns), clock)
 
 
 async def frames_from_driver(sim: CameraSim, n: int) -> list[ImageFrame]:
-    drv = CameraDriver(SensorSpec("stereo", "camera", Mount(), CameraOptions(
-        url=sim.url, side_by_side=True, stall_s=3.0)))
+    return await frames_from(CameraDriver(SensorSpec("stereo", "camera", Mount(), CameraOptions(
+        url=sim.url, side_by_side=True, stall_s=3.0))), n)
+
+
+async def frames_from(drv: CameraDriver, n: int) -> list[ImageFrame]:
     got: list[ImageFrame] = []
     done = asyncio.Event()
 
@@ -71,7 +75,6 @@ def test_stereo_depth_of_the_target_from_the_real_stream():
     res = matcher.compute(left.image, right.image)
     target = (t_left.mask == 0) & np.isfinite(t_left.depth)
     # the hull's interior (away from its outline, where block matching smears)
-    import cv2
     inner = cv2.erode(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     ok = inner & res.valid & np.isfinite(res.depth)
     assert ok.sum() > 0.3 * inner.sum()
@@ -87,3 +90,65 @@ def test_stereo_depth_of_the_target_from_the_real_stream():
     inside = (int(rows[0]), int(cols[0] + 10), int(rows[-1]), int(cols[-1] - 10))
     assert stereo_confidence(res.inconsistent, band) < stereo_confidence(res.inconsistent,
                                                                          inside)
+
+
+DIST = np.array([-0.32, 0.11, 0.0006, -0.0004, 0.0])  # a wide-angle lens
+
+
+def write_calibration(path: str) -> None:
+    """An OpenCV stereo calibration of the simulated pair (as stereoCalibrate would write it):
+    both lenses distorted, the right camera BASELINE to starboard (optical +x)."""
+    K = np.array([[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1]])
+    fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", W)
+    fs.write("image_height", H)
+    for key, value in (("K1", K), ("D1", DIST), ("K2", K), ("D2", DIST), ("R", np.eye(3)),
+                       ("T", np.array([-BASELINE, 0.0, 0.0]))):
+        fs.write(key, value)
+    fs.release()
+
+
+def test_distorted_stereo_rectified_by_the_driver_from_a_calibration_file(tmp_path):
+    """Wide-angle lenses: the driver rectifies with the calibration file, and the depth of the
+    20 m target from its rectified pair, with the rectified focal length and baseline it
+    reports, agrees with the simulator's truth."""
+    cal = str(tmp_path / "stereo.yaml")
+    write_calibration(cal)
+
+    async def main() -> tuple[list[ImageFrame], object, CameraDriver]:
+        sim = make_sim( k1=DIST[0], k2=DIST[1], p1=DIST[2], p2=DIST[3], k3=DIST[4])
+        drv = CameraDriver(SensorSpec("stereo", "camera", Mount(), CameraOptions(
+            url=sim.url, side_by_side=True, calibration=cal, stall_s=3.0)))
+        st = asyncio.create_task(sim.run())
+        try:
+            frames = await frames_from(drv, 2)
+        finally:
+            st.cancel()
+            sim.close()
+        return frames, sim, drv
+
+    frames, sim, drv = asyncio.run(main())
+    rect = drv.notes["rectification"]
+    left = next(f for f in reversed(frames) if f.sensor.endswith("/left"))
+    right = next(f for f in reversed(frames)
+                 if f.sensor.endswith("/right") and f.frame_id == left.frame_id)
+    truth = sim.render(left.t_ns)  # type: ignore[attr-defined]
+    # ground truth carried into the rectified image the way the driver carries pixels (the
+    # rectifying rotation is the identity for this pair, so z-depth is unchanged)
+    m1 = drv.rectifier.stereo._rectify()["map1"]  # type: ignore[union-attr]
+    mask = cv2.remap(truth[0].mask.astype(np.float32), m1[0], m1[1], cv2.INTER_NEAREST,
+                     borderValue=-1)
+    depth = cv2.remap(truth[0].depth, m1[0], m1[1], cv2.INTER_NEAREST)
+    matcher = StereoMatcher(SgbmParams(num_disparities=64, block_size=5),
+                            focal_px=rect["focal_px"], baseline_m=rect["baseline_m"])
+
+    def depth_error(res: object, mask: np.ndarray, depth: np.ndarray) -> float:
+        inner = cv2.erode((mask == 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        ok = inner & res.valid & np.isfinite(res.depth)  # type: ignore[attr-defined]
+        assert ok.sum() > 0.3 * inner.sum()
+        return float(np.median(res.depth[ok] / depth[ok])) - 1.0  # type: ignore[attr-defined]
+
+    rectified = depth_error(matcher.compute(left.image, right.image), mask, depth)
+    # within 5 % as the issue asks; in fact within 3 %: the images not rectified but taken
+    # with the rectified focal length would be off by 800 / 777 px and the lens' distortion
+    assert abs(rectified) < 0.03, rectified
