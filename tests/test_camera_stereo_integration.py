@@ -116,7 +116,7 @@ def test_distorted_stereo_rectified_by_the_driver_from_a_calibration_file(tmp_pa
     write_calibration(cal)
 
     async def main() -> tuple[list[ImageFrame], object, CameraDriver]:
-        sim = make_sim( k1=DIST[0], k2=DIST[1], p1=DIST[2], p2=DIST[3], k3=DIST[4])
+        sim = make_sim(k1=DIST[0], k2=DIST[1], p1=DIST[2], p2=DIST[3], k3=DIST[4])
         drv = CameraDriver(SensorSpec("stereo", "camera", Mount(), CameraOptions(
             url=sim.url, side_by_side=True, calibration=cal, stall_s=3.0)))
         st = asyncio.create_task(sim.run())
