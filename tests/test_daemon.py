@@ -256,8 +256,9 @@ def plugin() -> Plugin:
 
 
 def make_config(plugin: Plugin, tmp_path: Path, sensors: dict[str, Any] | None = None,
-                **sections: Any) -> Config:
-    registry = build_registry(extra_plugins=[plugin], load_entry_points=False, builtins=())
+                builtins: tuple[str, ...] = (), **sections: Any) -> Config:
+    registry = build_registry(extra_plugins=[plugin], load_entry_points=False,
+                              builtins=builtins)
     data = {
         "sensors": sensors or {"lidar": {"driver": "fake_lidar"}},
         "fusion": {"strategy": "fake", "master": "lidar"},
@@ -500,6 +501,35 @@ def test_camera_images_reach_the_bundles_beside_the_lidar_frame(plugin, tmp_path
     assert "thermal" in late.missing
     assert "eo" not in late.missing
     assert daemon.counters["unrouted"] == 0
+
+
+def test_unplugged_and_dead_cameras_are_retried_while_the_lidar_carries_on(plugin, tmp_path):
+    """The real camera driver: a V4L2 device that is not there and an HTTP camera nobody
+    answers. Each is restarted with backoff, its error in the status; ticks go on."""
+    with socket.socket() as s:  # a loopback port with nothing listening
+        s.bind(("127.0.0.1", 0))
+        dead = s.getsockname()[1]
+    sensors = {"lidar": {"driver": "fake_lidar"},
+               "usb": {"driver": "camera", "device": "/dev/video-unplugged"},
+               "net": {"driver": "camera", "url": f"http://127.0.0.1:{dead}/stream"}}
+    cfg = make_config(plugin, tmp_path, sensors, builtins=("drivers.camera",))
+    daemon = make_daemon(cfg)
+
+    async def main() -> int:
+        run = asyncio.create_task(daemon.run())
+        await until(lambda: min(daemon.children[f"sensor:{n}"].restarts for n in ("usb", "net"))
+                    >= 2)
+        ticks = daemon.scheduler.counters["ticks"]  # type: ignore[union-attr]
+        await until(lambda: daemon.scheduler.counters["ticks"] > ticks + 5)  # type: ignore[union-attr]
+        daemon.request_shutdown()
+        return await run
+
+    assert asyncio.run(main()) == EXIT_OK
+    st = read_status(tmp_path)
+    usb, net = st["sensors"]["usb"]["supervisor"], st["sensors"]["net"]["supervisor"]
+    assert "/dev/video-unplugged does not exist" in usb["last_error"]
+    assert "cannot open stream" in net["last_error"]
+    assert st["sensors"]["lidar"]["supervisor"]["restarts"] == 0
 
 
 def test_a_component_that_cannot_be_built_is_a_config_exit(plugin, tmp_path):
