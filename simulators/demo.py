@@ -45,6 +45,12 @@ def add_demo_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
     return run_demo
 
 
+def format_sensors(sensors: dict[str, Any]) -> str:
+    """One line: each sensor's state and message count (the daemon status' sensors block)."""
+    return "sensors: " + ", ".join(f"{name} {info.get('state', '?')} {info.get('messages', 0)}"
+                                   for name, info in sensors.items())
+
+
 def format_table(report: TargetReport) -> str:
     """The live target table: id, class, range, bearing, lat, lon."""
     lines = [f"{'id':>4} {'no':>3} {'class':<12} {'range m':>8} {'brg deg':>8} "
@@ -85,7 +91,8 @@ def run_demo(args: argparse.Namespace) -> int:
             return
         last_print[0] = now
         sys.stdout.write("\x1b[2J\x1b[H" if sys.stdout.isatty() else "\n")
-        sys.stdout.write(format_table(report) + "\n")
+        sys.stdout.write(format_table(report) + "\n"
+                         + format_sensors(daemon.status()["sensors"]) + "\n")
         sys.stdout.flush()
 
     recorder = None

@@ -356,3 +356,15 @@ def test_option_errors_name_the_key() -> None:
     assert CameraOptions(url="http://a/", right={"url": "http://b/"}, timestamps="trigger",
                          trigger={"rate_hz": 30}).skew_ns == 5 * MS
     assert cv2 is not None
+
+
+@pytest.mark.parametrize("opts", [
+    {"url": "http://a/", "fps": 5, "timestamps": "trigger", "trigger": {"rate_hz": 5}},
+    {"url": "http://a/", "right": {"url": "http://b/"}, "max_skew_ms": 4},
+    {"device": "/dev/video0", "side_by_side": True, "mode": "visual"},
+    {"file": "x.mp4", "mode": "thermal16", "kelvin_gain": 0.04, "kelvin_offset": 273.15},
+])
+def test_options_round_trip_through_their_dump(opts: dict) -> None:
+    """A recording stores the configuration with every default written out; it must load."""
+    o = CameraOptions(**opts)
+    assert CameraOptions(**o.model_dump()) == o

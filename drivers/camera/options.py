@@ -159,8 +159,9 @@ class CameraOptions(SourceOptions):
                                      f"an http(s) MJPEG stream; {key} is not one "
                                      f"({src.describe()})")
         if self.right is None:
-            for key in ("max_skew_ms", "right_offset_ms"):
-                if key in self.model_fields_set:
+            # values, not presence: a recording's configuration holds every default
+            for key, unset in (("max_skew_ms", None), ("right_offset_ms", 0.0)):
+                if getattr(self, key) != unset:
                     raise ValueError(f"{key!r} applies to a two-stream pair: set 'right'")
         if self.calibration is not None and (self.calibration_left or self.calibration_right):
             raise ValueError("set either 'calibration' or 'calibration_left' and "

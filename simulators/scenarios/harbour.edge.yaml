@@ -12,6 +12,13 @@ sensors:
     max_range_m: 200.0      # past the 120 m spec: large, reflective hulls still return
     gps_listen: "127.0.0.1:10112"  # the sensor's GPS packets; 10110 carries our NMEA output
     mount: {x: 2.0, y: 0.0, z: -2.5}
+  camera_bow:
+    driver: camera
+    url: "http://127.0.0.1:18080/stream"
+    fps: 5
+    timestamps: trigger     # hardware-triggered from the PPS clock (the simulator aligns)
+    trigger: {rate_hz: 5, latency_ms: 30, max_error_ms: 80}
+    mount: {x: 2.2, y: 0.0, z: -3.2}
   gnss:
     driver: nmea_gnss
     listen: "127.0.0.1:10111"

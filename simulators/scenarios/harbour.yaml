@@ -52,3 +52,14 @@ devices:
     target: "127.0.0.1:10111"
     mount: {x: 0.0, z: -3.0}
     rate_hz: 5
+  - name: camera_bow
+    sim: camera
+    listen: "127.0.0.1:18080"   # MJPEG over HTTP, as a network camera serves it
+    mount: {x: 2.2, z: -3.2}
+    fps: 5
+    width: 640
+    height: 480
+    fx: 500
+    fy: 500
+    trigger_aligned: true      # frames at whole multiples of 0.2 s of UTC, as a PPS trigger
+    latency_ms: 30
