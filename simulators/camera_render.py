@@ -122,8 +122,10 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
             ys, xs = np.nonzero(sub)
             idx = (ys + y0) * w + (xs + x0)
             dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
-            sface = (facing / dot).astype(np.float32)
-            near = sface < depth[idx]
+            with np.errstate(divide="ignore"):
+                sface = (facing / dot).astype(np.float32)
+            # a face seen edge-on: its rasterised outline has rays that miss the plane ahead
+            near = (sface > 0.05) & (sface < depth[idx])
             idx = idx[near]
             depth[idx] = sface[near]
             mask[idx] = label

@@ -293,3 +293,21 @@ def test_no_bloom_when_the_sun_stands_behind_a_target() -> None:
     b = scene_sim(tall, glare=False, **sun).render(START)[0]
     assert a.mask[round(120 - 300 * math.tan(math.radians(6.0))), 160] == 0
     assert np.array_equal(a.image, b.image)
+
+
+@pytest.mark.parametrize("east", [2.0, 3.0, 3.0001, 2.9999])
+def test_faces_seen_edge_on_never_give_negative_depth(east: float) -> None:
+    """A hull side whose plane passes (almost) through the camera: its rasterised outline
+    holds rays that meet the plane behind the camera; those pixels stay sea or sky."""
+    scen = parse_scenario({"origin": {"lat": 54.0, "lon": 10.0}, "targets": [
+        {"id": "s", "class": "ship", "position": {"north": 40.0, "east": east},
+         "size": {"length": 30.0, "width": 6.0, "height": 8.0}}]})
+    clock = SimClock(speed=0)
+    spec = SimDeviceSpec("cam", "camera", Mount(), None,
+                         CameraSimOptions(width=320, height=240, fx=250, fy=250, fog_visibility_m=500))
+    view = CameraSim(spec, World(scen, clock.start_ns), clock).render(clock.start_ns)[0]
+    assert np.all(view.depth > 0)
+    assert np.all(np.isfinite(view.image))
+    on = view.mask == 0
+    assert on.any()
+    assert np.isfinite(view.depth[on]).all()
