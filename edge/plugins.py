@@ -30,6 +30,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "plugins.onnx_detector",
     "plugins.thermal_hotspot",
     "plugins.train_classifier",
+    "plugins.train_detector",
     "simulators.plugin",
     "simulators.demo",
 )

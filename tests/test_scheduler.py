@@ -281,7 +281,8 @@ def test_bundle_takes_each_camera_image_nearest_the_lidar_frame_and_stereo_as_pa
     assert first.images["eo"].frame_id == 0  # 4 ms away, the others 29 ms and more
     assert first.images["stereo/left"].frame_id == first.images["stereo/right"].frame_id == 7
     assert first.missing == ("dead", "thermal")
-    assert "stereo/left" not in second.images and "stereo/right" not in second.images
+    assert "stereo/left" not in second.images
+    assert "stereo/right" not in second.images
     assert "stereo" in second.missing
     assert sched.counters["stereo_unpaired"] == 1
 
