@@ -68,11 +68,20 @@ class Harness:
             block = {"driver": "ouster", "sensor_host": f"127.0.0.1:{http_port}",
                      "lidar_listen": f"127.0.0.1:{self.lidar_port}",
                      "imu_listen": f"127.0.0.1:{self.aux_port}"}
+        # the demo configuration's bow camera, served by a simulated one on a free port
+        camera_port = free_udp_port()
+        camera = {**cfg["sensors"]["camera_bow"],
+                  "url": f"http://127.0.0.1:{camera_port}/stream"}
+        scen["devices"] = [d for d in scen["devices"] if d["sim"] != "camera"] + [{
+            "name": "camera_bow", "sim": "camera", "listen": f"127.0.0.1:{camera_port}",
+            "mount": camera["mount"], "fps": camera["fps"], "width": 640, "height": 480,
+            "fx": 500, "fy": 500, "trigger_aligned": True, "latency_ms": 30}]
         self.scenario = tmp / "scenario.yaml"
         self.scenario.write_text(yaml.safe_dump(scen))
         # The sensor block is the only thing that differs between LiDAR models.
         cfg["sensors"]["lidar_bow"] = {**block, "mount": mount, "max_range_m": 200.0}
         cfg["sensors"]["gnss"]["listen"] = f"127.0.0.1:{self.gnss_port}"
+        cfg["sensors"]["camera_bow"] = camera
         cfg["outputs"][0]["target"] = f"127.0.0.1:{self.nmea_port}"
         cfg["outputs"][0]["target_rate_hz"] = 2.0
         cfg["outputs"][0]["own_ship_rate_hz"] = 2.0
@@ -251,6 +260,12 @@ def check_plotter_feed(harness: Harness, seconds: float, classes: bool = False
 
 def test_every_target_reaches_the_plotter_within_3_m(harness):
     check_plotter_feed(harness, 16.0, classes=True)
+    # the bow camera streamed beside it, its frames labelled with trigger instants
+    st = harness.wait_status(lambda s: s["sensors"]["camera_bow"]["state"] == "ok", timeout=5)
+    cam = st["sensors"]["camera_bow"]
+    assert cam["messages"] >= 50, cam
+    assert cam["counters"].get("trigger_misses", 0) <= 0.1 * cam["messages"], cam
+    assert cam["supervisor"]["restarts"] == 0, cam
 
 
 def test_swapping_hesai_for_ouster_is_one_sensor_block(tmp_path):
