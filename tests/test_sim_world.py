@@ -145,7 +145,9 @@ def test_builtin_harbour_scenario() -> None:
     sc = load_scenario("harbour")
     specs = device_specs(sc, catalog())
     assert [(s.sim, s.target) for s in specs] == [("hesai_xt32", "127.0.0.1:2368"),
-                                                  ("nmea_gnss", "127.0.0.1:10111")]
+                                                  ("nmea_gnss", "127.0.0.1:10111"),
+                                                  ("camera", None)]
+    assert specs[2].options.listen == "127.0.0.1:18080"  # type: ignore[attr-defined]
     assert specs[0].mount.x == 2.0
     assert specs[0].mount.z == -2.5
     recs = World(sc, T0).truth_records(T0)
