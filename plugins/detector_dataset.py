@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 import cv2
 import numpy as np
 
-from edge.perception.dataset import _size as random_size
+from edge.perception.dataset import random_size
 
 CLASSES: tuple[str, ...] = ("motor_boat", "sailing_boat", "ship", "buoy", "quay")
 # how often each class is drawn: buoys are small and often unseen, so a little more often

@@ -81,7 +81,8 @@ Renderer = Callable[[dict[str, Any], int], list[LabelledFrame]]
 Featurizer = Callable[[list[tuple[np.ndarray, np.ndarray]]], np.ndarray]  # -> (M, n_features)
 
 
-def _size(cls: str, rng: np.random.Generator) -> dict[str, float]:
+def random_size(cls: str, rng: np.random.Generator) -> dict[str, float]:
+    """A plausible random hull size of class ``cls`` (scenario `size` block, metres)."""
     (l0, l1), (a0, a1), (b0, b1) = _SIZES[cls]
     length = float(np.exp(rng.uniform(math.log(l0), math.log(l1))))
     if cls == "buoy":
@@ -115,7 +116,7 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
     targets = []
     for i in range(n):
         cls = str(rng.choice(list(classes)))
-        size = _size(cls, rng)
+        size = random_size(cls, rng)
         r_min = max(range_m[0], 0.55 * size["length"] + 6.0)
         r = rng.uniform(min(r_min, range_m[1] - 1.0), range_m[1])
         bearing = (first + i * slot + rng.uniform(-0.3, 0.3) * slot) % 360.0
