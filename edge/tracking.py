@@ -47,15 +47,17 @@ class _Track:
     class_name: str
     length_m: float = 0.0
     votes: dict[str, float] = field(default_factory=dict)  # class -> summed probability
+    first: list[tuple[int, float, float]] = field(default_factory=list)  # (t, lat, lon) seen
 
 
 class NearestTracker:
     """Gated nearest-neighbour association; lost tracks are reported once with status L."""
 
     def __init__(self, cfg: TrackerConfig, alpha: float = 0.5, beta: float = 0.03,
-                 huber_m: float = 1.5) -> None:
+                 huber_m: float = 1.5, init_sightings: int = 10) -> None:
         self.cfg = cfg
         self.alpha, self.beta, self.huber_m = alpha, beta, huber_m
+        self.init_sightings = init_sightings
         self._tracks: list[_Track] = []
         self._next_id = 1
 
@@ -114,7 +116,8 @@ class NearestTracker:
             occupied.append(det_ne[i])
             reach.append(self.cfg.fragment_m + det.length_m / 2)
             track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
-                           np.zeros(2), 1, det.n_points, det.class_name, det.length_m)
+                           np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
+                           first=[(t_ns, det.lat_deg, det.lon_deg)])
             self._vote(track, det)
             self._tracks.append(track)
             self._next_id += 1
@@ -147,9 +150,13 @@ class NearestTracker:
         if norm > self.huber_m:  # bounded influence: one split cluster cannot yank a track
             resid = resid * (self.huber_m / norm)
         est = pred + self.alpha * resid
+        if len(tr.first) < self.init_sightings:
+            tr.first.append((t_ns, det.lat_deg, det.lon_deg))
         if dt > 0:
             if tr.hits == 1:  # the second sighting gives the first velocity
                 tr.vel_ne = (ne - prev) / dt * 0.5
+            elif len(tr.first) > 2 and tr.hits < self.init_sightings:
+                tr.vel_ne = self._initial_velocity(tr, lat0, lon0)
             else:
                 tr.vel_ne = tr.vel_ne + self.beta * resid / dt
         la, lo, _ = ned_to_geodetic(np.array([[est[0], est[1], 0.0]]), lat0, lon0, 0.0)
@@ -158,6 +165,17 @@ class NearestTracker:
         tr.n_points = det.n_points
         self._vote(tr, det)
         tr.length_m = max(det.length_m, 0.9 * tr.length_m)  # fragments must not shrink it
+
+    @staticmethod
+    def _initial_velocity(tr: _Track, lat0: float, lon0: float) -> np.ndarray:
+        """Least-squares velocity over a young track's sightings (growing memory): a small
+        beta would take seconds to learn a ship's speed, and the track lags it meanwhile."""
+        t = np.array([f[0] for f in tr.first], np.float64) * _NS
+        ned = np.asarray(geodetic_to_ned(np.array([f[1] for f in tr.first]),
+                                         np.array([f[2] for f in tr.first]),
+                                         np.zeros(len(tr.first)), lat0, lon0, 0.0))[:, :2]
+        tc = t - t.mean()
+        return np.asarray((tc @ (ned - ned.mean(axis=0))) / (tc @ tc))
 
     @staticmethod
     def _vote(tr: _Track, det: GeoDetection) -> None:

@@ -74,3 +74,24 @@ def test_the_class_is_voted_over_sightings():
         d.class_name, d.class_prob = cls, p
         seen += [t.class_name for t in tr.update(k * 100_000_000, OWN, [d])]
     assert seen == ["sailing_boat"] * 4
+
+
+def test_a_young_track_learns_a_ships_speed_within_a_second():
+    """Growing-memory start: after 1 s of jittery sightings (10 Hz, +-0.7 m) of a ship doing
+    3 m/s, the least-squares start gives its speed within 5 % and its position within 0.3 m
+    (median of 40 tracks; halving a two-point difference lags: ~0.4 m)."""
+    rng = np.random.default_rng(5)
+    errors, speeds = [], []
+    for _ in range(40):
+        tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+        jitter = rng.uniform(-0.7, 0.7, (11, 2))
+        for k in range(11):
+            out = tr.update(k * 100_000_000, OWN,
+                            [det(60 + 0.3 * k + jitter[k, 0], 20 + jitter[k, 1])])
+        (target,) = out
+        speeds.append(target.speed_mps)
+        n = target.range_m * math.cos(target.bearing_rad)
+        e = target.range_m * math.sin(target.bearing_rad)
+        errors.append(math.hypot(n - 63.0, e - 20.0))
+    assert abs(np.median(speeds) - 3.0) < 0.15, np.median(speeds)
+    assert np.median(errors) < 0.3, np.median(errors)
