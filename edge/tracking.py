@@ -20,6 +20,8 @@ from edge.messages import NavState, Target
 
 _NS = 1e-9
 _BIG = 1e9
+PARTIAL_MIN_LENGTH_M = 8.0  # obstacles this long can be seen in part
+PARTIAL_SHARE = 0.6  # a detection shorter than this share of its track saw only part
 
 
 @dataclass
@@ -149,6 +151,11 @@ class NearestTracker:
         norm = float(np.hypot(*resid))
         if norm > self.huber_m:  # bounded influence: one split cluster cannot yank a track
             resid = resid * (self.huber_m / norm)
+        # A detection much shorter than the obstacle it belongs to saw part of it (a
+        # superstructure above a hull the beams miss, a bow beside an occluder): its centre is
+        # not the obstacle's, so it moves the track in proportion to how much of it it saw.
+        if tr.length_m > PARTIAL_MIN_LENGTH_M and det.length_m < PARTIAL_SHARE * tr.length_m:
+            resid = resid * (max(det.length_m, 0.0) / tr.length_m)
         est = pred + self.alpha * resid
         if len(tr.first) < self.init_sightings:
             tr.first.append((t_ns, det.lat_deg, det.lon_deg))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from edge.config import TrackerConfig
 from edge.geo import ned_to_geodetic
@@ -95,3 +96,22 @@ def test_a_young_track_learns_a_ships_speed_within_a_second():
         errors.append(math.hypot(n - 63.0, e - 20.0))
     assert abs(np.median(speeds) - 3.0) < 0.15, np.median(speeds)
     assert np.median(errors) < 0.3, np.median(errors)
+
+
+def test_a_partial_sighting_of_a_long_ship_moves_its_track_little():
+    """A 30 m ship seen whole, then once only as a 6 m superstructure 4 m off its centre:
+    the track moves a fifth as far as a whole sighting at that place would move it."""
+    def run(length_m: float) -> float:
+        tr = NearestTracker(TrackerConfig(gate_m=12, max_age_s=2, confirm_hits=1, fragment_m=3))
+        whole = det(100, 0)
+        whole.length_m = 30.0
+        for k in range(12):
+            tr.update(k * 100_000_000, OWN, [whole])
+        part = det(104, 0)
+        part.length_m = length_m
+        (target,) = tr.update(12 * 100_000_000, OWN, [part])
+        return target.range_m - 100.0
+
+    full, partial = run(30.0), run(6.0)
+    assert full > 0.5  # half the residual, bounded at 1.5 m (Huber)
+    assert partial == pytest.approx(full * 6.0 / 30.0, rel=0.05)
