@@ -21,7 +21,6 @@ reproducible from its seed whatever the number of worker processes.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -32,6 +31,7 @@ import cv2
 import numpy as np
 
 from edge.perception.dataset import random_size
+from edge.progress import Progress
 
 CLASSES: tuple[str, ...] = ("motor_boat", "sailing_boat", "ship", "buoy", "quay")
 # how often each class is drawn: buoys are small and often unseen, so a little more often
@@ -238,27 +238,6 @@ def render_frame(spec: dict[str, Any], min_pixels: int = MIN_PIXELS,
     return DetFrame(view.image, boxes[seen].astype(np.float32), cls[seen], ignore[seen],
                     pixels[seen].astype(np.int64), trunc[seen].astype(np.float32),
                     occ[seen].astype(np.float32), rng_m[seen].astype(np.float32), spec)
-
-
-class Progress:
-    """One progress line on stderr, redrawn at most twice a second (every 10 s to a file)."""
-
-    def __init__(self, what: str = "frames") -> None:
-        self.what = what
-        self._last = 0.0
-        self._tty = sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int, t0: float, extra: str = "") -> None:
-        now = time.monotonic()
-        if done < total and now - self._last < (0.5 if self._tty else 10.0):
-            return
-        self._last = now
-        el = now - t0
-        eta = el / done * (total - done) if done else 0.0
-        end = "\n" if done == total or not self._tty else ""
-        sys.stderr.write(f"{chr(13) if self._tty else ''}{self.what} {done}/{total}  {extra}"
-                         f"{el:5.0f} s elapsed, ~{eta:4.0f} s left{end}")
-        sys.stderr.flush()
 
 
 def _identity(frame: DetFrame) -> DetFrame:

@@ -29,11 +29,11 @@ import numpy as np
 from edge.hookspecs import hookimpl
 from edge.perception.detection2d import DEFAULT_DETECTOR_MODEL, letterbox
 from edge.perception.detection_metrics import DetectionReport, FrameDetections, FrameTruth, evaluate
+from edge.progress import Progress
 from plugins.detector_dataset import (
     CLASSES,
     MIN_PIXELS,
     DetFrame,
-    Progress,
     random_specs,
     render_set,
 )

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from edge.perception.voxel import voxel_downsample
+from edge.progress import Progress
 
 _LOG = logging.getLogger(__name__)
 
@@ -196,30 +196,10 @@ def scenario_clusters(scenario: dict[str, Any], frames: int, render: Renderer,
     return feats, ys, ns, rs
 
 
-class _Progress:
-    """A one-line progress meter on stderr, redrawn at most twice a second."""
-
-    def __init__(self) -> None:
-        self._last = 0.0
-        self._tty = sys.stderr.isatty()  # a log file gets a line every 10 s instead
-
-    def __call__(self, done: int, total: int, n_clusters: int, t0: float) -> None:
-        now = time.monotonic()
-        if done < total and now - self._last < (0.5 if self._tty else 10.0):
-            return
-        self._last = now
-        el = now - t0
-        eta = el / done * (total - done) if done else 0.0
-        end = "\n" if done == total or not self._tty else ""
-        sys.stderr.write(f"{chr(13) if self._tty else ''}scenarios {done}/{total}  "
-                         f"clusters {n_clusters}  {el:5.0f} s elapsed, ~{eta:4.0f} s left{end}")
-        sys.stderr.flush()
-
-
 def build_dataset(n_scenarios: int, frames_per_scenario: int, seed: int, render: Renderer,
                   featurize: Featurizer = default_featurizer, jobs: int = 1,
                   min_points: int = 20, voxel_m: float = 0.2,
-                  progress: Callable[[int, int, int, float], None] | None | bool = True,
+                  progress: Callable[[int, int, float, str], None] | None | bool = True,
                   scenarios: Sequence[dict[str, Any]] | None = None) -> ClusterSet:
     """Render ``n_scenarios`` random scenarios (from ``seed``) and featurize every target
     cluster with at least ``min_points`` points. ``groups`` is the scenario index, so grouped
@@ -231,7 +211,7 @@ def build_dataset(n_scenarios: int, frames_per_scenario: int, seed: int, render:
         scenarios = [random_scenario(rng) for _ in range(n_scenarios)]
     total = len(scenarios)
     if progress is True:
-        progress = _Progress()
+        progress = Progress("scenarios")
     job = partial(scenario_clusters, frames=frames_per_scenario, render=render,
                   featurize=featurize, min_points=min_points, voxel_m=voxel_m)
     X: list[np.ndarray] = []
@@ -248,7 +228,7 @@ def build_dataset(n_scenarios: int, frames_per_scenario: int, seed: int, render:
         n_pts.extend(res[2])
         rngs.extend(res[3])
         if callable(progress):
-            progress(i + 1, total, len(y), t0)
+            progress(i + 1, total, t0, f"clusters {len(y)}  ")
 
     if jobs > 1 and total > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
