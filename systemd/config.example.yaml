@@ -30,6 +30,16 @@ outputs:
 #  lidar_bow: {driver: ouster, sensor_host: "192.168.1.202", max_range_m: 200.0,
 #              mount: {x: 2.1, y: 0.0, z: -1.8}}
 
+# Cameras (driver "camera"; README "Cameras" lists every option), for example:
+#  eo_bow:  {driver: camera, url: "http://192.168.1.210/mjpg/video.mjpg", fps: 15,
+#            mount: {x: 2.4, y: 0.0, z: -3.1}}
+#  stereo:  {driver: camera, device: /dev/video0, width: 2560, height: 720, fps: 30,
+#            side_by_side: true, calibration: /etc/edge/stereo.yaml,
+#            timestamps: trigger, trigger: {rate_hz: 30, latency_ms: 20},
+#            mount: {x: 2.0, y: 0.0, z: -3.0}}
+#  thermal: {driver: camera, url: "http://192.168.1.211/radiometric", mode: thermal16,
+#            kelvin_gain: 0.01, mount: {x: 2.4, y: 0.0, z: -3.3}}
+
 recording: {enabled: false, dir: /var/lib/edge/recordings, rotate_mb: 512}
 
 scheduler: {profile: orin_nx_16gb}
