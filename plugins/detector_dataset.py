@@ -115,42 +115,31 @@ def random_specs(n: int, seed: int, fog_probability: float = 0.25) -> list[dict[
     return [random_spec(rng, fog_probability) for _ in range(n)]
 
 
-# box faces as corner indices (corner bits: 0 = +x, 1 = +y, 2 = +z), as the renderer fills them
-FACES = ((0, 2, 6, 4), (1, 3, 7, 5), (0, 1, 5, 4), (2, 3, 7, 6), (0, 1, 3, 2), (4, 5, 7, 6))
-FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
-                        dtype=np.float64)
-CORNER_BITS = np.array([[(i >> b) & 1 for b in range(3)] for i in range(8)]) * 2.0 - 1.0
-
-
 def silhouettes(world: Any, t_ns: int, centre: np.ndarray, rot: np.ndarray, k: Any
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each target alone, as if nothing hid it: its above-water solids' faces filled the way
     the renderer fills them (pinhole), giving the pixels it would cover inside the image
     ``(n,)``, the image box of its corners ``(n, 4)`` (unclipped) and whether a corner lies
     behind the camera ``(n,)``."""
+    from simulators.camera_lens import project
+    from simulators.camera_render import FACE_NORMALS, FACES, box_corners, target_boxes
+
     scene = world.scene(t_ns)
     n = len(world.targets)
     lo = np.full((n, 2), np.inf)
     hi = np.full((n, 2), -np.inf)
     behind = np.zeros(n, bool)
     solids: dict[int, list[tuple[np.ndarray, np.ndarray, float]]] = {}
-    for r in scene.boxes:
-        solids.setdefault(int(r[9]), []).append((r[:3], r[3:6], float(r[6])))
-    for r in scene.cylinders:
-        solids.setdefault(int(r[7]), []).append((r[:3], np.array([r[4], r[4], r[3]]), 0.0))
+    for c, half, yaw, label in target_boxes(scene):
+        solids.setdefault(label, []).append((c, half, yaw))
     area = np.zeros(n, np.int64)
     for label, parts in solids.items():
         polys = []
         for c, half, yaw in parts:
-            cy_, sy_ = math.cos(yaw), math.sin(yaw)
-            rz = np.array([[cy_, -sy_, 0.0], [sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
-            corners = c + (CORNER_BITS * half) @ rz.T
+            corners, rz = box_corners(c, half, yaw)
             corners[:, 2] = np.minimum(corners[:, 2], 0.0)  # what is under water is not seen
-            p = (corners - centre) @ rot  # camera FRD
-            z = p[:, 0]
+            uv, z = project(corners, centre, rot, k)  # k: the set's pinhole intrinsics
             behind[label] |= bool(np.any(z <= 0.05))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                uv = np.stack([k.cx + k.fx * p[:, 1] / z, k.cy + k.fy * p[:, 2] / z], 1)
             front = z > 0.05
             if front.any():
                 lo[label] = np.minimum(lo[label], uv[front].min(axis=0))

@@ -25,6 +25,7 @@ from simulators import camera_effects as fx
 from simulators import camera_thermal as th
 from simulators.camera_lens import Intrinsics, ideal_canvas, ned_rays, pixel_grid, project
 from simulators.camera_lights import draw_lights, visible_lights
+from simulators.raycast import Scene
 from simulators.world import World, attitude_matrix
 
 __all__ = ["MODES", "Intrinsics", "Render", "camera_pose", "project", "render_view"]
@@ -41,6 +42,21 @@ FACES = ((0, 2, 6, 4), (1, 3, 7, 5), (0, 1, 5, 4), (2, 3, 7, 6), (0, 1, 3, 2), (
 FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
                         dtype=np.float64)
 CORNER_BITS = np.array([[(i >> b) & 1 for b in range(3)] for i in range(8)]) * 2.0 - 1.0
+
+
+def target_boxes(scene: Scene) -> list[tuple[np.ndarray, np.ndarray, float, int]]:
+    """Every target solid as a box: (centre NED, half extents, yaw, target index);
+    cylinders as their bounding boxes."""
+    boxes = [(r[:3], r[3:6], float(r[6]), int(r[9])) for r in scene.boxes]
+    boxes += [(r[:3], np.array([r[4], r[4], r[3]]), 0.0, int(r[7])) for r in scene.cylinders]
+    return boxes
+
+
+def box_corners(centre: np.ndarray, half: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box's 8 corners (NED, CORNER_BITS order) and its rotation about down."""
+    cy_, sy_ = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[cy_, -sy_, 0.0], [sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
+    return centre + (CORNER_BITS * half) @ rz.T, rz
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,13 +114,9 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
     refl /= np.sqrt(refl[0] ** 2 + refl[1] ** 2 + refl[2] ** 2)
     # the targets
     scene = world.scene(t_ns)
-    boxes = [(r[:3], r[3:6], r[6], int(r[9])) for r in scene.boxes]
-    boxes += [(r[:3], np.array([r[4], r[4], r[3]]), 0.0, int(r[7])) for r in scene.cylinders]
     normals: list[np.ndarray] = []
-    for c, half, yaw, label in boxes:
-        cy_, sy_ = math.cos(yaw), math.sin(yaw)
-        rz = np.array([[cy_, -sy_, 0.0], [sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
-        corners = c + (CORNER_BITS * half) @ rz.T
+    for c, half, yaw, label in target_boxes(scene):
+        corners, rz = box_corners(c, half, yaw)
         uv, z = project(corners, centre, rot, k)  # k: an ideal pinhole here
         for face, nrm in zip(FACES, FACE_NORMALS @ rz.T, strict=True):
             facing = nrm @ (corners[face[0]] - centre)
