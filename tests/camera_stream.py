@@ -1,8 +1,10 @@
-"""A tiny multipart/x-mixed-replace HTTP server on loopback for the camera driver's tests:
-every connected client gets each part ``send`` puts out after it connected."""
+"""Helpers for the camera driver's tests: a tiny multipart/x-mixed-replace HTTP server on
+loopback (every connected client gets each part ``send`` puts out after it connected) and
+``collect``, the first frames a driver publishes."""
 
 from __future__ import annotations
 
+import asyncio
 import queue
 import threading
 import time
@@ -14,6 +16,25 @@ import numpy as np
 
 BOUNDARY = "testframe"
 END = object()
+
+
+async def collect(drv: Any, n: int, timeout: float = 10.0) -> list[Any]:
+    """Run the driver until it has published ``n`` messages; return them."""
+    got: list[Any] = []
+    done = asyncio.Event()
+
+    def publish(m: object) -> None:
+        got.append(m)
+        if len(got) >= n:
+            done.set()
+
+    task = asyncio.create_task(drv.run(publish))
+    try:
+        await asyncio.wait_for(done.wait(), timeout)
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    return got
 
 
 def jpeg(img: np.ndarray, quality: int = 95) -> bytes:

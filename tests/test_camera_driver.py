@@ -17,6 +17,7 @@ from simulators.clock import SimClock
 from simulators.device import SimDeviceSpec
 from simulators.runner import parse_scenario
 from simulators.world import World
+from tests.camera_stream import collect
 
 
 def make_sim(**opts: object) -> CameraSim:
@@ -31,21 +32,6 @@ def make_sim(**opts: object) -> CameraSim:
 def driver(url: str, **opts: object) -> CameraDriver:
     return CameraDriver(SensorSpec("cam", "camera", Mount(), CameraOptions(url=url, **opts)))
 
-
-async def collect(drv: CameraDriver, n: int) -> list[ImageFrame]:
-    got: list[ImageFrame] = []
-    done = asyncio.Event()
-
-    def publish(m: object) -> None:
-        got.append(m)  # type: ignore[arg-type]
-        if len(got) >= n:
-            done.set()
-
-    task = asyncio.create_task(drv.run(publish))
-    await asyncio.wait_for(done.wait(), 10)
-    task.cancel()
-    await asyncio.gather(task, return_exceptions=True)
-    return got
 
 
 def test_driver_reads_the_simulated_stream() -> None:

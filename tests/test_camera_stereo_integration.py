@@ -18,6 +18,7 @@ from simulators.clock import SimClock
 from simulators.device import SimDeviceSpec
 from simulators.runner import parse_scenario
 from simulators.world import World
+from tests.camera_stream import collect
 
 FX, BASELINE, W, H = 800.0, 0.3, 640, 480
 
@@ -39,19 +40,8 @@ async def frames_from_driver(sim: CameraSim, n: int) -> list[ImageFrame]:
 
 
 async def frames_from(drv: CameraDriver, n: int) -> list[ImageFrame]:
-    got: list[ImageFrame] = []
-    done = asyncio.Event()
-
-    def publish(m: object) -> None:
-        got.append(m)  # type: ignore[arg-type]
-        if len(got) >= 2 * n:
-            done.set()
-
-    task = asyncio.create_task(drv.run(publish))
-    await asyncio.wait_for(done.wait(), 15)
-    task.cancel()
-    await asyncio.gather(task, return_exceptions=True)
-    return got
+    """``n`` stereo pairs' worth of frames."""
+    return await collect(drv, 2 * n, timeout=15)
 
 
 def test_stereo_depth_of_the_target_from_the_real_stream():

@@ -21,6 +21,7 @@ from simulators.clock import SimClock
 from simulators.device import SimDeviceSpec
 from simulators.runner import parse_scenario
 from simulators.world import World
+from tests.camera_stream import collect
 
 FPS = 10.0
 SCENARIO = {"origin": {"lat": 54.0, "lon": 10.0}, "targets": [
@@ -41,21 +42,12 @@ def make_sim(mode: str) -> CameraSim:
 async def stream(sim: CameraSim, n: int, **opts: object) -> tuple[list[ImageFrame], CameraDriver]:
     drv = CameraDriver(SensorSpec("thermal", "camera", Mount(x=2.0, z=-3.0),
                                   CameraOptions(url=sim.url, stall_s=3.0, **opts)))
-    got: list[ImageFrame] = []
-    done = asyncio.Event()
-
-    def publish(m: object) -> None:
-        got.append(m)  # type: ignore[arg-type]
-        if len(got) >= n:
-            done.set()
-
-    runs = [asyncio.create_task(sim.run()), asyncio.create_task(drv.run(publish))]
+    sim_task = asyncio.create_task(sim.run())
     try:
-        await asyncio.wait_for(done.wait(), 20)
+        got = await collect(drv, n, timeout=20)
     finally:
-        for t in runs:
-            t.cancel()
-        await asyncio.gather(*runs, return_exceptions=True)
+        sim_task.cancel()
+        await asyncio.gather(sim_task, return_exceptions=True)
         sim.close()
     return got, drv
 
