@@ -119,10 +119,6 @@ class MjpegReader:
             raise EOFError("MJPEG stream ended")
         return line
 
-    def next_part(self) -> bytes:
-        """The next part's body."""
-        return self.read_part().body
-
     def read_part(self) -> Part:
         """The next part, body and headers."""
         if not self._pending_boundary:
