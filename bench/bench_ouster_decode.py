@@ -1,6 +1,6 @@
 """Benchmark: the Ouster driver's decode against ouster-sdk, side by side, on the sample pcaps.
 
-For each of the four recordings in ``shared/data/ouster/`` (one frame each), on one core:
+For each of the four recordings in ``tests/data/ouster/`` (one frame each), on one core:
 
 - ours, packets -> frame: the driver's decoder (``OusterDecoder.feed``: per-packet checks,
   frame assembly, the vectorised decode and XYZ) from lidar payloads in memory to a

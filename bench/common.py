@@ -1,4 +1,4 @@
-"""What every benchmark here shares: finding shared/data, one pinned core, timing, the CPU."""
+"""What every benchmark here shares: finding the real recordings, one pinned core, timing, the CPU."""
 
 from __future__ import annotations
 
@@ -12,12 +12,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def find_data(relative: str) -> Path:
-    """``shared/data/<relative>`` beside the repository (a checkout or CI's clone)."""
-    for base in (REPO.parent / "shared", REPO.parent.parent / "shared"):
-        path = base / "data" / relative
-        if path.exists():
-            return path
-    raise SystemExit(f"shared/data/{relative} not found beside the repository")
+    """``tests/data/<relative>``: the real recordings the repository carries."""
+    path = REPO / "tests" / "data" / relative
+    if not path.exists():
+        raise SystemExit(f"{path} not found (the real recordings live in tests/data/)")
+    return path
 
 
 def pin_one_core() -> int | None:

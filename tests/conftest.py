@@ -7,16 +7,14 @@ from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-if not SHARED.exists():  # CI clones the repo next to a copy of shared/
-    SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# The real sensor recordings (Hesai, Ouster, gpsd's NMEA corpus) with their licence notes;
+# they live in the repository so a clone alone runs every test.
+RECORDINGS = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="session")
-def shared() -> Path:
-    if not SHARED.exists():
-        pytest.skip("shared/ data not found beside the repository")
-    return SHARED
+def recordings() -> Path:
+    return RECORDINGS
 
 
 def free_udp_port() -> int:

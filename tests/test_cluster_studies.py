@@ -13,8 +13,8 @@ import pytest
 from edge.messages import Detection
 from plugins.studies import clustering, plan_view
 from plugins.studies.clustering import range_errors, rmse_mae_r2, segmentation
+from tests.conftest import RECORDINGS
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def test_segmentation_counts_one_split_and_one_merge():
@@ -82,12 +82,11 @@ def test_clustering_quick_runs_on_one_frame(tmp_path):
     assert (tmp_path / "clustering.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.skipif(not (SHARED / "ouster").exists(), reason="no shared recordings")
 def test_plan_view_on_a_small_recording(tmp_path):
     from edge.config import LidarPerceptionConfig
     from edge.perception.classifier import ClusterClassifier
 
-    name, pcap, meta = next(r for r in plan_view.recordings(SHARED) if r[0] == "OS-1-64")
+    name, pcap, meta = next(r for r in plan_view.recordings(RECORDINGS) if r[0] == "OS-1-64")
     r = plan_view.run_recording(name, pcap, meta, tmp_path, ClusterClassifier(),
                                 LidarPerceptionConfig())
     assert r["frames"]

@@ -26,7 +26,7 @@ from drivers.hesai_xt32.protocol import PACKET_SIZE, as_packets, validate_packet
 from edge.pcap import read_udp
 from simulators.hesai_xt32_control import encode_gps_packet
 
-PCAP = Path("data/hesai/nebula_xt32_dual/xt32_dual_4scans.pcap")
+PCAP = Path("hesai/nebula_xt32_dual/xt32_dual_4scans.pcap")
 N_POINTS = 100_000  # the issue asks for at least 10^5 per decoder
 N_GPS = 100_000
 T0 = 1_673_400_677_802_009_732
@@ -129,8 +129,8 @@ def run_gps(n: int, seed: int) -> tuple[Counter[str], list[bytes]]:
 
 
 @pytest.fixture(scope="module")
-def real(shared: Path) -> np.ndarray:
-    payloads = [p.payload for p in read_udp(shared / PCAP, dst_port=2368)]
+def real(recordings: Path) -> np.ndarray:
+    payloads = [p.payload for p in read_udp(recordings / PCAP, dst_port=2368)]
     return np.frombuffer(b"".join(payloads), np.uint8).reshape(-1, PACKET_SIZE)
 
 

@@ -34,7 +34,7 @@ from simulators.world import World
 from tests.conftest import free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
-CALIB = Path("data/hesai/nebula_xt32_dual/PandarXT32.csv")
+CALIB = Path("hesai/nebula_xt32_dual/PandarXT32.csv")
 
 
 async def until(pred: Callable[[], bool], timeout: float = 15.0) -> None:
@@ -162,16 +162,16 @@ async def stop(*tasks: asyncio.Future[None]) -> None:
     await asyncio.gather(*tasks, return_exceptions=True)
 
 
-def test_simulated_sensor_answers_ptc(shared: Path) -> None:
+def test_simulated_sensor_answers_ptc(recordings: Path) -> None:
     async def main() -> None:
         lp, gp = free_udp_port(), free_udp_port()
-        dev = make_sim(lp, gp, calibration=shared / CALIB)
+        dev = make_sim(lp, gp, calibration=recordings / CALIB)
         task, host, port = await started(dev)
         assert dev.status()["ptc"] == f"{host}:{port}"
         try:
             async with PtcClient(host, port) as ptc:
                 text = await ptc.get_calibration()
-                assert text == (shared / CALIB).read_text(encoding="utf-8")
+                assert text == (recordings / CALIB).read_text(encoding="utf-8")
                 cfg = await ptc.get_config()
                 assert (cfg.spin_rate, cfg.return_mode, cfg.clock_source) == (600, "strongest",
                                                                               "gps")
@@ -257,7 +257,7 @@ def test_driver_reads_ptc_and_follows_a_switch_to_dual(caplog: pytest.LogCapture
     assert "1200" in drv.notes["mismatch"]["rpm"]
 
 
-def test_recorded_ptc_calibration_replays(shared: Path) -> None:
+def test_recorded_ptc_calibration_replays(recordings: Path) -> None:
     """The calibration read over PTC is tapped as stream "calibration", so a replay through a
     decoder that starts from the nominal angles decodes exactly as the live driver did."""
     tapped: list[tuple[str, str, bytes, int]] = []
@@ -265,7 +265,7 @@ def test_recorded_ptc_calibration_replays(shared: Path) -> None:
 
     async def main() -> Xt32Driver:
         lp, gp = free_udp_port(), free_udp_port()
-        dev = make_sim(lp, gp, calibration=shared / CALIB)
+        dev = make_sim(lp, gp, calibration=recordings / CALIB)
         task, host, port = await started(dev)
         drv = Xt32Driver(SensorSpec("lidar", "hesai_xt32", Mount(), Xt32Options(
             listen=f"127.0.0.1:{lp}", gps_listen=f"127.0.0.1:{gp}", ptc_host=host,
@@ -281,7 +281,7 @@ def test_recorded_ptc_calibration_replays(shared: Path) -> None:
 
     drv = asyncio.run(asyncio.wait_for(main(), 30))
     assert [r[1] for r in tapped].count("calibration") == 1
-    assert next(r[2] for r in tapped if r[1] == "calibration") == (shared / CALIB).read_bytes()
+    assert next(r[2] for r in tapped if r[1] == "calibration") == (recordings / CALIB).read_bytes()
 
     def replay(records: list) -> list:
         dec = Xt32Decoder("lidar", drv.options, Xt32Calibration.load())  # nominal angles

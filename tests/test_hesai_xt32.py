@@ -44,13 +44,13 @@ from edge.messages import Frame, TimeQuality
 from edge.pcap import read_udp
 from edge.plugins import build_registry
 
-DATA = "data/hesai/nebula_xt32_dual"
+DATA = "hesai/nebula_xt32_dual"
 
 
 @pytest.fixture(scope="module")
-def real(shared):
+def real(recordings):
     """(payloads, capture times, calibration path, nebula reference cloud) of the capture."""
-    base = shared / DATA
+    base = recordings / DATA
     pkts = list(read_udp(base / "xt32_dual_4scans.pcap", dst_port=2368))
     raw = (base / "1673400678101968885.pcd").read_bytes()
     head, body = raw.split(b"DATA binary\n", 1)

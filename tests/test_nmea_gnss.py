@@ -21,10 +21,9 @@ from edge.config import Mount, SensorSpec
 from edge.messages import Attitude, GnssFix, Message, TimeQuality, Velocity
 from edge.outputs.nmea import checksum, sentence
 from edge.plugins import build_registry
+from tests.conftest import RECORDINGS
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nmea"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/nmea")
+DATA = RECORDINGS / "nmea"
 NS = 1_000_000_000
 
 

@@ -34,10 +34,10 @@ from drivers.ouster.protocol import (
 )
 from edge.pcap import read_udp, write_pcap
 
-DATA = "data/ouster"
+DATA = "ouster"
 FRD = np.array([1.0, -1.0, -1.0])
 # (pcap, metadata, frame id, valid points, mean XYZ in the SDK's sensor frame) from
-# shared/reference/lidar-formats.md section 4.
+# recordings/reference/lidar-formats.md section 4.
 RECORDINGS = [
     ("OS-1-64_1024x10_fw20.pcap", "OS-1-64_sensor_config_reduced.json", 189, 16749,
      (0.191248, 1.248951, 0.426872)),
@@ -115,8 +115,8 @@ def synthetic_info(profile: str, channels: int, mode: str = "1024x10", *, fw: st
 # -- the real recordings: reference table (no SDK needed) ---------------------------------------
 
 @pytest.mark.parametrize(("pcap", "meta", "frame_id", "valid", "mean"), RECORDINGS, ids=IDS)
-def test_recordings_match_reference_table(shared, pcap, meta, frame_id, valid, mean):
-    base = shared / DATA
+def test_recordings_match_reference_table(recordings, pcap, meta, frame_id, valid, mean):
+    base = recordings / DATA
     frames = list(replay_pcap(base / pcap, base / meta, include_partial=True))
     assert len(frames) == 1
     frame = frames[0]
@@ -132,8 +132,8 @@ def test_recordings_match_reference_table(shared, pcap, meta, frame_id, valid, m
     assert (frame.return_id == 0).all()
 
 
-def test_frame_times_are_the_column_timestamps(shared):
-    base = shared / DATA
+def test_frame_times_are_the_column_timestamps(recordings):
+    base = recordings / DATA
     info = load_metadata(base / "OS-1-64_sensor_config_reduced.json")
     payloads = lidar_payloads(base / "OS-1-64_1024x10_fw20.pcap", info)
     image = decode_packets(b"".join(payloads), layout_for(info), 1024)
@@ -145,8 +145,8 @@ def test_frame_times_are_the_column_timestamps(shared):
     assert (np.diff(pts.column) >= 0).all()  # column by column
 
 
-def test_point_extraction_agrees_with_the_xyz_image(shared):
-    base = shared / DATA
+def test_point_extraction_agrees_with_the_xyz_image(recordings):
+    base = recordings / DATA
     info = load_metadata(base / "OS-2-128-U1_v2.3.0_1024x10.json")
     image = decode_packets(b"".join(lidar_payloads(base / "OS-2-128-U1_v2.3.0_1024x10.pcap",
                                                    info)), layout_for(info), 1024)
@@ -175,10 +175,10 @@ def test_point_extraction_agrees_with_the_xyz_image(shared):
 # -- the real recordings against ouster-sdk -----------------------------------------------------
 
 @pytest.mark.parametrize(("pcap", "meta", "frame_id", "valid", "mean"), RECORDINGS, ids=IDS)
-def test_recordings_equal_ouster_sdk(shared, pcap, meta, frame_id, valid, mean):
+def test_recordings_equal_ouster_sdk(recordings, pcap, meta, frame_id, valid, mean):
     sdk = pytest.importorskip("ouster.sdk")
     core = sdk.core
-    base = shared / DATA
+    base = recordings / DATA
     frame, xyz, sinfo = sdk_frame(core, sdk.open_source, base / pcap, base / meta)
     info = load_metadata(base / meta)
     image = decode_packets(b"".join(lidar_payloads(base / pcap, info)), layout_for(info),
@@ -200,9 +200,9 @@ def test_recordings_equal_ouster_sdk(shared, pcap, meta, frame_id, valid, mean):
     assert int((frame.field("RANGE") != 0).sum()) == valid
 
 
-def test_invalid_columns_are_zeroed_as_the_sdk_does(shared, tmp_path):
+def test_invalid_columns_are_zeroed_as_the_sdk_does(recordings, tmp_path):
     """Columns whose status bit 0 is clear hold no data; the SDK zeroes them, so do we."""
-    base = shared / DATA
+    base = recordings / DATA
     pkts = list(read_udp(base / "OS-2-128-U1_v2.3.0_1024x10.pcap"))
     info = load_metadata(base / "OS-2-128-U1_v2.3.0_1024x10.json")
     lay = layout_for(info)
@@ -300,7 +300,7 @@ def _crc_reference(data: bytes) -> int:
     return c ^ 0xFFFFFFFFFFFFFFFF
 
 
-def test_crc64_known_answers_and_packets(shared):
+def test_crc64_known_answers_and_packets(recordings):
     assert crc64_xz(b"123456789") == 0x995DC9BBDF1939FA  # the CRC-64/XZ check value
     assert crc64_xz(b"") == 0
     rng = np.random.default_rng(3)
@@ -309,7 +309,7 @@ def test_crc64_known_answers_and_packets(shared):
         assert crc64_xz(data) == _crc_reference(data), n
     batch = rng.integers(0, 256, (5, 700), dtype=np.uint8)
     assert crc64_xz_many(batch).tolist() == [_crc_reference(r.tobytes()) for r in batch]
-    base = shared / DATA
+    base = recordings / DATA
     fw32 = next(read_udp(base / "shot_limiting_test.pcap")).payload
     assert packet_crc_ok(fw32)
     flipped = bytearray(fw32)
@@ -321,8 +321,8 @@ def test_crc64_known_answers_and_packets(shared):
     assert {int.from_bytes(p[-8:], "little") for p in fw23} == {FW2_PLACEHOLDER_CRC}
 
 
-def test_packet_header_fields(shared):
-    base = shared / DATA
+def test_packet_header_fields(recordings):
+    base = recordings / DATA
     info = load_metadata(base / "shot_limiting_test.json")
     image = decode_packets(next(read_udp(base / "shot_limiting_test.pcap")).payload,
                            layout_for(info), 1024)
@@ -345,8 +345,8 @@ def test_guess_layouts_by_size():
 
 # -- IMU ----------------------------------------------------------------------------------------
 
-def test_legacy_imu_packet(shared):
-    base = shared / DATA
+def test_legacy_imu_packet(recordings):
+    base = recordings / DATA
     info = load_metadata(base / "OS-1-64_sensor_config_reduced.json")
     first = next(read_udp(base / "OS-1-64_1024x10_fw20.pcap", dst_port=7503)).payload
     (sample,) = decode_imu(first, info)

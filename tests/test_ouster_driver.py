@@ -33,16 +33,16 @@ from tests.conftest import free_udp_port
 from tests.test_ouster_decode import build_frame, synthetic_info
 from tests.test_ouster_metadata import FakeSensor
 
-DATA = "data/ouster"
+DATA = "ouster"
 OS1 = ("OS-1-64_1024x10_fw20.pcap", "OS-1-64_sensor_config_reduced.json")
 OS1_32 = ("OS-1-32-G_v2.1.1_1024x10.pcap", "OS-1-32-G_v2.1.1_1024x10.json")
 OS2 = ("OS-2-128-U1_v2.3.0_1024x10.pcap", "OS-2-128-U1_v2.3.0_1024x10.json")
 SHOT = ("shot_limiting_test.pcap", "shot_limiting_test.json")
 
 
-def recording(shared, which):
+def recording(recordings, which):
     """(lidar payloads, IMU payloads, capture times of the lidar ones, metadata path)."""
-    pcap, meta = shared / DATA / which[0], shared / DATA / which[1]
+    pcap, meta = recordings / DATA / which[0], recordings / DATA / which[1]
     info = load_metadata(meta)
     pkts = list(read_udp(pcap))
     lidar = [p for p in pkts if p.dst_port == (info.udp_port_lidar or 7502)]
@@ -75,8 +75,8 @@ def assembler(meta, **kw) -> FrameAssembler:
 
 # -- frame assembly -----------------------------------------------------------------------------
 
-def test_complete_frame_is_delivered_on_its_last_packet(shared):
-    payloads, _, times, meta = recording(shared, OS1)
+def test_complete_frame_is_delivered_on_its_last_packet(recordings):
+    payloads, _, times, meta = recording(recordings, OS1)
     asm = assembler(meta)
     assert feed_all(asm, payloads[:-1], times[:-1]) == []
     (frame,) = asm.feed(payloads[-1], times[-1])
@@ -88,8 +88,8 @@ def test_complete_frame_is_delivered_on_its_last_packet(shared):
     assert asm.flush() is None
 
 
-def test_missing_packet_gives_a_partial_frame_on_the_next_frame(shared):
-    payloads, _, _, meta = recording(shared, OS1)
+def test_missing_packet_gives_a_partial_frame_on_the_next_frame(recordings):
+    payloads, _, _, meta = recording(recordings, OS1)
     full = feed_all(assembler(meta), payloads)[0]
     asm = assembler(meta)
     lost = payloads[:10] + payloads[11:]
@@ -113,8 +113,8 @@ def test_missing_packet_gives_a_partial_frame_on_the_next_frame(shared):
     assert not last.complete
 
 
-def test_late_duplicate_and_reordered_packets(shared):
-    payloads, _, _, meta = recording(shared, OS2)
+def test_late_duplicate_and_reordered_packets(recordings):
+    payloads, _, _, meta = recording(recordings, OS2)
     full = feed_all(assembler(meta), payloads)[0]
     order = np.random.default_rng(4).permutation(64)
     asm = assembler(meta)
@@ -131,8 +131,8 @@ def test_late_duplicate_and_reordered_packets(shared):
     assert asm2.counters["accepted"] == 5
 
 
-def test_frame_id_gaps_are_counted_and_wrap(shared):
-    payloads, _, _, meta = recording(shared, OS2)
+def test_frame_id_gaps_are_counted_and_wrap(recordings):
+    payloads, _, _, meta = recording(recordings, OS2)
     asm = assembler(meta)
     for fid in (65533, 65534, 65535, 0, 3):
         assert len(feed_all(asm, [with_frame_id(p, fid, False) for p in payloads])) == 1
@@ -154,8 +154,8 @@ def test_column_window_sets_which_packets_make_a_frame():
 
 # -- CRC ----------------------------------------------------------------------------------------
 
-def test_crc_policy_follows_the_firmware(shared):
-    (fw32,), _, _, meta = recording(shared, SHOT)
+def test_crc_policy_follows_the_firmware(recordings):
+    (fw32,), _, _, meta = recording(recordings, SHOT)
     bad = bytearray(fw32)
     bad[4000] ^= 1
     asm = assembler(meta)
@@ -169,7 +169,7 @@ def test_crc_policy_follows_the_firmware(shared):
     assert off.counters["accepted"] == 1
     assert "crc_mismatch" not in off.counters
     # fw 2.3: the placeholder footer is counted; another footer is a counted mismatch, kept.
-    payloads, _, _, meta23 = recording(shared, OS2)
+    payloads, _, _, meta23 = recording(recordings, OS2)
     asm = assembler(meta23)
     odd = payloads[0][:-8] + bytes(8)
     frames = feed_all(asm, [odd, *payloads[1:]])
@@ -191,10 +191,10 @@ def _mismatch_warnings(caplog) -> list[str]:
     (OS1, OS2[1], "profile", "12608-byte packets look like LEGACY with 64 channels"),
     (OS1_32, OS1[1], "channels", "look like LEGACY with 32 channels"),
 ])
-def test_wrong_packets_are_reported_once(shared, caplog, packets, meta, kind, text):
-    payloads, _, _, _ = recording(shared, packets)
+def test_wrong_packets_are_reported_once(recordings, caplog, packets, meta, kind, text):
+    payloads, _, _, _ = recording(recordings, packets)
     notes: dict = {}
-    asm = assembler(shared / DATA / meta, notes=notes)
+    asm = assembler(recordings / DATA / meta, notes=notes)
     with caplog.at_level(logging.WARNING):
         assert feed_all(asm, payloads * 3) == []
     assert asm.counters[f"mismatch_{kind}"] == 192
@@ -204,8 +204,8 @@ def test_wrong_packets_are_reported_once(shared, caplog, packets, meta, kind, te
     assert len(_mismatch_warnings(caplog)) == 1
 
 
-def test_lidar_mode_mismatches_are_reported_once(shared, caplog, tmp_path):
-    payloads, _, _, meta = recording(shared, OS2)
+def test_lidar_mode_mismatches_are_reported_once(recordings, caplog, tmp_path):
+    payloads, _, _, meta = recording(recordings, OS2)
     doc = json.loads(meta.read_text())
     doc["lidar_mode"] = "512x10"
     doc["data_format"].update(columns_per_frame=512, column_window=[0, 511])
@@ -231,8 +231,8 @@ def test_lidar_mode_mismatches_are_reported_once(shared, caplog, tmp_path):
     assert len(_mismatch_warnings(caplog)) == 3
 
 
-def test_serial_and_init_id_mismatches(shared, tmp_path):
-    payloads, _, _, meta = recording(shared, OS2)
+def test_serial_and_init_id_mismatches(recordings, tmp_path):
+    payloads, _, _, meta = recording(recordings, OS2)
     other = tmp_path / "other.json"
     other.write_text(meta.read_text().replace("992210000957", "992210000958").replace(
         "5431293", "5431294"))
@@ -249,8 +249,8 @@ def test_serial_and_init_id_mismatches(shared, tmp_path):
     assert "mismatch" not in clean
 
 
-def test_shot_limiting_and_thermal_state_in_notes(shared):
-    (fw32,), _, _, meta = recording(shared, SHOT)
+def test_shot_limiting_and_thermal_state_in_notes(recordings):
+    (fw32,), _, _, meta = recording(recordings, SHOT)
     notes: dict = {}
     asm = assembler(meta, notes=notes)
     feed_all(asm, [fw32])
@@ -358,11 +358,11 @@ def _fuzz_packets(rng, bases: list[bytes], n: int, with_fid: bool = True) -> lis
     return out
 
 
-def test_fuzz_nothing_escapes_and_everything_is_counted(shared):
+def test_fuzz_nothing_escapes_and_everything_is_counted(recordings):
     rng = np.random.default_rng(2024)
-    os1, imu1, _, meta1 = recording(shared, OS1)
-    os2, _, _, meta2 = recording(shared, OS2)
-    (fw32,), _, _, meta3 = recording(shared, SHOT)
+    os1, imu1, _, meta1 = recording(recordings, OS1)
+    os2, _, _, meta2 = recording(recordings, OS2)
+    (fw32,), _, _, meta3 = recording(recordings, SHOT)
     cases = [(meta1, os1, imu1, 60_000), (meta2, os2, [], 32_000), (meta3, [fw32], [], 4_000)]
     total = 0
     for meta, lidar, imu, n in cases:
@@ -400,8 +400,8 @@ _HYPOTHESIS_DECODER = OusterDecoder("h", synthetic_info(RNG19, 128))
 
 # -- options and plugin -------------------------------------------------------------------------
 
-def test_options_and_registration(shared):
-    meta = shared / DATA / OS1[1]
+def test_options_and_registration(recordings):
+    meta = recordings / DATA / OS1[1]
     assert OusterOptions.ROLE == "lidar"
     o = OusterOptions(metadata=meta)
     assert (o.lidar_listen, o.imu_listen) == ("0.0.0.0:7502", "0.0.0.0:7503")
@@ -409,7 +409,7 @@ def test_options_and_registration(shared):
     with pytest.raises(ValidationError, match="set metadata"):
         OusterOptions()
     with pytest.raises(ValidationError, match="cannot read metadata"):
-        OusterOptions(metadata=shared / DATA / "nope.json")
+        OusterOptions(metadata=recordings / DATA / "nope.json")
     with pytest.raises(ValidationError):
         OusterOptions(metadata=meta, lidar_listen="nope")
     with pytest.raises(ValidationError):
@@ -460,8 +460,8 @@ async def _wait(cond, timeout: float = 5.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def test_udp_loopback_lidar_and_imu(shared):
-    payloads, imu, _, meta = recording(shared, OS1)
+def test_udp_loopback_lidar_and_imu(recordings):
+    payloads, imu, _, meta = recording(recordings, OS1)
     lp, ip = free_udp_port(), free_udp_port()
     driver = make_driver(meta, lidar_port=lp, imu_port=ip)
     frames: list = []
@@ -500,10 +500,10 @@ def test_udp_loopback_lidar_and_imu(shared):
         np.testing.assert_array_equal(replayed[0].xyz, frames[0].xyz)
 
 
-def test_driver_rebinds_after_its_socket_fails(shared, monkeypatch):
+def test_driver_rebinds_after_its_socket_fails(recordings, monkeypatch):
     import drivers.ouster.driver as mod
 
-    payloads, _, _, meta = recording(shared, OS2)
+    payloads, _, _, meta = recording(recordings, OS2)
     port = free_udp_port()
     driver = make_driver(meta, lidar_port=port)
     real_open = mod.open_receiver
@@ -533,15 +533,15 @@ def test_driver_rebinds_after_its_socket_fails(shared, monkeypatch):
     assert frames[0].frame_id == 1259
 
 
-def test_unbindable_address_is_a_device_open_error(shared):
-    opts = OusterOptions(metadata=shared / DATA / OS1[1], lidar_listen="192.0.2.55:7502")
+def test_unbindable_address_is_a_device_open_error(recordings):
+    opts = OusterOptions(metadata=recordings / DATA / OS1[1], lidar_listen="192.0.2.55:7502")
     driver = OusterDriver(SensorSpec("x", "ouster", Mount(), opts))
     with pytest.raises(DeviceOpenError, match="lidar packets on 192.0.2.55:7502"):
         asyncio.run(driver.run(lambda m: None))
 
 
-def test_driver_fetches_metadata_over_http_and_flushes_on_silence(shared):
-    payloads, _, _, meta = recording(shared, OS2)
+def test_driver_fetches_metadata_over_http_and_flushes_on_silence(recordings):
+    payloads, _, _, meta = recording(recordings, OS2)
     port = free_udp_port()
     frames: list = []
     with FakeSensor({"/api/v1/sensor/metadata": (200, meta.read_bytes())}) as sensor:
@@ -574,11 +574,11 @@ def test_unreachable_sensor_host_fails_the_run():
     assert issubclass(MetadataError, DriverError)
 
 
-def test_replay_pcap_counts(shared):
+def test_replay_pcap_counts(recordings):
     counters: Counter[str] = Counter()
-    frames = list(replay_pcap(shared / DATA / OS2[0], shared / DATA / OS2[1], counters=counters))
+    frames = list(replay_pcap(recordings / DATA / OS2[0], recordings / DATA / OS2[1], counters=counters))
     assert len(frames) == 1
     assert counters["imu_samples"] == 10
     assert counters["packets"] == 64
-    nested = parse_metadata((shared / DATA / SHOT[1]).read_text())
-    assert list(replay_pcap(shared / DATA / SHOT[0], nested)) == []  # one packet: still open
+    nested = parse_metadata((recordings / DATA / SHOT[1]).read_text())
+    assert list(replay_pcap(recordings / DATA / SHOT[0], nested)) == []  # one packet: still open

@@ -27,13 +27,13 @@ from drivers.ouster.metadata import (
     sensor_url,
 )
 
-DATA = "data/ouster"
+DATA = "ouster"
 FILES = ["OS-1-64_sensor_config_reduced.json", "OS-1-32-G_v2.1.1_1024x10.json",
          "OS-2-128-U1_v2.3.0_1024x10.json", "shot_limiting_test.json"]
 
 
-def test_reduced_flat_file_gets_the_sdk_defaults(shared):
-    info = load_metadata(shared / DATA / "OS-1-64_sensor_config_reduced.json")
+def test_reduced_flat_file_gets_the_sdk_defaults(recordings):
+    info = load_metadata(recordings / DATA / "OS-1-64_sensor_config_reduced.json")
     assert info.channels == 64
     assert info.columns_per_frame == 1024
     assert info.fps == 10
@@ -50,14 +50,14 @@ def test_reduced_flat_file_gets_the_sdk_defaults(shared):
     assert info.beam_azimuth_deg[-1] == -3.17
 
 
-def test_full_flat_files(shared):
-    info = load_metadata(shared / DATA / "OS-1-32-G_v2.1.1_1024x10.json")
+def test_full_flat_files(recordings):
+    info = load_metadata(recordings / DATA / "OS-1-32-G_v2.1.1_1024x10.json")
     assert (info.channels, info.profile, info.prod_line) == (32, LEGACY, "OS-1-32-G")
     assert info.fw_version == (2, 1, 1)
     assert info.prod_sn == "992101000280"
     assert info.lidar_origin_to_beam_origin_mm == 15.806
     assert info.pixel_shift_by_row[:8].tolist() == [0, 0, 0, 0, 8, 16, 8, 0]
-    os2 = load_metadata(shared / DATA / "OS-2-128-U1_v2.3.0_1024x10.json")
+    os2 = load_metadata(recordings / DATA / "OS-2-128-U1_v2.3.0_1024x10.json")
     assert (os2.channels, os2.profile, os2.fw_version) == (128, RNG19, (2, 3, 0))
     assert os2.initialization_id == 5431293
     assert os2.prod_sn == "992210000957"
@@ -66,8 +66,8 @@ def test_full_flat_files(shared):
     assert os2.pixel_shift_by_row[:4].tolist() == [12, 8, 4, 0]
 
 
-def test_nested_file(shared):
-    info = load_metadata(shared / DATA / "shot_limiting_test.json")
+def test_nested_file(recordings):
+    info = load_metadata(recordings / DATA / "shot_limiting_test.json")
     assert (info.channels, info.profile, info.lidar_mode, info.fps) == (128, RNG19, "1024x20", 20)
     assert info.fw_version == (3, 2, 0)  # build_rev is a hash: the version is in image_rev
     assert info.timestamp_mode == "TIME_FROM_INTERNAL_OSC"
@@ -84,10 +84,10 @@ def test_nested_file(shared):
 
 
 @pytest.mark.parametrize("name", FILES)
-def test_sdk_reads_the_same_metadata(shared, name):
+def test_sdk_reads_the_same_metadata(recordings, name):
     core = pytest.importorskip("ouster.sdk").core
-    text = (shared / DATA / name).read_text()
-    sdk, ours = core.SensorInfo(text), load_metadata(shared / DATA / name)
+    text = (recordings / DATA / name).read_text()
+    sdk, ours = core.SensorInfo(text), load_metadata(recordings / DATA / name)
     np.testing.assert_array_equal(ours.beam_altitude_deg, sdk.beam_altitude_angles)
     np.testing.assert_array_equal(ours.beam_azimuth_deg, sdk.beam_azimuth_angles)
     np.testing.assert_array_equal(ours.beam_to_lidar, sdk.beam_to_lidar_transform)
@@ -195,8 +195,8 @@ class FakeSensor:
         self.server.server_close()
 
 
-def test_fetch_nested_metadata(shared):
-    body = (shared / DATA / "shot_limiting_test.json").read_bytes()
+def test_fetch_nested_metadata(recordings):
+    body = (recordings / DATA / "shot_limiting_test.json").read_bytes()
     with FakeSensor({"/api/v1/sensor/metadata": (200, body)}) as sensor:
         info, raw = fetch_metadata(sensor.host, timeout_s=2)
     assert sensor.requests == ["/api/v1/sensor/metadata"]  # config_params already there
@@ -206,8 +206,8 @@ def test_fetch_nested_metadata(shared):
     assert parse_metadata(raw).prod_sn == info.prod_sn
 
 
-def test_fetch_flat_metadata_adds_the_timestamp_mode(shared):
-    body = (shared / DATA / "OS-2-128-U1_v2.3.0_1024x10.json").read_bytes()
+def test_fetch_flat_metadata_adds_the_timestamp_mode(recordings):
+    body = (recordings / DATA / "OS-2-128-U1_v2.3.0_1024x10.json").read_bytes()
     config = json.dumps({"timestamp_mode": "TIME_FROM_PTP_1588"}).encode()
     with FakeSensor({"/api/v1/sensor/metadata": (200, body),
                      "/api/v1/sensor/config": (200, config)}) as sensor:

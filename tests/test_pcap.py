@@ -15,7 +15,7 @@ import pytest
 from edge.errors import DecodeError
 from edge.pcap import PcapReader, UdpPacket, read_udp, write_pcap
 
-XT32_PCAP = "data/hesai/nebula_xt32_dual/xt32_dual_4scans.pcap"
+XT32_PCAP = "hesai/nebula_xt32_dual/xt32_dual_4scans.pcap"
 
 
 # -- frame builders -----------------------------------------------------------------------
@@ -109,8 +109,8 @@ def read(data: bytes) -> tuple[list[UdpPacket], PcapReader]:
 
 # -- the real capture ---------------------------------------------------------------------
 
-def test_real_xt32_capture(shared):
-    raw = (shared / XT32_PCAP).read_bytes()
+def test_real_xt32_capture(recordings):
+    raw = (recordings / XT32_PCAP).read_bytes()
     packets, reader = read(raw)
     assert reader.format == "pcap"
     assert len(packets) == 2000
@@ -125,8 +125,8 @@ def test_real_xt32_capture(shared):
     assert not reader.counters
 
 
-def test_real_capture_truncated_mid_record(shared):
-    raw = (shared / XT32_PCAP).read_bytes()
+def test_real_capture_truncated_mid_record(recordings):
+    raw = (recordings / XT32_PCAP).read_bytes()
     packets, reader = read(raw[:-500])
     assert len(packets) == 1999
     assert reader.counters["truncated"] == 1
@@ -135,7 +135,7 @@ def test_real_capture_truncated_mid_record(shared):
     assert reader.counters["truncated"] == 1
 
 
-def test_read_udp_filters_port(shared, tmp_path):
+def test_read_udp_filters_port(recordings, tmp_path):
     path = tmp_path / "mixed.pcap"
     write_pcap(path, [(1, 10000, 2368, b"a"), (2, 10000, 10110, b"gps"), (3, 5, 2368, b"b")])
     assert [p.payload for p in read_udp(path, dst_port=2368)] == [b"a", b"b"]

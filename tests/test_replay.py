@@ -367,11 +367,11 @@ def _decoded_frames(pcap: Path) -> list[PointCloud]:
 
 
 @pytest.mark.parametrize("suffix", [".pcd", ".ply"])
-def test_hesai_capture_saves_each_frame(tmp_path, shared, suffix, capsys):
+def test_hesai_capture_saves_each_frame(tmp_path, recordings, suffix, capsys):
     from edge.cli import main
     from edge.pointcloud_io import read_cloud
 
-    pcap = shared / "data" / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
+    pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
     pattern = str(tmp_path / "out" / ("frame_{n:03d}" + suffix))
     assert main(["--log-level", "WARNING", "replay", str(pcap), "--driver", "hesai_xt32",
                  "--fast", "--save", pattern, "--extra-fields"]) == 0
@@ -390,10 +390,10 @@ def test_hesai_capture_saves_each_frame(tmp_path, shared, suffix, capsys):
         np.testing.assert_array_equal(got["channel"], frame.channel)
 
 
-def test_replay_needs_a_config_for_a_bare_capture(tmp_path, shared, capsys):
+def test_replay_needs_a_config_for_a_bare_capture(tmp_path, recordings, capsys):
     from edge.cli import main
 
-    pcap = shared / "data" / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
+    pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
     assert main(["replay", str(pcap), "--fast"]) == 2
     assert "-c CONFIG" in capsys.readouterr().err
     assert main(["replay", str(tmp_path / "nothing.mcap")]) == 2
@@ -486,7 +486,7 @@ OUSTER = ["OS-1-32-G_v2.1.1_1024x10", "OS-2-128-U1_v2.3.0_1024x10",
 
 
 @pytest.mark.parametrize("name", OUSTER, ids=lambda n: n if isinstance(n, str) else n[0])
-def test_ouster_capture_saves_each_frame(tmp_path, shared, name):
+def test_ouster_capture_saves_each_frame(tmp_path, recordings, name):
     ouster = pytest.importorskip("drivers.ouster.driver")
     from edge.cli import build_parser
     from edge.pcap import read_udp
@@ -494,8 +494,8 @@ def test_ouster_capture_saves_each_frame(tmp_path, shared, name):
     from edge.pointcloud_io import read_cloud
 
     pcap_name, meta_name = (name, name) if isinstance(name, str) else name
-    pcap = shared / "data" / "ouster" / f"{pcap_name}.pcap"
-    meta = shared / "data" / "ouster" / f"{meta_name}.json"
+    pcap = recordings / "ouster" / f"{pcap_name}.pcap"
+    meta = recordings / "ouster" / f"{meta_name}.json"
     registry = build_registry([] if "drivers.ouster" in BUILTIN_PLUGINS else ["drivers.ouster"])
     parser, handlers = build_parser(registry)
     args = parser.parse_args(["replay", str(pcap), "--driver", "ouster", "--metadata", str(meta),

@@ -125,8 +125,8 @@ def test_encoder_layout_by_offsets() -> None:
     assert [u32(r.tobytes(), 1076) for r in pk] == [4294967294, 4294967295, 0]
 
 
-def test_constant_bytes_match_a_real_xt32_packet(shared: Path) -> None:
-    real = read_pcap_udp(shared / "data" / PCAP)
+def test_constant_bytes_match_a_real_xt32_packet(recordings: Path) -> None:
+    real = read_pcap_udp(recordings / PCAP)
     assert len(real) == 2000
     assert {len(p) for p in real} == {1080}
     r = real[0]
@@ -221,8 +221,8 @@ def test_known_range_dead_ahead() -> None:
     assert d["raw"][0, 0, ch] * 0.004 == pytest.approx(42.0, abs=0.002)
 
 
-def test_calibration_csv_is_used(shared: Path) -> None:
-    dev = make({}, calibration=shared / "data" / CALIB)
+def test_calibration_csv_is_used(recordings: Path) -> None:
+    dev = make({}, calibration=recordings / CALIB)
     assert dev.elevation[0] == pytest.approx(14.972363)
     assert dev.azimuth_offset[0] == pytest.approx(0.082385)
     assert dev.elevation[31] < -16.0

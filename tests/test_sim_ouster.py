@@ -31,7 +31,7 @@ from tests.sim_geometry import distance_to_own_solids
 
 T0 = 1_750_000_000 * NS + 123_000
 RNG19 = "RNG19_RFL8_SIG16_NIR16"
-OUSTER = Path("data/ouster")
+OUSTER = Path("ouster")
 NEAR = {"targets": [
     {"id": "m", "class": "motor_boat", "position": {"range": 25, "bearing_deg": 60},
      "course_deg": 200, "speed_mps": 8},
@@ -154,12 +154,12 @@ def test_rng19_fields_by_offset_and_crc() -> None:
     assert np.all(d["signal"][d["range"] == 0] == 0)
 
 
-def test_crc_implementations_against_definition_and_real_packet(shared: Path) -> None:
+def test_crc_implementations_against_definition_and_real_packet(recordings: Path) -> None:
     assert crc64_bitwise(b"123456789") == 0x995DC9BBDF1939FA
     assert crc64_xz(b"123456789") == 0x995DC9BBDF1939FA
     rows = np.random.default_rng(3).integers(0, 256, (3, 1001), dtype=np.uint8)
     assert [int(v) for v in Crc64Rows(1001)(rows)] == [crc64_bitwise(r.tobytes()) for r in rows]
-    real = next(read_udp(shared / OUSTER / "shot_limiting_test.pcap")).payload  # fw 3.2
+    real = next(read_udp(recordings / OUSTER / "shot_limiting_test.pcap")).payload  # fw 3.2
     want = struct.unpack_from("<Q", real, len(real) - 8)[0]
     body = np.frombuffer(real[:-8], np.uint8)[None, :]
     assert int(Crc64Rows(len(real) - 8)(body)[0]) == crc64_xz(real[:-8]) == want
@@ -187,9 +187,9 @@ def test_legacy_columns_frame_ids_encoder_and_times() -> None:
     assert set(np.diff(d["ts"].astype(np.int64))) == {48828, 48829}
 
 
-def test_structure_matches_a_real_rng19_packet(shared: Path) -> None:
-    meta_path = shared / OUSTER / "OS-2-128-U1_v2.3.0_1024x10.json"
-    real = [p.payload for p in read_udp(shared / OUSTER / "OS-2-128-U1_v2.3.0_1024x10.pcap")
+def test_structure_matches_a_real_rng19_packet(recordings: Path) -> None:
+    meta_path = recordings / OUSTER / "OS-2-128-U1_v2.3.0_1024x10.json"
+    real = [p.payload for p in read_udp(recordings / OUSTER / "OS-2-128-U1_v2.3.0_1024x10.pcap")
             if p.dst_port == 7502]
     dev = make(NEAR, metadata=meta_path, firmware="v2.3.0")
     ours = [row.tobytes() for row in dev.render_frame(1259).packets]
@@ -224,8 +224,8 @@ def test_structure_matches_a_real_rng19_packet(shared: Path) -> None:
     assert got["sensor_info"]["prod_sn"] == want["prod_sn"]
 
 
-def test_fw3_pixel_shift_rule_reproduces_the_real_fw32_metadata(shared: Path) -> None:
-    meta_path = shared / OUSTER / "shot_limiting_test.json"
+def test_fw3_pixel_shift_rule_reproduces_the_real_fw32_metadata(recordings: Path) -> None:
+    meta_path = recordings / OUSTER / "shot_limiting_test.json"
     want = json.loads(meta_path.read_text())
     dev = make(metadata=meta_path, firmware="v3.2.0", lidar_mode="1024x20")
     got = served_metadata(dev)

@@ -1,6 +1,6 @@
 """Plan views of the clusters the LiDAR pipeline finds on the real recordings.
 
-Every Ouster capture in ``shared/data/ouster`` (with its metadata JSON) and the Hesai XT32
+Every Ouster capture in ``tests/data/ouster`` (with its metadata JSON) and the Hesai XT32
 dual-return capture (with its ``PandarXT32.csv`` calibration) is replayed through its
 driver, put in the body frame with the sensor 2 m above the waterline (``MOUNT``: the
 recordings are from land, and their mounts are unknown), and run through ``segment`` and
@@ -27,7 +27,7 @@ from edge.perception.cluster import Cluster
 from edge.perception.lidar_pipeline import detections_from, merge_to_body, segment
 from edge.strategy import StageClock
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2] / "tests" / "data"  # the recordings the repo carries
 MOUNT = Mount(z=-2.0)
 OUSTER = (("OS-1-64_1024x10_fw20.pcap", "OS-1-64_sensor_config_reduced.json"),
           ("OS-1-32-G_v2.1.1_1024x10.pcap", "OS-1-32-G_v2.1.1_1024x10.json"),
