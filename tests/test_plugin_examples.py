@@ -14,6 +14,7 @@ import asyncio
 import importlib
 import json
 import math
+import re
 import shutil
 import socket
 import subprocess
@@ -105,6 +106,19 @@ def time_of_day(t_ns: int) -> str:
 def pashr(t_ns: int, heading: str, roll: str, pitch: str, true: str = "T") -> bytes:
     return sentence(f"PASHR,{time_of_day(t_ns)},{heading},{true},{roll},{pitch},+0.05,"
                     "0.021,0.020,0.051,2,1")
+
+
+def test_the_contract_pages_link_only_to_files_that_exist():
+    docs = EXAMPLES.parent
+    pages = sorted(docs.glob("*.md"))
+    assert {p.name for p in pages} >= {"plugins.md", "writing-a-driver.md",
+                                       "writing-a-strategy.md", "writing-a-sink.md"}
+    readme = (docs.parent / "README.md").read_text(encoding="utf-8")
+    links = [(docs.parent, link) for link in re.findall(r"\]\((docs/[^)#]+)\)", readme)]
+    for page in pages:
+        links += [(docs, link) for link in re.findall(r"\]\(([^)#:]+)\)", page.read_text())]
+    assert len(links) >= 10
+    assert [link for base, link in links if not (base / link).exists()] == []
 
 
 # -- registration and configuration ------------------------------------------------------------
