@@ -230,10 +230,23 @@ def test_trigger_time_stamps_snap_and_replay_the_same(server: PartServer) -> Non
                trigger={"rate_hz": 100, "latency_ms": 0, "max_error_ms": 9.999})
     raw = recorded(drv)
     img = jpeg(np.full((30, 40, 3), 90, np.uint8))
-    frames = run_with(drv, [server], lambda: [server.send(img) for _ in range(3)], 3)
+
+    def send() -> None:
+        for _ in range(3):
+            server.send(img)
+            time.sleep(0.015)
+
+    frames = run_with(drv, [server], send, 3)
     rx = [t for s, _, t in raw if s == "frames"]
-    assert [f.t_ns for f in frames] == [t - t % (10 * MS) for t in rx]
-    assert all(f.time_quality == TimeQuality.GNSS for f in frames)
+    pulse = [t - t % (10 * MS) for t in rx]
+    repeats = 0
+    for f, t, p, before in zip(frames, rx, pulse, [None, *pulse], strict=False):
+        if p == before:  # read in one 10 ms slot (a loaded host): one frame per pulse
+            repeats += 1
+            assert (f.t_ns, f.time_quality) == (t, TimeQuality.HOST)
+        else:
+            assert (f.t_ns, f.time_quality) == (p, TimeQuality.GNSS)
+    assert drv.counters["trigger_repeats"] == repeats
     dec = drv.make_decoder()
     assert [m.t_ns for s, p, t in raw for m in dec.feed(s, p, t)] == \
         [f.t_ns for f in frames]  # type: ignore[union-attr]

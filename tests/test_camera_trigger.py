@@ -84,8 +84,9 @@ def test_stamper_trigger_falls_back_to_host_time_counts_and_warns_once(
     s = Stamper.from_options(o, c, "cam")
     assert s.stamp(SEC + 333 * MS) == (SEC + 300 * MS, TimeQuality.GNSS)
     with caplog.at_level(logging.WARNING, logger="drivers.camera"):
-        assert s.stamp(SEC + 380 * MS) == (SEC + 380 * MS, TimeQuality.HOST)
-        assert s.stamp(SEC + 480 * MS) == (SEC + 480 * MS, TimeQuality.HOST)
+        # 50 ms late, and no frame came for the pulses between: nothing ties them to a pulse
+        assert s.stamp(SEC + 580 * MS) == (SEC + 580 * MS, TimeQuality.HOST)
+        assert s.stamp(SEC + 880 * MS) == (SEC + 880 * MS, TimeQuality.HOST)
     assert c["trigger_misses"] == 2
     (msg,) = [r.getMessage() for r in caplog.records]
     assert msg.startswith("cam: a frame came 50.0 ms after its latest trigger")
@@ -103,11 +104,19 @@ def test_stamper_header_and_host() -> None:
         Stamper("trigger")
 
 
-def test_parse_stamp() -> None:
-    assert parse_stamp(b"1700000000123456789") == 1700000000123456789
-    assert parse_stamp(" 42 ") == 42
-    for bad in (b"", b"12.5", b"-3", b"abc", b"9" * 30):
-        assert parse_stamp(bad) is None
+def test_parse_stamp_reads_the_forms_servers_send() -> None:
+    assert parse_stamp(b"1700000000123456789") == 1700000000123456789  # ns
+    # mjpg-streamer's output_http and the ESP32 camera web server: "%d.%06d", s.us
+    assert parse_stamp(b"1700000000.012345") == 1700000000012345000
+    assert parse_stamp("1700000000.5") == 1700000000500000000
+    assert parse_stamp("1700000000.1234567891") == 1700000000123456789  # past ns: cut
+    assert parse_stamp("1700000000") == 1700000000 * NS  # integer seconds
+    assert parse_stamp("1700000000123") == 1700000000123 * MS  # ms
+    assert parse_stamp("1700000000123456") == 1700000000123456000  # us
+    assert parse_stamp(" 42.000001 ") == 42 * NS + 1000  # a camera's seconds since boot
+    for bad in (b"", b"-3", b"abc", b"1.", b".5", b"1e9", b"12.5.1", "１２".encode(),
+                b"9" * 21, b"99999999999999999999", b"123456789012.5"):
+        assert parse_stamp(bad) is None, bad
 
 
 def test_timestamp_options_are_checked() -> None:

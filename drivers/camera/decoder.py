@@ -104,7 +104,7 @@ class CameraDecoder:
                 return []
             off = self.offset_ns[side]
             t, q = self.stamper.stamp(rx_ns - off,
-                                      None if header_ns is None else header_ns - off)
+                                      None if header_ns is None else header_ns - off, side)
             jobs: list[tuple[int, _Shot, _Shot | None]] = []
             if self.pairer is None:
                 self.frame_id += 1

@@ -3,19 +3,23 @@
 
 A camera triggered from the PPS-derived clock exposes at ``S + phase + k / rate`` for every
 UTC second ``S`` and ``k = 0, 1, ...`` while ``k / rate < 1``. A frame received at ``rx`` is
-labelled with the latest such instant at or before ``rx - latency``, when that instant lies
-within ``max_error`` of it (TimeQuality.GNSS); otherwise it keeps its receive time
-(TimeQuality.HOST) and ``trigger_misses`` counts it. ``latency`` is therefore the *least*
-delay from trigger to arrival and ``max_error`` the spread above it. The host clock is
-assumed disciplined to GNSS time (chrony/gpsd on PPS), which is what "PPS-derived" means here.
+labelled with the latest such instant at or before ``rx - latency`` within ``max_error`` of it
+(TimeQuality.GNSS); ``latency`` is therefore the *least* delay from trigger to arrival and
+``max_error`` the spread above it. A frame later than that (a loaded host, a burst) keeps its
+pulse when the sequence of frames tells which it is (``drivers.camera.trigger_sequence``:
+counted as ``trigger_late``); one that cannot be matched keeps its receive time
+(TimeQuality.HOST) and ``trigger_misses`` counts it (``trigger_repeats`` those of them that
+came for a pulse that already had its frame). The host clock is assumed disciplined to GNSS
+time (chrony/gpsd on PPS), which is what "PPS-derived" means here.
 
-On replay the snapping is re-applied to the recorded receive times, which gives the same
-instants; header times replay from the recorded ``stamps`` stream (the header's value).
+On replay the labelling is re-applied to the recorded receive times and headers, in order,
+which gives the same instants; header times replay from the recorded ``stamps`` stream.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -23,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.camera.options import NS, CameraOptions, TimeSource, TriggerOptions
+from drivers.camera.trigger_sequence import TriggerSequence
 from edge.messages import TimeQuality
 from edge.timebase import judge_sensor_clock
 
@@ -47,9 +52,34 @@ class TriggerClock:
         """ns from the (phased) second to its k-th pulse."""
         return np.floor(k * (NS / self.rate_hz)).astype(np.int64)
 
-    def snap_many(self, rx_ns: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """(trigger instant, within max_error) for each receive time, vectorised."""
-        x = np.asarray(rx_ns, dtype=np.int64) - self.latency_ns - self.phase_ns
+    @property
+    def per_second(self) -> int:
+        """Pulses in each (phased) second: k = 0 .. per_second - 1."""
+        return math.ceil(self.rate_hz)
+
+    def index_of(self, t_ns: int) -> int:
+        """Global index ``second * per_second + k`` of the latest pulse at or before ``t_ns``
+        (no latency applied); consecutive indices are consecutive pulses."""
+        inst, _ = self._latest(np.array([t_ns], dtype=np.int64))
+        x = t_ns - self.phase_ns
+        sec = x // NS
+        k = int(np.searchsorted(self._offset(np.arange(self.per_second)),
+                                int(inst[0]) - self.phase_ns - sec * NS, side="right")) - 1
+        return sec * self.per_second + k
+
+    def instant(self, index: int) -> int:
+        """UTC ns of the pulse with global ``index``."""
+        sec, k = divmod(index, self.per_second)
+        return sec * NS + self.phase_ns + int(self._offset(np.array([k]))[0])
+
+    def nearest_index(self, t_ns: int) -> int:
+        """Index of the pulse nearest ``t_ns``."""
+        g = self.index_of(t_ns)
+        return g + 1 if self.instant(g + 1) - t_ns < t_ns - self.instant(g) else g
+
+    def _latest(self, x_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(latest pulse instant at or before each time, the time past it), no latency."""
+        x = x_ns - self.phase_ns
         sec = x // NS
         frac = x - sec * NS  # in [0, 1 s)
         k = np.floor(frac * (self.rate_hz / NS))
@@ -59,8 +89,12 @@ class TriggerClock:
         k = np.where((nxt < self.rate_hz) & (self._offset(nxt) <= frac), nxt, k)
         k = np.maximum(k, 0)
         off = self._offset(k)
-        instant = sec * NS + self.phase_ns + off
-        return instant, (frac - off) <= self.max_error_ns
+        return sec * NS + self.phase_ns + off, frac - off
+
+    def snap_many(self, rx_ns: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(trigger instant, within max_error) for each receive time, vectorised."""
+        instant, past = self._latest(np.asarray(rx_ns, dtype=np.int64) - self.latency_ns)
+        return instant, past <= self.max_error_ns
 
     def snap(self, rx_ns: int) -> int | None:
         """The trigger instant of a frame received at ``rx_ns``, or None (no trigger fits)."""
@@ -69,12 +103,26 @@ class TriggerClock:
 
 
 def parse_stamp(value: bytes | str) -> int | None:
-    """An ``X-Timestamp`` value (UTC integer ns) or None when it is not one."""
+    """An ``X-Timestamp`` value as integer ns, or None when it is not a time.
+
+    Servers send seconds with a fraction (mjpg-streamer's output_http and the ESP32 camera
+    web server: ``%d.%06d``, seconds.microseconds) or an integer count, told apart here by
+    its magnitude: up to 11 digits seconds, 12-14 ms, 15-17 us, 18-20 ns (a present-day UTC
+    time has 10, 13, 16 or 19). The fraction is read exactly, never through a float. Which
+    clock it is (UTC, or a camera's own) is judged by the caller.
+    """
     text = value.decode("ascii", "replace") if isinstance(value, bytes) else value
-    text = text.strip()
-    if not text.isdigit() or len(text) > 20:
+    whole, dot, frac = text.strip().partition(".")
+    if not whole.isdigit() or not whole.isascii() or len(whole) > 20:
         return None
-    return int(text)
+    if dot:
+        if not (frac.isdigit() and frac.isascii()) or len(whole) > 11:
+            return None
+        return int(whole) * NS + int(frac[:9].ljust(9, "0"))
+    digits = len(whole.lstrip("0")) or 1
+    scale = NS if digits <= 11 else 1_000_000 if digits <= 14 else 1_000 if digits <= 17 else 1
+    ns = int(whole) * scale
+    return ns if ns < 2**63 else None  # an int64 ns, as every time inside is
 
 
 class Stamper:
@@ -87,6 +135,7 @@ class Stamper:
         self.source, self.trigger = source, trigger
         self.counters: Counter[str] = Counter() if counters is None else counters
         self.label = f"{name}: " if name else ""
+        self._sequences: dict[str, TriggerSequence] = {}
 
     @classmethod
     def from_options(cls, o: CameraOptions, counters: Counter[str] | None = None,
@@ -94,17 +143,30 @@ class Stamper:
         clock = TriggerClock.from_options(o.trigger) if o.trigger is not None else None
         return cls(o.timestamps, clock, counters, name)
 
-    def stamp(self, rx_ns: int, header_ns: int | None = None) -> tuple[int, TimeQuality]:
-        """(capture time, its quality) of a frame received at ``rx_ns``."""
+    def stamp(self, rx_ns: int, header_ns: int | None = None, stream: str = "left"
+              ) -> tuple[int, TimeQuality]:
+        """(capture time, its quality) of a frame received at ``rx_ns``; ``stream`` keeps
+        the trigger sequences of a stereo pair's two cameras apart."""
         if self.source == "trigger":
             assert self.trigger is not None
-            inst, ok = self.trigger.snap_many(np.array([rx_ns]))
-            if bool(ok[0]):
-                return int(inst[0]), TimeQuality.GNSS
-            late = (rx_ns - self.trigger.latency_ns - int(inst[0])) / 1e6
-            self._miss("trigger_misses", f"a frame came {late:.1f} ms after its latest trigger "
-                       f"plus latency_ms, over max_error_ms {self.trigger.max_error_ns / 1e6:g}; "
-                       "host time is used (check latency_ms and phase_s)")
+            seq = self._sequences.get(stream)
+            if seq is None:
+                seq = self._sequences[stream] = TriggerSequence(self.trigger)
+            lab = seq.label(rx_ns, header_ns)
+            if lab.ok:
+                if lab.verdict == "late":
+                    self.counters["trigger_late"] += 1
+                return lab.instant_ns, TimeQuality.GNSS
+            if lab.verdict == "repeat":
+                self.counters["trigger_repeats"] += 1
+                self._miss("trigger_misses", "two frames came for one trigger pulse (a camera "
+                           "faster than rate_hz, or a frame a period late); the later one "
+                           "gets host time")
+            else:
+                self._miss("trigger_misses", f"a frame came {lab.delay_ns / 1e6:.1f} ms after "
+                           "its latest trigger plus latency_ms, over max_error_ms "
+                           f"{self.trigger.max_error_ns / 1e6:g}; host time is used (check "
+                           "latency_ms and phase_s)")
         elif self.source == "header":
             if header_ns is None:
                 self._miss("header_missing", "a part without an X-Timestamp header; host "
