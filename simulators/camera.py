@@ -8,7 +8,9 @@ counts, 0.01 K each). Side-by-side stereo renders a second view ``baseline_m`` t
 and puts it right of the first.
 
 Timing: frames are rendered at their instants on the sim clock and published
-``latency_ms`` later, as a real camera delivers them after exposure, readout and encoding.
+``latency_ms`` later, as a real camera delivers them after exposure, readout and encoding
+(each frame is rendered up to a period ahead of its instant, so the rendering time does not
+add to it; an instant already past its publication when its turn comes is skipped).
 ``trigger_aligned`` puts the instants on whole multiples of 1/fps of UTC (aligned to the
 second), as a camera hardware-triggered from a PPS-disciplined clock. Every part carries
 ``X-Timestamp: <UTC ns of the render instant>``. Real network cameras differ here: most
@@ -20,7 +22,6 @@ the trigger times anyway).
 from __future__ import annotations
 
 import asyncio
-import collections
 import functools
 import threading
 from collections.abc import Iterator
@@ -289,21 +290,41 @@ class CameraSim(SimDevice):
         self.publish(f.payload, t_ns=f.t_ns, content_type=f.content_type)
 
     async def run(self) -> None:
+        """Render each frame up to a period ahead of its instant (the world is a function of
+        time) and publish it at instant + latency: the delay a client sees is the camera's
+        latency, not this process's rendering time, as long as a render fits in a period."""
         self.serve()
         latency = round(self.opts.latency_ms * 1e6)
-        pending: collections.deque[_Frame] = collections.deque()
+        lead = round(NS / self.opts.fps)
+        ready: asyncio.Queue[_Frame | None] = asyncio.Queue(maxsize=2)
         k = 0
-        try:
+
+        async def render_ahead() -> None:
+            nonlocal k
             for t in frame_times(self.clock.now_ns(), self.opts.fps, self.opts.trigger_aligned):
-                while pending and pending[0].due_ns <= t:
-                    await self._deliver(pending.popleft())
-                await self.clock.sleep_until(t)
-                frame = await asyncio.to_thread(self._make_frame, t, t + latency)  # loop stays free
+                await self.clock.sleep_until(t - lead)
                 k += 1
+                if self.clock.now_ns() > t + latency:  # behind: skip, as a camera drops a frame
+                    self.counters["skipped_late"] += 1
+                    continue
+                frame = await asyncio.to_thread(self._make_frame, t, t + latency)  # loop free
                 if frame is not None:
-                    pending.append(frame)
-                await asyncio.sleep(0)
+                    await ready.put(frame)
+
+        renderer = asyncio.create_task(render_ahead())
+        try:
+            while True:
+                getter = asyncio.ensure_future(ready.get())
+                await asyncio.wait({getter, renderer}, return_when=asyncio.FIRST_COMPLETED)
+                if not getter.done():  # the renderer failed: its error ends the device
+                    getter.cancel()
+                    await renderer
+                frame = getter.result()
+                if frame is not None:
+                    await self._deliver(frame)
         finally:
+            renderer.cancel()
+            await asyncio.gather(renderer, return_exceptions=True)
             self.counters["sim_frames"] = k
 
     def status(self) -> dict[str, Any]:
