@@ -33,10 +33,18 @@ def _load(path: str, registry: Registry) -> Config | None:
         return None
 
 
+def _log_warnings(cfg: Config) -> None:
+    """What validation found doubtful, logged once as the daemon starts."""
+    for warning in cfg.warnings:
+        logging.getLogger("edge.config").warning("configuration: %s", warning)
+
+
 def _check_config(args: argparse.Namespace, registry: Registry) -> int:
     cfg = _load(args.file, registry)
     if cfg is None:
         return EXIT_CONFIG
+    for warning in cfg.warnings:
+        print(f"{args.file}: warning: {warning}", file=sys.stderr)
     sensors = ", ".join(f"{n} ({s.driver})" for n, s in cfg.sensors.items())
     sinks = ", ".join(o.sink for o in cfg.outputs) or "none"
     print(f"{args.file}: OK; sensors: {sensors}; master: {cfg.master}; "
@@ -48,7 +56,10 @@ def _run(args: argparse.Namespace, registry: Registry) -> int:
     from edge.daemon import run_daemon
 
     cfg = _load(args.config, registry)
-    return EXIT_CONFIG if cfg is None else run_daemon(cfg, registry)
+    if cfg is None:
+        return EXIT_CONFIG
+    _log_warnings(cfg)
+    return run_daemon(cfg, registry)
 
 
 class _ReportLog:
@@ -90,6 +101,7 @@ def _record(args: argparse.Namespace, registry: Registry) -> int:
     cfg = _load(args.config, registry)
     if cfg is None:
         return EXIT_CONFIG
+    _log_warnings(cfg)
     settings = cfg.raw.recording.model_copy(update={"enabled": True, "dir": Path(args.output)})
     cfg = dataclasses.replace(cfg, raw=cfg.raw.model_copy(update={"recording": settings}))
     log = _ReportLog(args.targets)

@@ -17,6 +17,16 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from edge.config_rules import (
+    LIDAR,
+    Findings,
+    SensorFacts,
+    check_master,
+    check_ports,
+    check_positions,
+    needs_positions,
+    role_of,
+)
 from edge.errors import ConfigError, ConfigProblem, UnknownNameError
 from edge.plugins import Registry
 
@@ -248,13 +258,18 @@ class SinkSpec:
 
 @dataclass(frozen=True)
 class Config:
-    """The whole validated configuration."""
+    """The whole validated configuration.
+
+    ``warnings`` are what validation found doubtful but not fatal (port clashes, no position
+    source); ``edge check-config`` prints them and the daemon logs them once at start.
+    """
 
     raw: RawConfig
     sensors: dict[str, SensorSpec]
     strategy: StrategySpec
     outputs: list[SinkSpec]
     master: str
+    warnings: tuple[ConfigProblem, ...] = ()
 
     @property
     def fusion(self) -> FusionConfig:
@@ -305,7 +320,8 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
     """Validate a parsed YAML document; raise ConfigError listing every problem.
 
     The plugin blocks are checked even when the core sections have errors, so one run of
-    ``edge check-config`` shows everything that is wrong.
+    ``edge check-config`` shows everything that is wrong; then the rules across blocks
+    (:mod:`edge.config_rules`: the master, position sources, UDP ports).
     """
     if not isinstance(data, dict):
         raise ConfigError([ConfigProblem("<top>", data, "a mapping of sections")], source)
@@ -317,18 +333,23 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
         problems.extend(problems_from(err))
 
     sensors: dict[str, SensorSpec] = {}
+    facts: dict[str, SensorFacts] = {}
     for name, block_data in _section(data, "sensors", dict).items():
         try:
             block = SensorBlock.model_validate(block_data)
         except ValidationError:
             continue  # already reported by the first pass
         if not block.enabled:
+            if block.driver in registry.drivers:
+                role = role_of(registry.drivers.get(block.driver).options)
+                facts[name] = SensorFacts(block.driver, False, role)
             continue
         try:
             entry = registry.drivers.get(block.driver)
         except UnknownNameError as err:
             problems.append(_unknown(f"sensors.{name}.driver", err))
             continue
+        facts[name] = SensorFacts(block.driver, True, role_of(entry.options))
         opts = _validate_options(entry.options, dict(block.model_extra or {}),
                                  ("sensors", name), problems)
         if opts is not None:
@@ -348,6 +369,9 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
             problems.append(_unknown("fusion.strategy", err))
 
     outputs: list[SinkSpec] = []
+    enabled_outputs = 0
+    needing: list[tuple[int, str]] = []  # outputs that need a position source
+    sink_options: list[tuple[int, BaseModel]] = []
     for i, out_data in enumerate(_section(data, "outputs", list)):
         try:
             out = OutputBlock.model_validate(out_data)
@@ -355,24 +379,30 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
             continue
         if not out.enabled:
             continue
+        enabled_outputs += 1
         try:
             oentry = registry.sinks.get(out.sink)
         except UnknownNameError as err:
             problems.append(_unknown(f"outputs.{i}.sink", err))
             continue
+        if needs_positions(oentry.options):
+            needing.append((i, out.sink))
         oopts = _validate_options(oentry.options, dict(out.model_extra or {}), ("outputs", i),
                                   problems)
         if oopts is not None:
             outputs.append(SinkSpec(f"{out.sink}#{i}", out.sink, oopts))
+            sink_options.append((i, oopts))
 
     master = fusion.master if fusion is not None else None
-    names = list(_section(data, "sensors", dict))
-    if master is not None and master not in names:
-        problems.append(ConfigProblem("fusion.master", master,
-                                      f"one of the configured sensors: {', '.join(names)}"))
+    found = Findings()
+    check_master(master, list(_section(data, "sensors", dict)), facts, enabled_outputs > 0,
+                 found)
+    check_positions(facts, needing, found)
+    check_ports({n: s.options for n, s in sensors.items()}, sink_options, found)
+    problems.extend(found.errors)
     if master is None:
         # Default master: the first sensor whose driver produces point clouds.
-        lidars = [n for n, s in sensors.items() if getattr(s.options, "ROLE", None) == "lidar"]
+        lidars = [n for n, s in sensors.items() if role_of(s.options) == LIDAR]
         master = lidars[0] if lidars else next(iter(sensors), "")
 
     if problems or raw is None:
@@ -380,7 +410,8 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
     assert strategy_opts is not None
     strategy = StrategySpec(raw.fusion.strategy, strategy_opts, raw.perception, raw.vessel,
                             {n: s.mount for n, s in sensors.items()})
-    return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master)
+    return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master,
+                  warnings=tuple(found.warnings))
 
 
 def read_yaml(path: str | Path) -> Any:

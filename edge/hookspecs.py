@@ -25,7 +25,14 @@ class EdgeSpecs:
 
     @hookspec
     def edge_register_drivers(self, catalog: Catalog[Any]) -> None:
-        """Add sensor driver factories: ``factory(spec: SensorSpec) -> Driver``."""
+        """Add sensor driver factories: ``factory(spec: SensorSpec) -> Driver``.
+
+        The options model declares what the sensor is with ``ROLE: ClassVar[str]``:
+        ``"lidar"`` (point clouds; only a LiDAR can be ``fusion.master``), ``"gnss"`` (position
+        fixes, which sinks with ``NEEDS_POSITIONS`` require), ``"camera"``. Its ``listen`` and
+        ``*_listen`` fields, ``host:port``, are the UDP addresses it binds; validation warns
+        when two sensors, or a sensor and an output, meet on one port.
+        """
 
     @hookspec
     def edge_register_strategies(self, catalog: Catalog[Any]) -> None:

@@ -15,6 +15,13 @@ class Sink(ABC):
 
     ``run`` awaits reports from its own latest-value channel and runs until cancelled; it
     raises only when it cannot go on (the supervisor restarts it).
+
+    A sink whose output needs own-ship positions (targets, which the pipeline places in
+    WGS84 and has none of without a fix; relayed GGA/RMC) says so on its options model with
+    ``NEEDS_POSITIONS: ClassVar[bool] = True``: a configuration with such a sink and no
+    enabled position source (a driver whose options declare ``ROLE = "gnss"``) is refused
+    by ``edge check-config`` and ``edge run``. A ``target`` (or ``*_target``) option holding
+    ``host:port`` is where the sink sends UDP; validation warns when a sensor listens there.
     """
 
     def __init__(self, spec: SinkSpec) -> None:

@@ -16,7 +16,7 @@ import dataclasses
 import ipaddress
 import logging
 import socket
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -33,6 +33,7 @@ _LOG = logging.getLogger(__name__)
 
 class NmeaUdpOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+    NEEDS_POSITIONS: ClassVar[bool] = True  # TTM/TLL come from geolocated tracks; GGA relayed
 
     target: str = Field("127.0.0.1:10110", description="host:port, unicast or broadcast")
     sentences: list[Literal["TTM", "TLL"]] = ["TTM", "TLL"]

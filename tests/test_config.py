@@ -138,3 +138,164 @@ def test_shipped_configurations_validate(registry):
     for path in (REPO / "systemd" / "config.example.yaml",
                  REPO / "simulators" / "scenarios" / "harbour.edge.yaml"):
         assert load_config(path, full).master == "lidar_bow"
+
+
+# -- rules across blocks (edge.config_rules): real drivers and sinks, judged by their roles --
+
+@pytest.fixture(scope="module")
+def builtin():
+    return build_registry(load_entry_points=False)
+
+
+def boat() -> dict:
+    """A boat that can work: a LiDAR master, a GNSS, a camera, a plotter, distinct ports."""
+    return {
+        "sensors": {
+            "lidar_bow": {"driver": "hesai_xt32", "listen": "127.0.0.1:2368",
+                          "gps_listen": "127.0.0.1:10112"},
+            "gnss": {"driver": "nmea_gnss", "listen": "127.0.0.1:10111"},
+            "camera_bow": {"driver": "camera", "url": "http://127.0.0.1:18080/stream"},
+        },
+        "fusion": {"strategy": "lidar", "master": "lidar_bow"},
+        "outputs": [{"sink": "nmea_udp", "target": "127.0.0.1:10110"}],
+    }
+
+
+def warnings_of(data, registry) -> dict:
+    return {w.path: w for w in validate_config(data, registry).warnings}
+
+
+def test_a_boat_that_can_work_validates_without_warnings(builtin):
+    cfg = validate_config(boat(), builtin)
+    assert cfg.master == "lidar_bow"
+    assert cfg.warnings == ()
+    full = build_registry(load_entry_points=False)
+    for path in (REPO / "systemd" / "config.example.yaml",
+                 REPO / "simulators" / "scenarios" / "harbour.edge.yaml"):
+        assert load_config(path, full).warnings == (), path
+
+
+def test_a_disabled_master_is_refused(builtin):
+    data = boat()
+    data["sensors"]["lidar_bow"]["enabled"] = False
+    p = problems(data, builtin)["fusion.master"]
+    assert p.value == "lidar_bow"
+    assert "enabled" in p.expected
+
+
+@pytest.mark.parametrize(("master", "role"), [("gnss", "'gnss'"), ("camera_bow", "'camera'")])
+def test_a_master_that_is_not_a_lidar_is_refused(builtin, master, role):
+    data = boat()
+    data["fusion"]["master"] = master
+    p = problems(data, builtin)["fusion.master"]
+    assert p.value == master
+    assert "LiDAR" in p.expected
+    assert role in p.expected
+    assert "lidar_bow" in p.expected  # the LiDAR it could have named
+
+
+def test_outputs_without_any_lidar_are_refused(builtin):
+    data = boat()
+    del data["sensors"]["lidar_bow"]
+    del data["fusion"]["master"]
+    p = problems(data, builtin)["fusion.master"]
+    assert p.value is None
+    assert "no enabled sensor is a LiDAR" in p.expected
+
+
+def test_no_lidar_and_no_outputs_only_warns(builtin):
+    """Recording a GNSS alone works; it makes no target reports, and says so."""
+    data = {"sensors": {"gnss": {"driver": "nmea_gnss", "listen": "127.0.0.1:10111"}}}
+    w = warnings_of(data, builtin)["fusion.master"]
+    assert "no enabled sensor is a LiDAR" in w.expected
+
+
+@pytest.mark.parametrize("gnss", ["absent", "disabled"])
+def test_a_sink_needing_positions_without_a_position_source_is_refused(builtin, gnss):
+    data = boat()
+    if gnss == "absent":
+        del data["sensors"]["gnss"]
+    else:
+        data["sensors"]["gnss"]["enabled"] = False
+    p = problems(data, builtin)["outputs.0.sink"]
+    assert p.value == "nmea_udp"
+    assert "position source" in p.expected
+    assert ("disabled: gnss" in p.expected) == (gnss == "disabled")
+
+
+def test_no_position_source_without_such_a_sink_warns(builtin):
+    """What `edge replay CAPTURE --driver hesai_xt32` validates: one LiDAR, no outputs."""
+    cfg = validate_config({"sensors": {"hesai_xt32": {"driver": "hesai_xt32"}}}, builtin)
+    assert cfg.master == "hesai_xt32"
+    assert [w.path for w in cfg.warnings] == ["sensors"]
+    assert "position source" in cfg.warnings[0].expected
+
+
+def test_sensors_sharing_a_udp_port_warn(builtin):
+    data = boat()
+    data["sensors"]["stern"] = {"driver": "hesai_xt32", "listen": "127.0.0.1:2368",
+                                "gps_listen": None}
+    data["sensors"]["mast"] = {"driver": "hesai_xt32", "listen": "127.0.0.1:2370",
+                               "gps_listen": "127.0.0.1:2370"}  # points port = GPS port
+    data["sensors"]["aft"] = {"driver": "hesai_xt32", "listen": "0.0.0.0:10111",
+                              "gps_listen": None}  # the wildcard takes in the GNSS's port
+    found = warnings_of(data, builtin)
+    assert set(found) == {"sensors.stern.listen", "sensors.mast.gps_listen",
+                          "sensors.aft.listen"}
+    assert found["sensors.stern.listen"].value == "127.0.0.1:2368"
+    assert "sensors.lidar_bow.listen" in found["sensors.stern.listen"].expected
+    assert "sensors.mast.listen" in found["sensors.mast.gps_listen"].expected
+    assert "sensors.gnss.listen" in found["sensors.aft.listen"].expected
+
+
+def test_an_output_sent_to_a_port_a_sensor_listens_on_warns(builtin):
+    data = boat()
+    data["sensors"]["lidar_bow"]["gps_listen"] = "0.0.0.0:10110"  # the XT32's default
+    found = warnings_of(data, builtin)
+    w = found["outputs.0.target"]
+    assert w.value == "127.0.0.1:10110"
+    assert "sensors.lidar_bow.gps_listen" in w.expected
+    data["outputs"][0]["target"] = "localhost:10111"  # our own NMEA into the GNSS input
+    assert "sensors.gnss.listen" in warnings_of(data, builtin)["outputs.0.target"].expected
+    data["outputs"][0]["target"] = "127.0.0.1:10113"
+    assert warnings_of(data, builtin) == {}
+
+
+def test_check_config_cli_prints_warnings_and_refuses_a_gnss_master(tmp_path, capsys):
+    from edge.cli import main
+
+    data = boat()
+    data["sensors"]["lidar_bow"]["gps_listen"] = "0.0.0.0:10110"
+    f = tmp_path / "boat.yaml"
+    f.write_text(yaml.safe_dump(data))
+    assert main(["check-config", str(f)]) == 0
+    out, err = capsys.readouterr()
+    assert f"{f}: OK" in out
+    assert f"{f}: warning: outputs.0.target: got '127.0.0.1:10110'" in err
+    data["fusion"]["master"] = "gnss"
+    f.write_text(yaml.safe_dump(data))
+    assert main(["check-config", str(f)]) == 2
+    assert "fusion.master: got 'gnss'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["run", "record"])
+def test_the_daemon_logs_the_warnings_once_at_start(tmp_path, monkeypatch, caplog, command):
+    import edge.cli
+    import edge.daemon
+
+    data = boat()
+    data["sensors"]["lidar_bow"]["gps_listen"] = "0.0.0.0:10110"
+    f = tmp_path / "boat.yaml"
+    f.write_text(yaml.safe_dump(data))
+    started = []  # the daemon itself is not the subject: stop right where it would start
+    monkeypatch.setattr(edge.daemon, "run_daemon", lambda cfg, reg: started.append(cfg) or 0)
+    monkeypatch.setattr(edge.cli, "_daemon_main", lambda d, s=None: started.append(d) or 0)
+    argv = ["run", "-c", str(f)] if command == "run" else [
+        "record", "-c", str(f), "-o", str(tmp_path / "rec")]
+    caplog.set_level("WARNING", logger="edge.config")
+    assert edge.cli.main(argv) == 0
+    assert len(started) == 1
+    logged = [r.getMessage() for r in caplog.records if r.name == "edge.config"]
+    assert len(logged) == 1
+    assert "outputs.0.target" in logged[0]
+    assert "sensors.lidar_bow.gps_listen" in logged[0]
