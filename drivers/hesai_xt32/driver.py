@@ -29,6 +29,7 @@ from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration, pa
 from drivers.hesai_xt32.gps import DEFAULT_GPS_PORT
 from drivers.hesai_xt32.protocol import DEFAULT_MAX_RANGE_M, DEFAULT_MIN_RANGE_M
 from drivers.hesai_xt32.ptc import PTC_PORT, RETURN_MODE_CODES, read_sensor_info, return_mode_name
+from drivers.hesai_xt32.replay_guess import guess_replay
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
@@ -47,6 +48,7 @@ class Xt32Options(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     ROLE: ClassVar[str] = "lidar"
+    guess_replay = staticmethod(guess_replay)  # edge replay finds the sensor by itself
 
     listen: str = Field("0.0.0.0:2368", description="local address:port the sensor sends to")
     calibration: Path | None = Field(None, description="angle-correction CSV; nominal if unset")

@@ -28,6 +28,7 @@ from drivers.ouster.metadata import (
     parse_metadata,
 )
 from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
+from drivers.ouster.replay_guess import guess_replay
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
@@ -47,6 +48,7 @@ class OusterOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     ROLE: ClassVar[str] = "lidar"
+    guess_replay = staticmethod(guess_replay)  # edge replay finds the sensor by itself
 
     metadata: Path | None = Field(None, description="sensor metadata JSON (flat or nested)")
     sensor_host: str | None = Field(
