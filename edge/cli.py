@@ -13,9 +13,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from edge.config import Config, load_config, validate_config
+from edge.config import Config, Mount, load_config, validate_config
 from edge.errors import ConfigError, PluginError
-from edge.messages import Message, PointCloud, TargetReport
+from edge.messages import Frame, Message, PointCloud, TargetReport
 from edge.plugins import Registry, build_registry
 from edge.status import report_targets
 
@@ -132,10 +132,7 @@ def _replay_config(args: argparse.Namespace, registry: Registry, files: list[Pat
         if cfg is not None:
             return cfg
         if args.driver is None:
-            print("edge replay: this file holds no configuration; give -c CONFIG "
-                  "(or, for one LiDAR's capture, --driver NAME [--metadata FILE])",
-                  file=sys.stderr)
-            return None
+            return _guessed_config(args, registry, files)
         block: dict[str, Any] = {"driver": args.driver}
         if args.metadata is not None:
             fields = registry.drivers.get(args.driver).options.model_fields
@@ -150,6 +147,43 @@ def _replay_config(args: argparse.Namespace, registry: Registry, files: list[Pat
     except (ConfigError, PluginError) as err:
         print(err, file=sys.stderr)
         return None
+
+
+def _guessed_config(args: argparse.Namespace, registry: Registry, files: list[Path]
+                    ) -> Config | None:
+    """No -c, no --driver: the drivers say whose capture it is (``edge.sensor_guess``)."""
+    from edge.replay import is_mcap
+    from edge.sensor_guess import GuessError, guess_sensor_block
+
+    capture = next((f for f in files if not is_mcap(f)), None)
+    if capture is None:
+        print("edge replay: this file holds no configuration; give -c CONFIG "
+              "(or, for one LiDAR's capture, --driver NAME [--metadata FILE])",
+              file=sys.stderr)
+        return None
+    metadata = Path(args.metadata) if args.metadata is not None else None
+    if metadata is not None and not metadata.is_file():
+        print(f"edge replay: no such file: {metadata}", file=sys.stderr)
+        return None
+    try:
+        name, block, guess = guess_sensor_block(capture, registry, metadata)
+    except GuessError as err:
+        print(err, file=sys.stderr)
+        return None
+    print(f"replay: guessed driver {guess.driver} from {guess.reason}")
+    return validate_config({"sensors": {name: block}}, registry,
+                           source=f"the guess for {capture.name}")
+
+
+def _in_body_frame(cloud: PointCloud, mount: Mount) -> PointCloud:
+    """``--frame body``: the sensor's points through its mount, as the pipeline merges them."""
+    if cloud.frame == Frame.BODY:
+        return cloud
+    from edge.geo import transform_points
+
+    return dataclasses.replace(cloud, frame=Frame.BODY,
+                               xyz=transform_points(cloud.xyz, mount.rotation(),
+                                                    mount.translation()))
 
 
 def _replay(args: argparse.Namespace, registry: Registry) -> int:
@@ -167,14 +201,18 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
               file=sys.stderr)
         return EXIT_CONFIG
     saved = [0]
+    mounts: dict[str, Mount] = {}
+    axes = "frd" if args.frame == "frd" else "flu"
 
     def save(msg: Message) -> None:
         if not isinstance(msg, PointCloud):
             return
+        if args.frame == "body":
+            msg = _in_body_frame(msg, mounts.get(msg.sensor, Mount()))
         path = Path(pattern.format(n=saved[0], sensor=msg.sensor, frame_id=msg.frame_id,
                                    stamp_ns=msg.stamp_ns))
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_cloud(path, msg, extra=args.extra_fields)
+        write_cloud(path, msg, extra=args.extra_fields, axes=axes)
         saved[0] += 1
 
     pattern = args.save or ""
@@ -189,6 +227,7 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
         cfg = _replay_config(args, registry, files, Path(tmp))
         if cfg is None:
             return EXIT_CONFIG
+        mounts.update({name: s.mount for name, s in cfg.sensors.items()})
         source = ReplaySource(files, speed=None if args.fast else args.speed,
                               on_message=save if args.save else None, sensors=args.sensor)
         log = _ReportLog(args.targets)
@@ -251,11 +290,18 @@ def build_parser(registry: Registry) -> tuple[argparse.ArgumentParser, dict[str,
                         "fields {n} {sensor} {frame_id} {stamp_ns}")
     p.add_argument("--extra-fields", action="store_true",
                    help="--save also writes t (ns after the frame stamp) and channel")
+    p.add_argument("--frame", choices=("sensor", "body", "frd"), default="sensor",
+                   help="--save coordinates: sensor (default) or body (the vessel frame, the "
+                        "sensor's mount applied), both z-up as viewers expect (ROS REP 103: "
+                        "x forward, y left, z up); frd: the sensor frame as decoded "
+                        "(x forward, y right, z down)")
     p.add_argument("--sensor", action="append", default=None,
                    help="replay only this sensor (repeatable)")
-    p.add_argument("--driver", default=None, help="for a pcap without -c: the driver to use")
+    p.add_argument("--driver", default=None,
+                   help="for a pcap without -c: the driver to use (default: guessed from the "
+                        "metadata beside the capture, its packet sizes and ports)")
     p.add_argument("--metadata", default=None,
-                   help="with --driver: the sensor's metadata / calibration file")
+                   help="the sensor's metadata / calibration file (Ouster JSON, Hesai CSV)")
     p.add_argument("--targets", default=None, help="write every TargetReport as JSONL")
     p.add_argument("--no-outputs", action="store_true", help="run without the configured sinks")
     handlers["replay"] = lambda a: _replay(a, registry)

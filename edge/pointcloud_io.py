@@ -1,10 +1,15 @@
 """Point cloud files any viewer opens: PCD (binary) and PLY (binary little endian).
 
-Points are written as the driver decoded them: metres in the sensor frame (FRD), one
-record per point, fields ``x y z intensity`` as float32, and with ``extra`` also ``t``
-(uint32 ns after the frame stamp, which the PCD header carries in a comment) and
-``channel`` (uint16 laser index), like the vendors' command-line tools write them. The
-small readers are for tests and tools; they read what these writers write (and ASCII PCD).
+Files follow the viewers' convention, ROS REP 103 (x forward, y left, z up), so
+CloudCompare, Open3D, PCL, Foxglove and RViz show the scene the right way up: the writers
+turn the appliance's FRD axes (x forward, y right, z down) by 180 deg about x (y -> -y,
+z -> -z, handedness kept). ``axes="frd"`` writes the FRD coordinates unchanged. The frame
+(the cloud's ``frame``: the sensor's own, or the vessel body after the mount) and the axes
+are named in the header comment. Metres, one record per point, fields ``x y z intensity``
+as float32, and with ``extra`` also ``t`` (uint32 ns after the frame stamp, which the
+header carries in a comment) and ``channel`` (uint16 laser index), like the vendors'
+command-line tools write them. The small readers are for tests and tools; they read what
+these writers write (and ASCII PCD) and return the file's coordinates as they are.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from edge.messages import PointCloud
+from edge.messages import Frame, PointCloud
 
 _BASE = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")]
 _EXTRA = [("t", "<u4"), ("channel", "<u2")]
@@ -24,12 +29,34 @@ _PLY_TYPES = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8
               "ushort": "<u2", "uint16": "<u2", "short": "<i2", "int16": "<i2",
               "uchar": "u1", "uint8": "u1", "char": "i1", "int8": "i1"}
 _PLY_NAMES = {"<f4": "float", "<u4": "uint", "<u2": "ushort"}
+# axes -> (the sign FRD y and z take in the file, what the header says)
+AXES = {"flu": (-1.0, "x forward, y left, z up (ROS REP 103)"),
+        "frd": (1.0, "x forward, y right, z down (FRD)")}
+_FRAME_WORDS = {Frame.SENSOR: "the sensor's own frame", Frame.BODY: "the vessel body frame"}
 
 
-def _records(cloud: PointCloud, extra: bool) -> np.ndarray:
+def _axes(axes: str) -> tuple[float, str]:
+    try:
+        return AXES[axes]
+    except KeyError:
+        raise ValueError(f"axes {axes!r}: expected one of {', '.join(AXES)}") from None
+
+
+def _comments(cloud: PointCloud, axes: str) -> tuple[str, str]:
+    """The header's two comment lines: the keys tools parse, then the same for a person."""
+    return (f"sensor {cloud.sensor} frame {cloud.frame.value} axes {axes.upper()} "
+            f"stamp_ns {cloud.stamp_ns} frame_id {cloud.frame_id}",
+            f"metres in {_FRAME_WORDS.get(cloud.frame, cloud.frame.value)}, "
+            f"{_axes(axes)[1]}")
+
+
+def _records(cloud: PointCloud, extra: bool, axes: str) -> np.ndarray:
+    sign = _axes(axes)[0]
     dtype = np.dtype(_BASE + (_EXTRA if extra else []))
     rec = np.empty(len(cloud), dtype=dtype)
-    rec["x"], rec["y"], rec["z"] = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
+    rec["x"] = cloud.xyz[:, 0]
+    rec["y"] = cloud.xyz[:, 1] * np.float32(sign)  # x1 and x-1 are exact in float32
+    rec["z"] = cloud.xyz[:, 2] * np.float32(sign)
     rec["intensity"] = cloud.intensity
     if extra:
         rec["t"] = np.clip(cloud.t_ns - cloud.stamp_ns, 0, 0xFFFFFFFF)
@@ -37,16 +64,16 @@ def _records(cloud: PointCloud, extra: bool) -> np.ndarray:
     return rec
 
 
-def write_pcd(path: str | Path, cloud: PointCloud, *, extra: bool = False) -> Path:
+def write_pcd(path: str | Path, cloud: PointCloud, *, extra: bool = False,
+              axes: str = "flu") -> Path:
     """Write one frame as a binary PCD v0.7 file; returns the path."""
-    rec = _records(cloud, extra)
+    rec = _records(cloud, extra, axes)
     names = rec.dtype.names or ()
     sizes = " ".join(str(rec.dtype[n].itemsize) for n in names)
     types = " ".join("F" if rec.dtype[n].kind == "f" else "U" for n in names)
+    comments = "".join(f"# {line}\n" for line in _comments(cloud, axes))
     header = (
-        "# .PCD v0.7 - Point Cloud Data file format\n"
-        f"# sensor {cloud.sensor} frame {cloud.frame.value} stamp_ns {cloud.stamp_ns} "
-        f"frame_id {cloud.frame_id}\n"
+        f"# .PCD v0.7 - Point Cloud Data file format\n{comments}"
         "VERSION 0.7\n"
         f"FIELDS {' '.join(names)}\n"
         f"SIZE {sizes}\n"
@@ -64,14 +91,14 @@ def write_pcd(path: str | Path, cloud: PointCloud, *, extra: bool = False) -> Pa
     return p
 
 
-def write_ply(path: str | Path, cloud: PointCloud, *, extra: bool = False) -> Path:
+def write_ply(path: str | Path, cloud: PointCloud, *, extra: bool = False,
+              axes: str = "flu") -> Path:
     """Write one frame as a binary little-endian PLY file; returns the path."""
-    rec = _records(cloud, extra)
+    rec = _records(cloud, extra, axes)
     names = rec.dtype.names or ()
     props = "".join(f"property {_PLY_NAMES[rec.dtype[n].str]} {n}\n" for n in names)
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"comment sensor {cloud.sensor} frame {cloud.frame.value} "
-              f"stamp_ns {cloud.stamp_ns} frame_id {cloud.frame_id}\n"
+    comments = "".join(f"comment {line}\n" for line in _comments(cloud, axes))
+    header = (f"ply\nformat binary_little_endian 1.0\n{comments}"
               f"element vertex {len(rec)}\n{props}end_header\n")
     p = Path(path)
     with open(p, "wb") as f:
@@ -80,13 +107,14 @@ def write_ply(path: str | Path, cloud: PointCloud, *, extra: bool = False) -> Pa
     return p
 
 
-def write_cloud(path: str | Path, cloud: PointCloud, *, extra: bool = False) -> Path:
+def write_cloud(path: str | Path, cloud: PointCloud, *, extra: bool = False,
+                axes: str = "flu") -> Path:
     """PCD or PLY by the file's suffix."""
     suffix = Path(path).suffix.lower()
     if suffix == ".pcd":
-        return write_pcd(path, cloud, extra=extra)
+        return write_pcd(path, cloud, extra=extra, axes=axes)
     if suffix == ".ply":
-        return write_ply(path, cloud, extra=extra)
+        return write_ply(path, cloud, extra=extra, axes=axes)
     raise ValueError(f"{path}: unknown point cloud format (use .pcd or .ply)")
 
 

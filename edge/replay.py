@@ -163,7 +163,7 @@ def config_from_recording(paths: Sequence[Path], registry: Registry, workdir: Pa
                           outputs: bool = True) -> Config | None:
     """The validated configuration stored in a recording (None when it holds none)."""
     info = read_info(paths)
-    if info is None:
+    if info is None or "config" not in info.metadata:  # a Recorder used without a daemon
         return None
     return validate_config(recorded_config_data(info, workdir, outputs=outputs), registry,
                            source=f"{paths[0]} (recorded configuration)")

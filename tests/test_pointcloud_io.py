@@ -1,13 +1,18 @@
-"""PCD and PLY writers: exact bytes for a known cloud, round trips, and the odd cases."""
+"""PCD and PLY writers: exact bytes for a known cloud, round trips, and the odd cases.
+
+Files are z-up (ROS REP 103: x forward, y left, z up) unless ``axes="frd"`` asks for the
+appliance's own axes; the header comment says which.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 
 import numpy as np
 import pytest
 
-from edge.messages import PointCloud
+from edge.messages import Frame, PointCloud
 from edge.pointcloud_io import read_cloud, read_pcd, read_ply, write_cloud, write_pcd, write_ply
 
 
@@ -41,7 +46,28 @@ def test_pcd_bytes_are_the_standard_layout(tmp_path):
     assert "WIDTH 2" in lines
     assert "HEIGHT 1" in lines
     assert "POINTS 2" in lines
+    # FRD (1.5, -2.25, 3.0) is 1.5 m ahead, 2.25 m to port, 3 m below: y left, z up
+    assert body == struct.pack("<8f", 1.5, 2.25, -3.0, 7.0, 10.0, -0.5, 0.125, 200.0)
+    assert "# sensor bow frame sensor axes FLU stamp_ns 1000 frame_id 0" in lines
+    assert ("# metres in the sensor's own frame, x forward, y left, z up (ROS REP 103)"
+            in lines)
+
+
+def test_frd_axes_keep_the_decoded_coordinates(tmp_path):
+    path = write_pcd(tmp_path / "a.pcd", two_points(), axes="frd")
+    head, _, body = path.read_bytes().partition(b"DATA binary\n")
     assert body == struct.pack("<8f", 1.5, -2.25, 3.0, 7.0, 10.0, 0.5, -0.125, 200.0)
+    assert b"# sensor bow frame sensor axes FRD stamp_ns 1000" in head
+    assert b"x forward, y right, z down (FRD)" in head
+    with pytest.raises(ValueError, match="flu, frd"):
+        write_pcd(tmp_path / "b.pcd", two_points(), axes="enu")
+
+
+def test_header_names_the_body_frame(tmp_path):
+    c = dataclasses.replace(two_points(), frame=Frame.BODY)
+    head = write_ply(tmp_path / "a.ply", c).read_bytes().partition(b"end_header")[0].decode()
+    assert "comment sensor bow frame body axes FLU stamp_ns 1000 frame_id 0" in head
+    assert "comment metres in the vessel body frame, x forward, y left, z up" in head
 
 
 def test_pcd_extra_fields_bytes(tmp_path):
@@ -51,8 +77,8 @@ def test_pcd_extra_fields_bytes(tmp_path):
     assert b"SIZE 4 4 4 4 4 2\n" in head
     assert b"TYPE F F F F U U\n" in head
     rec = struct.Struct("<4fIH")
-    assert body == (rec.pack(1.5, -2.25, 3.0, 7.0, 0, 3)
-                    + rec.pack(10.0, 0.5, -0.125, 200.0, 250, 31))
+    assert body == (rec.pack(1.5, 2.25, -3.0, 7.0, 0, 3)
+                    + rec.pack(10.0, -0.5, 0.125, 200.0, 250, 31))
 
 
 def test_ply_bytes_are_binary_little_endian(tmp_path):
@@ -65,18 +91,21 @@ def test_ply_bytes_are_binary_little_endian(tmp_path):
         "property float x", "property float y", "property float z",
         "property float intensity", "property uint t", "property ushort channel"]
     rec = struct.Struct("<4fIH")
-    assert body == (rec.pack(1.5, -2.25, 3.0, 7.0, 0, 3)
-                    + rec.pack(10.0, 0.5, -0.125, 200.0, 250, 31))
+    assert body == (rec.pack(1.5, 2.25, -3.0, 7.0, 0, 3)
+                    + rec.pack(10.0, -0.5, 0.125, 200.0, 250, 31))
+    assert "comment sensor bow frame sensor axes FLU stamp_ns 1000 frame_id 0" in lines
 
 
 @pytest.mark.parametrize("suffix", [".pcd", ".ply"])
 @pytest.mark.parametrize("extra", [False, True])
-def test_round_trip(tmp_path, suffix, extra):
+@pytest.mark.parametrize("axes", ["flu", "frd"])
+def test_round_trip(tmp_path, suffix, extra, axes):
     c = cloud(5000, seed=3)
-    path = write_cloud(tmp_path / f"f{suffix}", c, extra=extra)
+    path = write_cloud(tmp_path / f"f{suffix}", c, extra=extra, axes=axes)
     got = read_cloud(path)
     xyz = np.stack([got["x"], got["y"], got["z"]], axis=1)
-    np.testing.assert_array_equal(xyz, c.xyz)
+    flip = np.array([1, -1, -1] if axes == "flu" else [1, 1, 1], np.float32)
+    np.testing.assert_array_equal(xyz, c.xyz * flip)
     np.testing.assert_array_equal(got["intensity"], c.intensity)
     if extra:
         np.testing.assert_array_equal(got["t"].astype(np.int64), c.t_ns - c.stamp_ns)

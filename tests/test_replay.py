@@ -366,38 +366,47 @@ def _decoded_frames(pcap: Path) -> list[PointCloud]:
     return out
 
 
+@pytest.mark.parametrize("frame", ["sensor", "frd"])
 @pytest.mark.parametrize("suffix", [".pcd", ".ply"])
-def test_hesai_capture_saves_each_frame(tmp_path, recordings, suffix, capsys):
+def test_hesai_capture_saves_each_frame(tmp_path, recordings, suffix, frame, capsys):
     from edge.cli import main
     from edge.pointcloud_io import read_cloud
 
     pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
     pattern = str(tmp_path / "out" / ("frame_{n:03d}" + suffix))
     assert main(["--log-level", "WARNING", "replay", str(pcap), "--driver", "hesai_xt32",
-                 "--fast", "--save", pattern, "--extra-fields"]) == 0
+                 "--fast", "--save", pattern, "--extra-fields", "--frame", frame]) == 0
     assert "frames saved" in capsys.readouterr().out
     frames = _decoded_frames(pcap)
     files = sorted((tmp_path / "out").iterdir())
     assert len(frames) >= 3
     assert [f.name for f in files] == [
         f"frame_{i:03d}{suffix}" for i in range(len(frames))]
-    for frame, path in zip(frames, files, strict=True):
+    # z-up files (y -> -y, z -> -z); --frame frd: the decoder's FRD, float32 in and out
+    flip = np.array([1, -1, -1] if frame == "sensor" else [1, 1, 1], np.float32)
+    for cloud, path in zip(frames, files, strict=True):
         got = read_cloud(path)
-        assert len(got["x"]) == len(frame) > 10000
+        assert len(got["x"]) == len(cloud) > 10000
         xyz = np.stack([got["x"], got["y"], got["z"]], axis=1)
-        np.testing.assert_array_equal(xyz, frame.xyz)  # float32 in, float32 out
-        np.testing.assert_array_equal(got["intensity"], frame.intensity)
-        np.testing.assert_array_equal(got["channel"], frame.channel)
+        np.testing.assert_array_equal(xyz, cloud.xyz * flip)
+        np.testing.assert_array_equal(got["intensity"], cloud.intensity)
+        np.testing.assert_array_equal(got["channel"], cloud.channel)
 
 
-def test_replay_needs_a_config_for_a_bare_capture(tmp_path, recordings, capsys):
+def test_replay_needs_a_config_for_a_recording_without_one(tmp_path, recordings, capsys):
     from edge.cli import main
 
-    pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
-    assert main(["replay", str(pcap), "--fast"]) == 2
+    rec = Recorder(tmp_path / "bare")  # no configuration stored
+    rec.start()
+    rec.tap("bow", "scan", toy_packet(0, 0), T0)
+    rec.close()
+    assert main(["replay", str(tmp_path / "bare"), "--fast"]) == 2
     assert "-c CONFIG" in capsys.readouterr().err
+    pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
     assert main(["replay", str(tmp_path / "nothing.mcap")]) == 2
     assert main(["replay", str(pcap), "--driver", "hesai_xt32", "--save", "x.txt"]) == 2
+    assert main(["replay", str(pcap), "--metadata", str(tmp_path / "missing.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
 
 
 def test_targets_log_is_json_lines(tmp_path):
@@ -514,4 +523,168 @@ def test_ouster_capture_saves_each_frame(tmp_path, recordings, name):
     for frame, path in zip(frames, files, strict=True):
         got = read_cloud(path)
         assert len(got["x"]) == len(frame) > 1000
-        np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1), frame.xyz)
+        np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1),
+                                      frame.xyz * np.array([1, -1, -1], np.float32))
+
+
+# -- saved files are the right way up: read back without edge.pointcloud_io -----------------
+
+def _read_file(path: Path) -> np.ndarray:
+    """The records of a binary PCD or binary little-endian PLY, from its header alone."""
+    data = path.read_bytes()
+    pcd = path.suffix == ".pcd"
+    head, body = data.split(b"DATA binary\n" if pcd else b"end_header\n", 1)
+    lines = head.decode("ascii").splitlines()
+    if pcd:
+        kv = {ln.split()[0]: ln.split()[1:] for ln in lines if ln and not ln.startswith("#")}
+        fields = [(n, f"<{t.lower()}{size}")
+                  for n, size, t in zip(kv["FIELDS"], kv["SIZE"], kv["TYPE"], strict=True)]
+    else:
+        assert lines[1] == "format binary_little_endian 1.0"
+        ply = {"float": "<f4", "uint": "<u4", "ushort": "<u2"}
+        fields = [(ln.split()[2], ply[ln.split()[1]]) for ln in lines
+                  if ln.startswith("property")]
+    return np.frombuffer(body, np.dtype(fields))
+
+
+def _xyz(rec: np.ndarray) -> np.ndarray:
+    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+
+
+def _nebula_reference(recordings: Path) -> np.ndarray:
+    """tier4/nebula's decoded 4th rotation: Hesai native axes, x right, y forward, z up."""
+    raw = (recordings / "hesai" / "nebula_xt32_dual" / "1673400678101968885.pcd").read_bytes()
+    return np.frombuffer(raw.split(b"DATA binary\n", 1)[1], "<f4").reshape(-1, 3)
+
+
+def _matches_nebula(xyz_flu: np.ndarray, ref: np.ndarray) -> bool:
+    """Same points as nebula's: x forward, y left, z up is its (y, -x, z), nothing flipped."""
+    from scipy.spatial import cKDTree
+
+    native = np.stack([-xyz_flu[:, 1], xyz_flu[:, 0], xyz_flu[:, 2]], axis=1)
+    return (len(native) == len(ref) and cKDTree(ref).query(native)[0].max() < 1e-3
+            and cKDTree(native).query(ref)[0].max() < 1e-3)
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".ply"])
+def test_saved_hesai_clouds_are_z_up(tmp_path, recordings, suffix):
+    from edge.cli import main
+
+    base = recordings / "hesai" / "nebula_xt32_dual"
+    assert main(["--log-level", "WARNING", "replay", str(base / "xt32_dual_4scans.pcap"),
+                 "--driver", "hesai_xt32", "--metadata", str(base / "PandarXT32.csv"), "--fast",
+                 "--extra-fields", "--save", str(tmp_path / f"f_{{n}}{suffix}")]) == 0
+    rec = _read_file(tmp_path / f"f_3{suffix}")
+    assert b"axes FLU" in (tmp_path / f"f_3{suffix}").read_bytes()[:400]
+    # nebula (a ROS driver, z up) decoded the same rotation: the same points
+    assert _matches_nebula(_xyz(rec), _nebula_reference(recordings))
+    # the top laser (+15 deg) looks up, the bottom one (-16 deg) down
+    assert np.mean(rec["z"][rec["channel"] == 0] > 0) > 0.99
+    assert np.mean(rec["z"][rec["channel"] == 31] < 0) > 0.99
+
+
+# ouster-sdk 1.0.1's XYZLut, first complete frame, mean of the valid points in its sensor frame
+# (x forward, y left, z up), from /work/shared/reference/lidar-formats.md
+OUSTER_SDK_MEAN_XYZ = {
+    "OS-1-64_1024x10_fw20": (0.191248, 1.248951, 0.426872),
+    "OS-1-32-G_v2.1.1_1024x10": (1.007993, 0.910800, -0.072405),
+    "OS-2-128-U1_v2.3.0_1024x10": (-0.419193, -0.808490, 0.588309),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OUSTER_SDK_MEAN_XYZ))
+def test_saved_ouster_clouds_are_z_up(tmp_path, recordings, name, capsys):
+    from edge.cli import main
+
+    # no --driver: found from the metadata beside the capture
+    out = tmp_path / "f.ply"
+    assert main(["--log-level", "WARNING", "replay", str(recordings / "ouster" / f"{name}.pcap"),
+                 "--fast", "--extra-fields", "--save", str(out)]) == 0
+    assert "replay: guessed driver ouster from metadata" in capsys.readouterr().out
+    rec = _read_file(tmp_path / "f_00000.ply")
+    np.testing.assert_allclose(_xyz(rec).mean(axis=0), OUSTER_SDK_MEAN_XYZ[name], atol=2e-5)
+    assert np.mean(rec["z"][rec["channel"] == 0] > 0) > 0.95  # the highest beam looks up
+    assert np.mean(rec["z"][rec["channel"] == rec["channel"].max()] < 0) > 0.95
+
+
+def test_body_frame_applies_the_mount(tmp_path, recordings):
+    from edge.cli import main
+
+    base = recordings / "hesai" / "nebula_xt32_dual"
+    cfg = tmp_path / "boat.yaml"
+    # 2 m above the body origin, turned to face starboard
+    cfg.write_text(f"sensors:\n  mast:\n    driver: hesai_xt32\n"
+                   f"    calibration: {base / 'PandarXT32.csv'}\n"
+                   f"    mount: {{z: -2.0, yaw: 90}}\n")
+    for frame in ("sensor", "body"):
+        assert main(["--log-level", "WARNING", "replay", str(base / "xt32_dual_4scans.pcap"),
+                     "-c", str(cfg), "--no-outputs", "--fast", "--frame", frame,
+                     "--save", str(tmp_path / frame / "f_{n}.pcd")]) == 0
+    sensor = _xyz(_read_file(tmp_path / "sensor" / "f_3.pcd"))
+    body_file = tmp_path / "body" / "f_3.pcd"
+    assert b"frame body axes FLU" in body_file.read_bytes()[:400]
+    body = _xyz(_read_file(body_file))
+    # ahead of the sensor is starboard (-y) of the boat, left of it is ahead; 2 m higher
+    expect = np.stack([sensor[:, 1], -sensor[:, 0], sensor[:, 2] + 2.0], axis=1)
+    np.testing.assert_allclose(body, expect, atol=1e-4)
+
+
+# -- edge replay finds the sensor by itself -----------------------------------------------
+
+def test_replay_guesses_the_hesai_and_its_calibration(tmp_path, recordings, capsys):
+    from edge.cli import main
+
+    pcap = recordings / "hesai" / "nebula_xt32_dual" / "xt32_dual_4scans.pcap"
+    assert main(["--log-level", "WARNING", "replay", str(pcap), "--fast",
+                 "--save", str(tmp_path / "f_{n}.pcd")]) == 0
+    out = capsys.readouterr().out
+    assert ("replay: guessed driver hesai_xt32 from calibration PandarXT32.csv, 2000 "
+            "1080-byte protocol 6.1 packets to port 2368") in out
+    # decoded with that calibration: the very points nebula decoded with it
+    assert _matches_nebula(_xyz(_read_file(tmp_path / "f_3.pcd")), _nebula_reference(recordings))
+
+
+@pytest.mark.parametrize("name", ["OS-1-32-G_v2.1.1_1024x10", "OS-1-64_1024x10_fw20"])
+def test_replay_guesses_the_ouster_metadata_beside_it(tmp_path, recordings, name, capsys):
+    from edge.cli import main
+
+    pcap = recordings / "ouster" / f"{name}.pcap"
+    # the same-stem JSON, or the one JSON of five there whose packet size is in the capture
+    meta = {"OS-1-64_1024x10_fw20": "OS-1-64_sensor_config_reduced.json"}.get(name,
+                                                                          f"{name}.json")
+    assert main(["--log-level", "WARNING", "replay", str(pcap), "--fast",
+                 "--save", str(tmp_path / "g.pcd")]) == 0
+    assert f"replay: guessed driver ouster from metadata {meta} (" in capsys.readouterr().out
+    assert main(["--log-level", "WARNING", "replay", str(pcap), "--fast", "--driver", "ouster",
+                 "--metadata", str(recordings / "ouster" / meta),
+                 "--save", str(tmp_path / "d.pcd")]) == 0
+    assert (tmp_path / "g_00000.pcd").read_bytes() == (tmp_path / "d_00000.pcd").read_bytes()
+
+
+def test_replay_says_what_it_saw_when_no_driver_fits(tmp_path, recordings, capsys):
+    from edge.cli import main
+
+    write_pcap(tmp_path / "toy.pcap", [(T0 + i, 40000, 7000, toy_packet(i, 0)) for i in range(5)]
+               + [(T0 + 9, 40000, 9999, b"someone else's")])
+    assert main(["replay", str(tmp_path / "toy.pcap"), "--fast"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot tell which sensor toy.pcap is from" in err
+    assert "port 7000: 5 x 198 B" in err
+    assert "port 9999: 1 x 14 B" in err
+    assert "no driver recognised them (asked: hesai_xt32, ouster)" in err
+    assert "(drivers: camera, hesai_xt32, nmea_gnss, ouster" in err
+    assert "--driver NAME" in err
+
+    # Ouster packets without their metadata: named, and what is missing said
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "cap.pcap").write_bytes(
+        (recordings / "ouster" / "OS-1-64_1024x10_fw20.pcap").read_bytes())
+    assert main(["replay", str(alone / "cap.pcap"), "--fast"]) == 2
+    err = capsys.readouterr().err
+    assert "looks like ouster (12608-byte packets to 7502 (64 ch LEGACY))" in err
+    assert "--metadata FILE" in err
+    meta = recordings / "ouster" / "OS-1-64_sensor_config_reduced.json"
+    assert main(["--log-level", "WARNING", "replay", str(alone / "cap.pcap"), "--fast",
+                 "--metadata", str(meta)]) == 0
+    assert "replay: guessed driver ouster from metadata" in capsys.readouterr().out
