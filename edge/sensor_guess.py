@@ -5,10 +5,11 @@ driver whose options class has a ``guess_replay`` attribute (a :class:`ReplayGue
 asked about a :class:`CaptureSummary` of the capture and answers with a
 :class:`ReplayGuess` or None; the most confident answer wins. Nothing here names a driver.
 
-A third-party driver becomes findable by replay with one line in its options class::
+A third-party driver becomes findable by replay with one line in its options class
+(``ClassVar`` keeps it out of the pydantic fields, also for mypy's pydantic plugin)::
 
     class MyLidarOptions(BaseModel):
-        guess_replay = staticmethod(my_guess)   # my_guess(capture) -> ReplayGuess | None
+        guess_replay: ClassVar = staticmethod(my_guess)  # (capture) -> ReplayGuess | None
 
 ``my_guess`` reads ``capture.ports`` (UDP destination port -> payload size -> count),
 ``capture.samples`` (the first payloads of each port and size) and ``capture.candidates``

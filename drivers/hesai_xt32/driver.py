@@ -48,7 +48,7 @@ class Xt32Options(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     ROLE: ClassVar[str] = "lidar"
-    guess_replay = staticmethod(guess_replay)  # edge replay finds the sensor by itself
+    guess_replay: ClassVar = staticmethod(guess_replay)  # edge replay finds the sensor itself
 
     listen: str = Field("0.0.0.0:2368", description="local address:port the sensor sends to")
     calibration: Path | None = Field(None, description="angle-correction CSV; nominal if unset")

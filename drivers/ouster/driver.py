@@ -48,7 +48,7 @@ class OusterOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     ROLE: ClassVar[str] = "lidar"
-    guess_replay = staticmethod(guess_replay)  # edge replay finds the sensor by itself
+    guess_replay: ClassVar = staticmethod(guess_replay)  # edge replay finds the sensor itself
 
     metadata: Path | None = Field(None, description="sensor metadata JSON (flat or nested)")
     sensor_host: str | None = Field(
