@@ -49,6 +49,7 @@ HANDLED = frozenset({"GGA", "GNS", "RMC", "VTG", "ZDA", "HDT", "THS"})
 _TOKEN = re.compile(rb"[$!][^$!\r\n]*")
 _UNPRINTABLE = re.compile(rb"[^\x20-\x7e]")
 _TOD = re.compile(r"(\d{2})(\d{2})(\d{2})(\.\d+)?")
+_STATION = re.compile(r"\d{1,4}")  # differential reference station id, 0000-1023
 _GNS_QUALITY = {"A": 1, "P": 1, "D": 2, "R": 4, "F": 5, "E": 6, "M": 7, "S": 8}
 _EPOCH = dt.date(1970, 1, 1)
 
@@ -118,6 +119,15 @@ def _coord(text: str, hemi: str, is_lat: bool) -> float:
     if minutes >= 60.0 or value > (90.0 if is_lat else 180.0) or hemi not in (pos, neg):
         raise ValueError(f"bad coordinate {text!r} {hemi!r}")
     return -value if hemi == neg else value
+
+
+def _at(fields: list[str], i: int) -> str:
+    """Field ``i``, or '' when the sentence stops before it (older NMEA versions)."""
+    return fields[i] if len(fields) > i else ""
+
+
+def _nan(value: float | None) -> float:
+    return math.nan if value is None else value
 
 
 def _float(text: str | None) -> float | None:
@@ -254,7 +264,9 @@ class NmeaStreamParser:
         if quality == 0:
             self.counters["no_fix"] += 1
             return
-        self._fix(msg, host_rx_ns, quality, msg.data[6], msg.data[7], msg.data[8], out)
+        d = msg.data
+        self._fix(msg, host_rx_ns, quality, d[6], d[7], d[8], _at(d, 10), _at(d, 12),
+                  _at(d, 13), out)
 
     def _gns(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
         if self._recent(("GGA",), host_rx_ns):
@@ -264,19 +276,22 @@ class NmeaStreamParser:
         if quality == 0:
             self.counters["no_fix"] += 1
             return
-        self._fix(msg, host_rx_ns, quality, msg.data[6], msg.data[7], msg.data[8], out)
+        d = msg.data
+        self._fix(msg, host_rx_ns, quality, d[6], d[7], d[8], _at(d, 9), _at(d, 10),
+                  _at(d, 11), out)
 
     def _fix(self, msg: Any, host_rx_ns: int, quality: int, sats: str, hdop: str, alt: str,
-             out: list[Message]) -> None:
+             geoid: str, age: str, station: str, out: list[Message]) -> None:
         lat = _coord(msg.data[1], msg.data[2], True)
         lon = _coord(msg.data[3], msg.data[4], False)
         t, q = self._stamp(msg.data[0], host_rx_ns)
         alt_m = _float(alt)
         if alt_m is not None:
             self._alt = alt_m
-        hd = _float(hdop)
         out.append(GnssFix(self.sensor, t, lat, lon, self._alt if alt_m is None else alt_m,
-                           quality, int(sats or 0), math.nan if hd is None else hd, q))
+                           quality, int(sats or 0), _nan(_float(hdop)), q,
+                           geoid_sep_m=_nan(_float(geoid)), diff_age_s=_nan(_float(age)),
+                           diff_station=station if _STATION.fullmatch(station) else ""))
 
     def _rmc(self, msg: Any, host_rx_ns: int, out: list[Message]) -> None:
         self._seen["RMC"] = host_rx_ns

@@ -116,6 +116,9 @@ class GnssFix:
     num_sats: int = 0
     hdop: float = float("nan")
     time_quality: TimeQuality = TimeQuality.SENSOR
+    geoid_sep_m: float = float("nan")  # geoid above the WGS84 ellipsoid, as the receiver gave it
+    diff_age_s: float = float("nan")  # age of the differential corrections (DGPS/RTK)
+    diff_station: str = ""  # differential reference station id, as the receiver wrote it
 
 
 @dataclass(frozen=True)
@@ -155,6 +158,7 @@ class NavState:
     sog_mps: float = 0.0
     cog_rad: float = 0.0
     valid: bool = True
+    fix: GnssFix | None = None  # the receiver's fix nearest in time (of the antenna), relayed
 
 
 @dataclass(frozen=True)

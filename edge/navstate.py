@@ -4,8 +4,9 @@ The GNSS fixes locate the antenna; :class:`NavState` describes the body origin, 
 antenna's lever arm, rotated by the attitude at that instant, is taken off. Positions are
 interpolated linearly in a local NED frame (which is also right across the antimeridian),
 headings and courses on the circle, and a short extrapolation with SOG/COG covers the time
-between the last fix and "now". Pushes may come from the event loop while a worker thread
-asks for states, so both take a lock.
+between the last fix and "now". The receiver's fix nearest in time rides along unchanged,
+so outputs relay its quality, satellites and HDOP. Pushes may come from the event loop
+while a worker thread asks for states, so both take a lock.
 """
 
 from __future__ import annotations
@@ -24,22 +25,24 @@ TWO_PI = 2.0 * math.pi
 
 
 class _Series:
-    """Time-ordered samples (int64 ns, float64 columns) with a bounded time horizon."""
+    """Time-ordered samples (int64 ns, float64 columns, source message), bounded in time."""
 
     def __init__(self, ncols: int, horizon_ns: int, capacity: int = 256,
                  max_capacity: int = 1 << 16) -> None:
         self.t = np.empty(capacity, dtype=np.int64)
         self.v = np.empty((capacity, ncols), dtype=np.float64)
+        self.msg = np.empty(capacity, dtype=object)
         self.n = 0
         self.horizon_ns = horizon_ns
         self.max_capacity = max_capacity
 
-    def push(self, t_ns: int, values: tuple[float, ...]) -> None:
+    def push(self, t_ns: int, values: tuple[float, ...], msg: object = None) -> None:
         n = self.n
         if n and t_ns <= self.t[n - 1]:
             i = int(np.searchsorted(self.t[:n], t_ns))
             if i < n and self.t[i] == t_ns:  # duplicate time: the newer message wins
                 self.v[i] = values
+                self.msg[i] = msg
                 return
             if self.t[n - 1] - t_ns > self.horizon_ns:  # older than anything we keep
                 return
@@ -52,8 +55,10 @@ class _Series:
         if i < n:  # out of order: shift the newer samples up by one
             self.t[i + 1:n + 1] = self.t[i:n]
             self.v[i + 1:n + 1] = self.v[i:n]
+            self.msg[i + 1:n + 1] = self.msg[i:n]
         self.t[i] = t_ns
         self.v[i] = values
+        self.msg[i] = msg
         self.n = n + 1
 
     def _make_room(self, t_new: int) -> None:
@@ -63,13 +68,17 @@ class _Series:
             cap = 2 * len(self.t)
             t = np.empty(cap, dtype=np.int64)
             v = np.empty((cap, self.v.shape[1]), dtype=np.float64)
+            msg = np.empty(cap, dtype=object)
             t[:self.n], v[:self.n] = self.t[:self.n], self.v[:self.n]
-            self.t, self.v = t, v
+            msg[:self.n] = self.msg[:self.n]
+            self.t, self.v, self.msg = t, v, msg
             return
         keep_from = max(keep_from, 1)
         m = self.n - keep_from
         self.t[:m] = self.t[keep_from:self.n]
         self.v[:m] = self.v[keep_from:self.n]
+        self.msg[:m] = self.msg[keep_from:self.n]
+        self.msg[m:self.n] = None
         self.n = m
 
     def bracket(self, t_ns: int) -> tuple[int, int, float]:
@@ -123,7 +132,7 @@ class NavHistory:
                 vals: tuple[float, ...] = (msg.lat_deg, msg.lon_deg, msg.alt_m)
                 if not all(math.isfinite(v) for v in vals) or abs(msg.lat_deg) > 90:
                     return False
-                self._fix.push(msg.t_ns, vals)
+                self._fix.push(msg.t_ns, vals, msg)
             elif isinstance(msg, Velocity):
                 if not math.isfinite(msg.sog_mps):
                     return False
@@ -158,11 +167,19 @@ class NavHistory:
             sog, cog = self._velocity_at(t_ns)
             heading, roll, pitch = self._attitude_at(t_ns, cog)
             ned, origin, valid = self._antenna_at(t_ns, sog, cog)
+            fix = self._nearest_fix(t_ns)
         lever = geo.body_to_ned(self.antenna_body, heading, roll, pitch)[0]
         lat, lon, alt = geo.ned_to_geodetic(ned - lever, *origin)
         return NavState(t_ns=t_ns, lat_deg=float(lat[0]), lon_deg=float(lon[0]), alt_m=float(alt[0]),
                         heading_rad=heading, roll_rad=roll, pitch_rad=pitch, sog_mps=sog,
-                        cog_rad=cog, valid=valid)
+                        cog_rad=cog, valid=valid, fix=fix)
+
+    def _nearest_fix(self, t_ns: int) -> GnssFix | None:
+        """The receiver's fix nearest ``t_ns`` (the later one on a tie), as it came in."""
+        f = self._fix
+        i, j, w = f.bracket(t_ns)
+        fix = f.msg[j if w >= 0.5 else i]
+        return fix if isinstance(fix, GnssFix) else None
 
     def _antenna_at(self, t_ns: int, sog: float,
                     cog: float) -> tuple[np.ndarray, tuple[float, float, float], bool]:

@@ -1,7 +1,8 @@
 """NMEA 0183 over UDP for chart plotters (sink "nmea_udp").
 
 At steady rates it sends own ship (GGA, RMC, HDT, optionally OSD, relayed from the report's
-nav state, since a plotter places TTM targets from its own fix) and then, for each target,
+nav state, since a plotter places TTM targets from its own fix; the GGA keeps the receiver's
+fix quality, satellites and HDOP) and then, for each target,
 TTM then TLL: one datagram per sentence, each ending CR LF. A track that turns lost is sent
 once with status L; so is one that vanishes from the reports, so that plotters remove it
 instead of freezing it. When reports stop coming for ``stale_after_s`` every target still

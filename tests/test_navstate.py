@@ -162,3 +162,31 @@ def test_rejects_non_finite_and_other_messages() -> None:
     assert not h.push(Attitude("gnss", T0, float("inf")))
     assert not h.push("not a message")  # type: ignore[arg-type]
     assert h.latest() is None
+
+
+def test_the_nearest_fix_rides_along_unchanged() -> None:
+    h = NavHistory(horizon_s=5.0)
+    fixes = [GnssFix("gnss", T0 + k * NS // 10, LAT0, LON0 + 1e-6 * k, quality=4 if k % 3 else 5,
+                     num_sats=k % 40, hdop=0.5 + k / 1000, diff_station=f"{k % 1024:04d}")
+             for k in range(600)]  # past the first capacity and the horizon: shifts and trims
+    for k in (*range(585), 590, 586, 588, 585, 587, 589, *range(591, 600)):  # some out of order
+        h.push(fixes[k])
+    for k in range(560, 600):
+        nav = h.at(fixes[k].t_ns)
+        assert nav is not None
+        assert nav.fix is fixes[k]
+    for k in (561, 587):  # 30 ms after a fix: that fix; 70 ms after: the next one
+        after = h.at(fixes[k].t_ns + 30_000_000)
+        before = h.at(fixes[k].t_ns + 70_000_000)
+        assert after is not None
+        assert before is not None
+        assert after.fix is fixes[k]
+        assert before.fix is fixes[k + 1]
+    newest = h.at(fixes[-1].t_ns + NS // 2)  # extrapolated: still the newest fix
+    assert newest is not None
+    assert newest.fix is fixes[-1]
+    h.push(GnssFix("gnss", fixes[-1].t_ns, LAT0, LON0, quality=2))  # same time: newer wins
+    last = h.latest()
+    assert last is not None
+    assert last.fix is not None
+    assert last.fix.quality == 2

@@ -9,7 +9,6 @@ import math
 import os
 import random
 import socket
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -261,6 +260,29 @@ def test_gns_ths_vtg_and_talker_filter() -> None:
     only_gp, p2 = parse_all(data, host_ns(2019, 4, 12), talkers=["GP"])
     assert only_gp == []
     assert p2.counters["filtered"] == 3
+
+
+def test_gga_and_gns_keep_geoid_and_differential_fields() -> None:
+    host = host_ns(2020, 3, 18)
+    rtk = b"$GNGGA,132819.60,4134.49795459,N,09345.03431408,W,4,10,0.9,278.161,M,-31.442,M,6.6,0133*6C\r\n"
+    (f,) = parse_all(rtk, host)[0]
+    assert isinstance(f, GnssFix)
+    assert (f.quality, f.num_sats, f.hdop, f.alt_m) == (4, 10, 0.9, 278.161)
+    assert (f.geoid_sep_m, f.diff_age_s, f.diff_station) == (-31.442, 6.6, "0133")
+    gns = sentence("GNGNS,132819.70,4134.4979,N,09345.0343,W,RR,14,0.7,278.2,-31.4,1.2,0042,S")
+    plain = sentence("GPGGA,132819.80,4134.4979,N,09345.0343,W,1,07,1.6,278.2,M,,M,,")
+    odd = sentence("GPGGA,132819.90,4134.4979,N,09345.0343,W,2,07,1.6,278.2,M,-31.4,M,3,12a")
+    out, p = parse_all(f"{gns}\r\n".encode(), host)
+    (g,) = out
+    assert (g.quality, g.num_sats, g.geoid_sep_m, g.diff_age_s, g.diff_station) == \
+        (4, 14, -31.4, 1.2, "0042")
+    (a,), _ = parse_all(f"{plain}\r\n".encode(), host)
+    assert math.isnan(a.geoid_sep_m)
+    assert math.isnan(a.diff_age_s)
+    assert a.diff_station == ""
+    (b,), p = parse_all(f"{odd}\r\n".encode(), host)
+    assert (b.diff_age_s, b.diff_station) == (3.0, "")  # not a station id: left out
+    assert p.counters["parse_error"] == 0
 
 
 # --- fuzz -----------------------------------------------------------------------------------

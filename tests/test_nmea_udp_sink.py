@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from edge import geo
 from edge.channel import Latest
 from edge.config import SinkSpec
-from edge.messages import NavState, Target, TargetReport
+from edge.messages import GnssFix, NavState, Target, TargetReport
 from edge.plugins import build_registry
 from plugins.nmea_udp import NmeaUdpOptions, NmeaUdpSink, is_broadcast
 
@@ -94,6 +94,28 @@ def test_is_broadcast() -> None:
     assert not is_broadcast("192.168.1.20")
     assert not is_broadcast("plotter.local")
     assert not is_broadcast("::1")
+
+
+def test_own_ship_gga_relays_the_receivers_fix() -> None:
+    rx = Receiver()
+    sink = make_sink(rx.port, own_ship=["GGA"], sentences=[])
+    fix = GnssFix("gnss", T - 80_000_000, 63.43678, 10.39216, 5.3, quality=4, num_sats=9,
+                  hdop=0.6, geoid_sep_m=40.5, diff_age_s=1.0, diff_station="0021")
+    own = NavState(**{**OWN.__dict__, "fix": fix})
+
+    async def body(reports: Latest[TargetReport]) -> list[bytes]:
+        reports.put(TargetReport(T, own, ()))
+        return await rx.take(1)
+
+    try:
+        (got,) = asyncio.run(_with_sink(sink, body))  # type: ignore[misc]
+    finally:
+        rx.close()
+    gga = parse(got)
+    assert gga.sentence_type == "GGA"
+    assert (gga.gps_qual, gga.num_sats, gga.horizontal_dil) == (4, "09", "0.6")
+    assert (gga.geo_sep, gga.age_gps_data, gga.ref_station_id) == ("40.5", "1.0", "0021")
+    assert gga.latitude == pytest.approx(OWN.lat_deg, abs=1e-7)  # the body origin's
 
 
 def test_burst_order_and_fields() -> None:

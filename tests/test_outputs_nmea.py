@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from edge import geo
-from edge.messages import NavState, Target
+from edge.messages import GnssFix, NavState, Target
 from edge.outputs import nmea
 
 NS = 1_000_000_000
@@ -166,6 +166,54 @@ def test_invalid_nav_says_so() -> None:
     bad = NavState(**{**OWN.__dict__, "valid": False})
     assert parse(nmea.gga(bad, T)).gps_qual == 0
     assert parse(nmea.rmc(bad, T)).status == "V"
+
+
+def test_gga_relays_the_receivers_fix() -> None:
+    # An RTK fixed epoch: the receiver's quality, satellites, HDOP, geoid separation and
+    # differential age/station go out as it gave them; the position stays the body origin's.
+    fix = GnssFix("gnss", T - 50_000_000, 63.437, 10.392, 3.5, quality=4, num_sats=8, hdop=0.72,
+                  geoid_sep_m=39.85, diff_age_s=6.6, diff_station="0133")
+    nav = NavState(**{**OWN.__dict__, "fix": fix})
+    s = nmea.gga(nav, T)
+    g = parse(s)
+    assert g.gps_qual == 4
+    assert g.data[6] == "08"  # two digits, as receivers write it
+    assert g.num_sats == "08"
+    assert float(g.horizontal_dil) == 0.72
+    assert g.geo_sep == "39.85"
+    assert g.geo_sep_units == "M"
+    assert float(g.age_gps_data) == 6.6
+    assert g.ref_station_id == "0133"
+    assert g.latitude == pytest.approx(OWN.lat_deg, abs=1e-7)
+    assert g.longitude == pytest.approx(OWN.lon_deg, abs=1e-7)
+    assert g.altitude == pytest.approx(OWN.alt_m)
+    assert g.timestamp == dt.time(12, 34, 56, 780000, tzinfo=dt.timezone.utc)
+    # Float RTK without differential fields: those stay empty.
+    bare = GnssFix("gnss", T, 63.437, 10.392, quality=5, num_sats=17, hdop=1.0)
+    g = parse(nmea.gga(NavState(**{**OWN.__dict__, "fix": bare}), T))
+    assert (g.gps_qual, g.num_sats, g.horizontal_dil) == (5, "17", "1.0")
+    assert (g.geo_sep, g.age_gps_data, g.ref_station_id) == ("", "", "")
+
+
+def test_gga_of_a_stale_fix_says_no_fix() -> None:
+    fix = GnssFix("gnss", T, 63.437, 10.392, quality=4, num_sats=8, hdop=0.72,
+                  geoid_sep_m=40.5, diff_age_s=1.0, diff_station="0001")
+    g = parse(nmea.gga(NavState(**{**OWN.__dict__, "fix": fix, "valid": False}), T))
+    assert g.gps_qual == 0
+    assert (g.num_sats, g.horizontal_dil, g.geo_sep, g.age_gps_data, g.ref_station_id) == \
+        ("", "", "", "", "")
+
+
+def test_gga_that_would_be_too_long_drops_precision_not_the_fix() -> None:
+    fix = GnssFix("gnss", T, -45.5, -170.5, quality=4, num_sats=12, hdop=12.34,
+                  geoid_sep_m=-107.125, diff_age_s=999.5, diff_station="1023")
+    nav = NavState(**{**OWN.__dict__, "lat_deg": -45.5, "lon_deg": -170.5, "alt_m": -1234.56,
+                      "fix": fix})
+    s = nmea.gga(nav, T)
+    g = parse(s)
+    assert (g.gps_qual, g.num_sats, float(g.horizontal_dil)) == (4, "12", pytest.approx(12.3))
+    assert g.latitude == pytest.approx(-45.5, abs=2e-6)
+    assert g.altitude == pytest.approx(-1234.6)
 
 
 def test_directions_wrap_at_360() -> None:

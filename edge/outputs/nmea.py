@@ -134,13 +134,50 @@ def tll(target: Target, t_ns: int, talker: str = "RA") -> str:
     return _fit_name(f"{talker}TLL," + ",".join(fields), target_name(target))
 
 
+def _short(value: float, decimals: int, limit: float = 1e5) -> str:
+    """At most ``decimals`` decimals, trailing zeros dropped ('' when not finite or huge)."""
+    if not (math.isfinite(value) and abs(value) < limit):
+        return ""
+    return str(round(value, decimals))
+
+
+# GGA precision steps, tried in turn until the sentence fits 82 characters: decimals of
+# minutes, of the altitude, of the geoid separation, of HDOP and differential age, and
+# whether the geoid and differential fields are sent at all.
+_GGA_STEPS = ((5, 2, 3, 2, True), (5, 1, 1, 2, True), (4, 1, 1, 1, True), (4, 1, 1, 1, False))
+
+
+def _gga_body(nav: NavState, t_ns: int, talker: str,
+              step: tuple[int, int, int, int, bool]) -> str:
+    pos, alt_dec, geo_dec, dec, extras = step
+    lat, ns = format_lat(nav.lat_deg, pos)
+    lon, ew = format_lon(nav.lon_deg, pos)
+    fix = nav.fix if nav.valid else None
+    quality, sats, hdop, geoid, age, station = ("1" if nav.valid else "0"), "", "", "", "", ""
+    if fix is not None:
+        quality = str(min(max(fix.quality, 0), 9))
+        sats = f"{fix.num_sats:02d}" if 0 < fix.num_sats < 100 else ""
+        hdop = _short(fix.hdop, dec, 100.0)
+        if extras:
+            geoid = _short(fix.geoid_sep_m, geo_dec, 1e3)
+            age, station = _short(fix.diff_age_s, dec, 1e4), fix.diff_station
+    return (f"{talker}GGA,{utc_hms(t_ns)},{lat},{ns},{lon},{ew},{quality},{sats},{hdop},"
+            f"{_num(nav.alt_m, alt_dec)},M,{geoid},M,{age},{station}")
+
+
 def gga(nav: NavState, t_ns: int, talker: str = "GP") -> str:
-    """GGA of the body origin: quality 1 when ``nav.valid``, else 0 (no fix)."""
-    lat, ns = format_lat(nav.lat_deg)
-    lon, ew = format_lon(nav.lon_deg)
-    quality = "1" if nav.valid else "0"
-    body = (f"{talker}GGA,{utc_hms(t_ns)},{lat},{ns},{lon},{ew},{quality},,,"
-            f"{_num(nav.alt_m, 1)},M,,M,,")
+    """GGA of the body origin at ``t_ns``, relaying the receiver's fix (``nav.fix``).
+
+    Fix quality, satellites in use, HDOP, geoid separation and differential age and station
+    are the receiver's, as it gave them; quality 0 (and none of them) when ``nav`` is not
+    valid, quality 1 when it carries no fix. A sentence that would pass 82 characters
+    drops precision (first of the altitude and geoid separation, then 4 decimals of
+    minutes, about 20 cm), then the geoid and differential fields.
+    """
+    for step in _GGA_STEPS:
+        body = _gga_body(nav, t_ns, talker, step)
+        if len(body) + 6 <= MAX_LEN:  # $, *hh, CR LF
+            break
     return sentence(body)
 
 
