@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import pytest
 from pydantic import BaseModel
@@ -90,11 +90,11 @@ def _broken(capture: CaptureSummary) -> ReplayGuess | None:
 
 class ToyOptions(BaseModel):
     listen: str = "0.0.0.0:7000"
-    guess_replay = staticmethod(_ours)
+    guess_replay: ClassVar = staticmethod(_ours)
 
 
 class BrokenOptions(BaseModel):
-    guess_replay = staticmethod(_broken)
+    guess_replay: ClassVar = staticmethod(_broken)
 
 
 class ToyPlugin:
