@@ -10,10 +10,10 @@ sensors:
     driver: hesai_xt32
     listen: "0.0.0.0:2368"
     max_range_m: 200.0
-    gps_listen: "0.0.0.0:10112"   # push dest_gps_port 10112 with firmware_configs: 10110 is NMEA out
+    gps_listen: "0.0.0.0:10112"   # firmware_configs/hesai_xt32 pushes it (10110 is NMEA out)
     ptc_host: "192.168.1.201"     # reads the unit's own angle calibration at start-up
     rpm: 600
-    return_mode: dual
+    return_mode: dual             # as firmware_configs/hesai_xt32/settings.yaml sets it
     mount: {x: 2.1, y: 0.0, z: -1.8}
   gnss:
     driver: nmea_gnss
