@@ -87,14 +87,19 @@ def kernel_drops(sock: socket.socket) -> int | None:
     return None
 
 
+Source = tuple[str, int]  # (host, port) a datagram came from
+OnDatagram = Callable[[bytes, int], None]  # (payload, host receive time ns)
+OnSourcedDatagram = Callable[[bytes, int, Source], None]  # ... and where it came from
+
+
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes, int], None],
+    def __init__(self, on_datagram: OnSourcedDatagram,
                  on_error: Callable[[Exception], None]) -> None:
         self._on_datagram = on_datagram
         self._on_error = on_error
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self._on_datagram(data, time.time_ns())
+        self._on_datagram(data, time.time_ns(), (addr[0], addr[1]))
 
     def error_received(self, exc: Exception) -> None:
         self._on_error(exc)
@@ -119,11 +124,22 @@ def open_socket(host: str, port: int, rcvbuf: int = DEFAULT_RCVBUF,
 
 
 async def open_receiver(
-    host: str, port: int, on_datagram: Callable[[bytes, int], None],
+    host: str, port: int, on_datagram: OnDatagram,
     on_error: Callable[[Exception], None] = lambda exc: None,
     rcvbuf: int = DEFAULT_RCVBUF,
 ) -> tuple[asyncio.DatagramTransport, socket.socket, BufferReport]:
     """Bind a UDP receiver; ``on_datagram(payload, host_rx_ns)`` runs on the event loop."""
+    return await open_sourced_receiver(host, port, lambda data, rx_ns, _src: on_datagram(
+        data, rx_ns), on_error, rcvbuf)
+
+
+async def open_sourced_receiver(
+    host: str, port: int, on_datagram: OnSourcedDatagram,
+    on_error: Callable[[Exception], None] = lambda exc: None,
+    rcvbuf: int = DEFAULT_RCVBUF,
+) -> tuple[asyncio.DatagramTransport, socket.socket, BufferReport]:
+    """:func:`open_receiver` for drivers that judge senders: ``on_datagram(payload,
+    host_rx_ns, (source_host, source_port))``."""
     sock, report = open_socket(host, port, rcvbuf)
     loop = asyncio.get_running_loop()
     transport, _ = await loop.create_datagram_endpoint(

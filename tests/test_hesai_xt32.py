@@ -506,14 +506,14 @@ def test_unbindable_address_raises_device_open_error(real):
 def test_socket_error_raises_driver_error(real, monkeypatch, udp_port):
     import drivers.hesai_xt32.driver as mod
 
-    real_open = mod.open_receiver
+    real_open = mod.open_sourced_receiver
 
     async def failing_open(host, port, on_datagram, on_error, rcvbuf):
         result = await real_open(host, port, on_datagram, on_error, rcvbuf=rcvbuf)
         asyncio.get_running_loop().call_later(0.05, on_error, OSError(101, "Network is unreachable"))
         return result
 
-    monkeypatch.setattr(mod, "open_receiver", failing_open)
+    monkeypatch.setattr(mod, "open_sourced_receiver", failing_open)
     driver = make_driver(f"127.0.0.1:{udp_port}", real)
     with pytest.raises(DriverError, match="unreachable"):
         asyncio.run(asyncio.wait_for(driver.run(lambda m: None), 5))

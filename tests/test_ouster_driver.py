@@ -377,7 +377,7 @@ def test_fuzz_nothing_escapes_and_everything_is_counted(recordings):
         total += n + n // 10
         rejected = sum(v for k, v in c.items() if k.startswith("rejected_"))
         assert c["packets"] == n == (c["accepted"] + c["duplicates"] + c["late_packets"]
-                                     + rejected)
+                                     + c["stale_or_foreign"] + rejected)
         assert c["imu_packets"] == n // 10 == c["imu_accepted"] + c["imu_rejected"]
         assert frames == c["frames"] > 0
         assert rejected > n // 5
@@ -506,17 +506,17 @@ def test_driver_rebinds_after_its_socket_fails(recordings, monkeypatch):
     payloads, _, _, meta = recording(recordings, OS2)
     port = free_udp_port()
     driver = make_driver(meta, lidar_port=port)
-    real_open = mod.open_receiver
+    real_open = mod.open_sourced_receiver
 
     async def failing_open(host, port, on_datagram, on_error, rcvbuf):
         result = await real_open(host, port, on_datagram, on_error, rcvbuf=rcvbuf)
         asyncio.get_running_loop().call_later(0.05, on_error, OSError(100, "Network is down"))
         return result
 
-    monkeypatch.setattr(mod, "open_receiver", failing_open)
+    monkeypatch.setattr(mod, "open_sourced_receiver", failing_open)
     with pytest.raises(DriverError, match="Network is down"):
         asyncio.run(asyncio.wait_for(driver.run(lambda m: None), 5))
-    monkeypatch.setattr(mod, "open_receiver", real_open)
+    monkeypatch.setattr(mod, "open_sourced_receiver", real_open)
     frames: list = []
 
     async def again() -> None:  # what the supervisor does: run the same driver again

@@ -29,6 +29,7 @@ from drivers.hesai_xt32.protocol import (
     inspect_packet,
 )
 from edge.messages import Frame, Message, PointCloud, TimeQuality
+from edge.stream_time import StreamTimeGate
 from edge.timebase import judge_sensor_clock
 
 if TYPE_CHECKING:
@@ -56,6 +57,8 @@ class FrameAssembler:
     packet is decoded with the rotation it closes and again with the one it opens: each
     point goes to the rotation its corrected azimuth falls in, as in nebula.
     ``clock_locked`` (set from the GPS packets' PPS flag) makes plausible sensor times GNSS.
+    A packet whose time does not fit the stream (``time_gate``) is counted and dropped before
+    it can touch the rotation, the sequence check or the clock judgement.
     """
 
     def __init__(
@@ -93,6 +96,9 @@ class FrameAssembler:
         self._host_clock_logged = False
         self.clock_locked = False
         self.last_stats: FrameStats | None = None
+        # A packet more than two rotations from the stream's time is stale or foreign.
+        self.time_gate = StreamTimeGate(sensor, self.counters,
+                                        int(2 * 60e9 / (o.rpm or 600)))
 
     @classmethod
     def from_options(cls, sensor: str, options: Xt32Options,
@@ -106,9 +112,11 @@ class FrameAssembler:
         """Take one UDP payload; return the rotation it completes, if any."""
         counters = self.counters
         counters["packets"] += 1
-        reason, _, last_az, seq = inspect_packet(payload)
+        reason, _, last_az, seq, t_ns = inspect_packet(payload)
         if reason is not None:
             counters[f"rejected_{reason}"] += 1
+            return None
+        if not self.time_gate.admit(t_ns, host_rx_ns):  # before it can touch sequence or cut
             return None
         if self._last_seq is not None:
             gap = (seq - self._last_seq - 1) & 0xFFFFFFFF

@@ -27,15 +27,24 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.hesai_xt32.assembler import FrameAssembler, FrameStats, Xt32Decoder
 from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration, parse_angles
 from drivers.hesai_xt32.gps import DEFAULT_GPS_PORT
-from drivers.hesai_xt32.protocol import DEFAULT_MAX_RANGE_M, DEFAULT_MIN_RANGE_M
+from drivers.hesai_xt32.protocol import DEFAULT_MAX_RANGE_M, DEFAULT_MIN_RANGE_M, inspect_packet
 from drivers.hesai_xt32.ptc import PTC_PORT, RETURN_MODE_CODES, read_sensor_info, return_mode_name
 from drivers.hesai_xt32.replay_guess import guess_replay
 from edge.config import SensorSpec
+from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import PointCloud
 from edge.pcap import read_udp
-from edge.udp import DEFAULT_RCVBUF, kernel_drops, open_receiver, parse_hostport, validate_hostport
+from edge.source_filter import SourceFilter, resolve_source
+from edge.udp import (
+    DEFAULT_RCVBUF,
+    Source,
+    kernel_drops,
+    open_sourced_receiver,
+    parse_hostport,
+    validate_hostport,
+)
 
 __all__ = ["FrameAssembler", "FrameStats", "Xt32Decoder", "Xt32Driver", "Xt32Options",
            "replay_pcap"]
@@ -65,6 +74,13 @@ class Xt32Options(BaseModel):
                                                "null disables")
     ptc_host: str | None = Field(None, description="sensor address: read calibration, config "
                                                    "and status over PTC (TCP) at start")
+    sensor_address: str | None = Field(
+        None, description="host or host:port the sensor sends from; datagrams from anywhere "
+                          "else are dropped. Unset: ptc_host's address, else learned from the "
+                          "stream (reported in the status)")
+    max_decode_exceptions: int = Field(
+        DEFAULT_MAX_CONSECUTIVE, ge=1, description="decoder exceptions in a row that fail "
+                                                   "the driver (the supervisor restarts it)")
     ptc_port: int = Field(PTC_PORT, ge=1, le=65535)
     ptc_timeout_s: float = Field(3.0, gt=0, le=60)
     rpm: Literal[600, 1200] | None = Field(None, description="expected spin rate; a sensor "
@@ -77,6 +93,13 @@ class Xt32Options(BaseModel):
     @classmethod
     def _listen(cls, value: str) -> str:
         return validate_hostport(value)
+
+    @field_validator("sensor_address")
+    @classmethod
+    def _sensor_address(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_hostport(value, 0)
+        return value
 
     @field_validator("gps_listen")
     @classmethod
@@ -144,6 +167,8 @@ class Xt32Driver(Driver):
         self.notes["calibration"] = self.calibration.source
         self._decoder: Xt32Decoder | None = None
         self._ptc_rpm: int | None = None
+        self.guard = DecodeGuard(self.name, self.counters,
+                                 max_consecutive=self.options.max_decode_exceptions)
 
     @property
     def expected_period_s(self) -> float:
@@ -201,40 +226,63 @@ class Xt32Driver(Driver):
             self.counters["internal_errors"] += 1
             _LOG.exception("%s: reading the sensor over PTC failed", self.name)
 
+    async def _source_filter(self) -> SourceFilter:
+        """Who the sensor is: ``sensor_address``, else ``ptc_host``'s address (the port
+        learned), else learned from the stream."""
+        text = self.options.sensor_address or self.options.ptc_host
+        host, port = await resolve_source(text) if text else (None, None)
+
+        def key(payload: bytes) -> int | None:  # the packet's time, for learning the source
+            check = inspect_packet(payload)
+            return check[4] if check[0] is None else None
+
+        return SourceFilter(self.name, key, self.counters, self.notes, host=host, port=port)
+
     async def run(self, publish: Publish) -> None:
         opts = self.options
         decoder = Xt32Decoder(self.name, opts, self.calibration, self.counters, self.notes)
         self._decoder = decoder
         loop = asyncio.get_running_loop()
         failed: asyncio.Future[None] = loop.create_future()
+        source = await self._source_filter()
+        guard = self.guard
 
-        def receiver(stream: str) -> Callable[[bytes, int], None]:
-            def on_datagram(data: bytes, host_rx_ns: int) -> None:
+        def receiver(stream: str) -> Callable[[bytes, int, Source], None]:
+            def on_datagram(data: bytes, host_rx_ns: int, src: Source) -> None:
+                if not (source.admit(data, src, host_rx_ns) if stream == "points"
+                        else source.same_host(src)):
+                    return
+                if source.backlog:  # the packets that proved the sensor's address
+                    for old, old_rx in source.take_backlog():
+                        handle(old, old_rx)
+                handle(data, host_rx_ns)
+
+            def handle(data: bytes, host_rx_ns: int) -> None:
                 try:
                     self.raw(stream, data, host_rx_ns)
                 except Exception:  # a recorder's failure must not stop the sensor
                     self.counters["tap_errors"] += 1
-                try:
-                    messages = decoder.feed(stream, data, host_rx_ns)
-                except Exception:  # a decoder bug must not take the daemon down
-                    self.counters["internal_errors"] += 1
-                    _LOG.exception("%s: %s packet handling failed", self.name, stream)
-                    return
-                for msg in messages:
+                messages = guard.call(decoder.feed, stream, data, host_rx_ns)
+                for msg in messages or ():
                     publish(msg)
                     self.mark_published()
             return on_datagram
 
-        def on_error(exc: Exception) -> None:
+        def fail(exc: Exception) -> None:
             if not failed.done():
-                failed.set_exception(DriverError(f"{self.name}: UDP socket error: {exc}"))
+                failed.set_exception(exc)
+
+        def on_error(exc: Exception) -> None:
+            fail(DriverError(f"{self.name}: UDP socket error: {exc}"))
+
+        guard.arm(fail)
 
         def on_gps_error(exc: Exception) -> None:
             self.counters["gps_socket_errors"] += 1
 
         host, port = parse_hostport(opts.listen, DEFAULT_PORT)
         try:
-            transport, sock, report = await open_receiver(
+            transport, sock, report = await open_sourced_receiver(
                 host, port, receiver("points"), on_error, rcvbuf=opts.rcvbuf_bytes)
         except OSError as err:
             raise DeviceOpenError(f"{self.name}: cannot listen on {opts.listen}: {err}") from err
@@ -250,8 +298,8 @@ class Xt32Driver(Driver):
             assert opts.gps_listen is not None
             ghost, gport = parse_hostport(opts.gps_listen, DEFAULT_GPS_PORT)
             try:
-                t, gsock, _ = await open_receiver(ghost, gport, receiver("gps"), on_gps_error,
-                                                  rcvbuf=1 << 20)
+                t, gsock, _ = await open_sourced_receiver(ghost, gport, receiver("gps"),
+                                                          on_gps_error, rcvbuf=1 << 20)
             except OSError as err:
                 if "gps_listen_error" not in self.notes:
                     _LOG.warning("%s: cannot listen for GPS packets on %s (%s); retrying "

@@ -134,8 +134,15 @@ def packet_time_ns(utc: tuple[int, ...] | bytes, timestamp_us: int) -> int:
 
 
 # What the frame assembler needs from one packet: (reason or None, first block azimuth,
-# last block azimuth, UDP sequence). A plain tuple: a NamedTuple costs more than the unpack.
-PacketCheck = tuple[str | None, int, int, int]
+# last block azimuth, UDP sequence, packet time ns or 0 when rejected). A plain tuple: a
+# NamedTuple costs more than the unpack.
+PacketCheck = tuple[str | None, int, int, int, int]
+
+
+@lru_cache(maxsize=64)
+def _hour_s(year: int, month: int, day: int, hour: int) -> int:
+    """Unix seconds at the start of an hour (packets share it for an hour: cached)."""
+    return calendar.timegm((1900 + year, month, day, hour, 0, 0, 0, 0, 0))
 
 _MODES = frozenset(RETURN_MODES)
 _DUALS = frozenset(DUAL_MODES)
@@ -149,7 +156,7 @@ def inspect_packet(payload: bytes) -> PacketCheck:
     first/last block azimuth and UDP sequence number."""
     n = len(payload)
     if n != PACKET_SIZE:
-        return ("short" if n < PACKET_SIZE else "long", 0, 0, 0)
+        return ("short" if n < PACKET_SIZE else "long", 0, 0, 0, 0)
     f = _FIELDS.unpack(payload)
     mode = f[13]
     if (f[0] == PREFIX and f[1] == N_CHANNELS and f[2] == N_BLOCKS and f[3]
@@ -157,7 +164,11 @@ def inspect_packet(payload: bytes) -> PacketCheck:
             and max(f[5:13]) < FULL_TURN and f[20] < 1_000_000
             and (f[14] == 0 or (1 <= f[15] <= 12 and 1 <= f[16] <= 31 and f[17] < 24
                                 and f[18] < 60 and f[19] < 61))):
-        return None, f[5], f[12], f[21]  # the common case, in one test
+        if f[14]:
+            secs = _hour_s(f[14], f[15], f[16], f[17]) + f[18] * 60 + f[19]
+        else:  # year 0: bytes 2..5 are big-endian Unix seconds
+            secs = f[16] << 24 | f[17] << 16 | f[18] << 8 | f[19]
+        return None, f[5], f[12], f[21], secs * 1_000_000_000 + f[20] * 1000  # the common case
     prefix, lasers, blocks, dis, n_ret, *az, mode, y, mo, d, h, mi, s, us, seq = f
     if prefix != PREFIX:
         reason = "bad_sop" if prefix[:2] != PREFIX[:2] else "bad_version"
@@ -171,7 +182,7 @@ def inspect_packet(payload: bytes) -> PacketCheck:
         reason = "bad_azimuth"
     else:
         reason = "bad_time"
-    return reason, az[0], az[-1], seq
+    return reason, az[0], az[-1], seq, 0
 
 
 def check_packet(payload: bytes) -> str | None:

@@ -31,6 +31,7 @@ from drivers.ouster.protocol import (
     peek,
 )
 from edge.messages import Frame, PointCloud, TimeQuality
+from edge.stream_time import StreamTimeGate
 from edge.timebase import ClockVerdict, judge_sensor_clock
 
 _LOG = logging.getLogger(__name__)
@@ -145,7 +146,12 @@ def crc_policy(info: SensorInfo, verify: bool = True) -> str:
 
 
 class FrameAssembler:
-    """Packets in, frames out; malformed packets are counted in ``counters``, never raised."""
+    """Packets in, frames out; malformed packets are counted in ``counters``, never raised.
+
+    A packet whose column time does not fit the stream's (``time_gate``: more than two frame
+    periods away) is counted ``stale_or_foreign`` and dropped before it can open or close a
+    frame or reach the clock judgement.
+    """
 
     def __init__(self, sensor: str, info: SensorInfo, *, counters: Counter[str] | None = None,
                  notes: dict[str, Any] | None = None, min_range_m: float = 0.0,
@@ -188,6 +194,22 @@ class FrameAssembler:
         self._fid_at = lay.frame_id_offset
         self._mid_at = (lay.mid_offset(0), lay.mid_offset(cpp - 1))
         self._ts_at = lay.mid_offset(cpp - 1) - 8
+        # A packet more than two frames from the stream's time is stale or foreign.
+        self.time_gate = StreamTimeGate(sensor, self.counters, int(2e9 / info.fps))
+
+    def packet_time(self, payload: bytes) -> int | None:
+        """The sensor time of a lidar packet of this layout; None when it is not one
+        (what the driver learns the sensor's address from)."""
+        if len(payload) != self._size:
+            return None
+        if self._fid_at == 2 and payload[0] | payload[1] << 8 != PACKET_TYPE_LIDAR:
+            return None
+        at, at_last = self._mid_at
+        first = payload[at] | payload[at + 1] << 8
+        if first % self._cpp or first >= self._width or \
+                payload[at_last] | payload[at_last + 1] << 8 != first + self._cpp - 1:
+            return None
+        return int.from_bytes(payload[self._ts_at:self._ts_at + 8], "little")
 
     @property
     def open(self) -> bool:
@@ -221,6 +243,9 @@ class FrameAssembler:
                 f"measurement ids reach {last}, but the metadata says {self._width} columns "
                 f"per frame ({self.info.lidar_mode}): the sensor's lidar_mode differs")
             return []
+        ts = int.from_bytes(payload[self._ts_at:self._ts_at + 8], "little")
+        if not self.time_gate.admit(ts, host_rx_ns):  # before it can open or close a frame
+            return []
         out: list[PointCloud] = []
         if fid != self._fid:
             if fid in self._recent:
@@ -241,7 +266,7 @@ class FrameAssembler:
         self._n_in_window += self._expected_b[index]
         c["accepted"] += 1
         self._last_rx = host_rx_ns
-        self._last_ts = int.from_bytes(payload[self._ts_at:self._ts_at + 8], "little")
+        self._last_ts = ts
         if self._n_in_window == self._n_expected:
             out.append(self._emit())
         return out

@@ -30,11 +30,20 @@ from drivers.ouster.metadata import (
 from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
 from drivers.ouster.replay_guess import guess_replay
 from edge.config import SensorSpec
+from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import Message, PointCloud
 from edge.pcap import read_udp
-from edge.udp import DEFAULT_RCVBUF, kernel_drops, open_receiver, parse_hostport, validate_hostport
+from edge.source_filter import SourceFilter, resolve_source
+from edge.udp import (
+    DEFAULT_RCVBUF,
+    Source,
+    kernel_drops,
+    open_sourced_receiver,
+    parse_hostport,
+    validate_hostport,
+)
 
 _LOG = logging.getLogger(__name__)
 LIDAR_PORT = 7502
@@ -64,11 +73,25 @@ class OusterOptions(BaseModel):
     ptp_utc_offset_s: float = Field(
         37.0, ge=0, le=100, description="PTP time (TAI) minus UTC, used in TIME_FROM_PTP_1588")
     http_timeout_s: float = Field(5.0, gt=0)
+    sensor_address: str | None = Field(
+        None, description="host or host:port the sensor sends from; datagrams from anywhere "
+                          "else are dropped. Unset: sensor_host's address, the port learned; "
+                          "else learned from the stream (reported in the status)")
+    max_decode_exceptions: int = Field(
+        DEFAULT_MAX_CONSECUTIVE, ge=1, description="decoder exceptions in a row that fail "
+                                                   "the driver (the supervisor restarts it)")
 
     @field_validator("lidar_listen", "imu_listen")
     @classmethod
     def _listen(cls, value: str | None) -> str | None:
         return value if value is None else validate_hostport(value)
+
+    @field_validator("sensor_address")
+    @classmethod
+    def _sensor_address(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_hostport(value, 0)
+        return value
 
     @model_validator(mode="after")
     def _check(self) -> OusterOptions:
@@ -195,6 +218,8 @@ class OusterDriver(Driver):
             self.notes["metadata"] = str(self.options.metadata)
         self._decoder: OusterDecoder | None = None
         self._metadata_json: bytes | None = None  # what the sensor's HTTP API answered
+        self.guard = DecodeGuard(self.name, self.counters,
+                                 max_consecutive=self.options.max_decode_exceptions)
 
     def _sensor_info(self) -> SensorInfo:
         """The metadata: from the file, else fetched once from the sensor (blocking)."""
@@ -217,6 +242,16 @@ class OusterDriver(Driver):
             return RecordedMetadataDecoder(self.name, self.options)
         return OusterDecoder(self.name, self._sensor_info(), self.options)
 
+    async def _source_filter(self, decoder: OusterDecoder) -> SourceFilter:
+        """Who the sensor is: ``sensor_address``, else ``sensor_host``'s address (the port
+        learned), else learned from the stream."""
+        o = self.options
+        text = o.sensor_address or (parse_hostport(o.sensor_host, 80)[0] if o.sensor_host
+                                    else None)
+        host, port = await resolve_source(text) if text else (None, None)
+        return SourceFilter(self.name, decoder.assembler.packet_time, self.counters, self.notes,
+                            host=host, port=port)
+
     async def run(self, publish: Publish) -> None:
         opts = self.options
         loop = asyncio.get_running_loop()
@@ -232,26 +267,41 @@ class OusterDriver(Driver):
         decoder.flush()  # a frame cut by the last failure is not glued to new packets
         failed: asyncio.Future[None] = loop.create_future()
         last_lidar = [time.monotonic()]  # when the last lidar datagram came
+        source = await self._source_filter(decoder)
+        guard = self.guard
 
-        def receiver(stream: str) -> Callable[[bytes, int], None]:
-            def on_datagram(data: bytes, rx_ns: int) -> None:
+        def receiver(stream: str) -> Callable[[bytes, int, Source], None]:
+            def on_datagram(data: bytes, rx_ns: int, src: Source) -> None:
                 if stream == "lidar":
+                    if not source.admit(data, src, rx_ns):
+                        return
                     last_lidar[0] = time.monotonic()
+                    if source.backlog:  # the packets that proved the sensor's address
+                        for old, old_rx in source.take_backlog():
+                            handle(old, old_rx)
+                elif not source.same_host(src):
+                    return
+                handle(data, rx_ns)
+
+            def handle(data: bytes, rx_ns: int) -> None:
                 try:
                     self.raw(stream, data, rx_ns)
-                    messages = decoder.feed(stream, data, rx_ns)
-                except Exception:  # a decoder or tap bug must not take the daemon down
-                    self.counters["internal_errors"] += 1
-                    _LOG.exception("%s: %s packet handling failed", self.name, stream)
-                    return
-                for message in messages:
+                except Exception:  # a recorder's failure must not stop the sensor
+                    self.counters["tap_errors"] += 1
+                messages = guard.call(decoder.feed, stream, data, rx_ns)
+                for message in messages or ():
                     publish(message)
                     self.mark_published()
             return on_datagram
 
-        def on_error(exc: Exception) -> None:
+        def fail(exc: Exception) -> None:
             if not failed.done():
-                failed.set_exception(DriverError(f"{self.name}: UDP socket error: {exc}"))
+                failed.set_exception(exc)
+
+        def on_error(exc: Exception) -> None:
+            fail(DriverError(f"{self.name}: UDP socket error: {exc}"))
+
+        guard.arm(fail)
 
         transports: list[asyncio.DatagramTransport] = []
         socks: list[tuple[str, Any]] = []
@@ -262,7 +312,7 @@ class OusterDriver(Driver):
                     continue
                 host, port = parse_hostport(listen, port)
                 try:
-                    transport, sock, report = await open_receiver(
+                    transport, sock, report = await open_sourced_receiver(
                         host, port, receiver(stream), on_error, rcvbuf=opts.rcvbuf_bytes)
                 except OSError as err:
                     raise DeviceOpenError(
