@@ -27,7 +27,8 @@ typecheck: $(STAMP)
 	$(BIN)/mypy
 
 bench: $(STAMP)
-	$(BIN)/pip install --quiet -e '.[bench]'
+	@# one resolve over the test and bench sets, so neither breaks the other's pins
+	$(BIN)/pip install --quiet -e '.[dev,bench]'
 	@# Open3D's wheel links libusb; Debian names the package libusb-1.0-0
 	-@ldconfig -p | grep -q libusb-1.0 || apt-get install -y -q libusb-1.0-0 >/dev/null
 	$(BIN)/python bench/bench_xt32_decode.py
