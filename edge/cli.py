@@ -17,7 +17,7 @@ from edge.config import Config, Mount, load_config, validate_config
 from edge.errors import ConfigError, PluginError
 from edge.messages import Frame, Message, PointCloud, TargetReport
 from edge.plugins import Registry, build_registry
-from edge.status import report_targets
+from edge.status import json_safe, report_targets
 
 EXIT_CONFIG = 2
 
@@ -72,8 +72,8 @@ class _ReportLog:
     def __call__(self, report: TargetReport) -> None:
         if self._f is not None:
             own = dataclasses.asdict(report.own) if report.own is not None else None
-            self._f.write(json.dumps({"t_ns": report.t_ns, "own": own,
-                                      "targets": report_targets(report)}) + "\n")
+            line = {"t_ns": report.t_ns, "own": own, "targets": report_targets(report)}
+            self._f.write(json.dumps(json_safe(line)) + "\n")  # NaN (no HDOP...) -> null
 
     def close(self) -> None:
         if self._f is not None:

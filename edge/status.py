@@ -116,17 +116,17 @@ def _jsonable(obj: Any) -> Any:
 
 
 def to_json(status: Mapping[str, Any]) -> str:
-    return json.dumps(_clean(status), indent=2, default=_jsonable)
+    return json.dumps(json_safe(status), indent=2, default=_jsonable)
 
 
-def _clean(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
     """NaN and infinities become null: JSON has no spelling for them."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, Mapping):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
     return obj
 
 

@@ -18,6 +18,10 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.integration
 
 
+def _not_json(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
 def test_demo_recording_replays_to_the_truth(tmp_path):
     rec, truth, targets = tmp_path / "rec", tmp_path / "truth.jsonl", tmp_path / "t.jsonl"
     demo = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "WARNING", "demo",
@@ -37,7 +41,9 @@ def test_demo_recording_replays_to_the_truth(tmp_path):
         r = json.loads(line)
         tracks[r["id"]].append((r["t_ns"], r["lat"], r["lon"]))
     truth_at = {k: np.array(v) for k, v in tracks.items()}
-    reports = [json.loads(line) for line in targets.read_text().splitlines()]
+    # strict JSON (jq reads it): no NaN for the fix fields a receiver left empty
+    reports = [json.loads(line, parse_constant=_not_json) for line in
+               targets.read_text().splitlines()]
     placed = [(rep["t_ns"], t) for rep in reports for t in rep["targets"] if t["status"] == "T"]
     assert len(placed) > 20
     near = 0

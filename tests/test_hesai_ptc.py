@@ -138,8 +138,8 @@ def test_config_reply_layout() -> None:
 
 # -- against the simulated sensor ---------------------------------------------------------
 
-def make_sim(lidar_port: int, gps_port: int, **opts: object) -> HesaiXt32Sim:
-    clock = SimClock(None, speed=0)  # as fast as possible, from now
+def make_sim(lidar_port: int, gps_port: int, speed: float = 0, **opts: object) -> HesaiXt32Sim:
+    clock = SimClock(None, speed=speed)  # 0: as fast as possible, from now
     data = {"origin": {"lat": 63.44, "lon": 10.4}, "spray": {"points_per_frame": 0},
             "water": {"return_probability": 0.0},
             "targets": [{"id": "s", "class": "ship", "position": {"north": 40, "east": 0}}]}
@@ -204,7 +204,9 @@ def test_driver_reads_ptc_and_follows_a_switch_to_dual(caplog: pytest.LogCapture
 
     async def main() -> Xt32Driver:
         lp, gp = free_udp_port(), free_udp_port()
-        dev = make_sim(lp, gp)
+        # in real time: a fast-forwarded standby would jump the sensor clock by minutes, which
+        # the driver rightly takes for a clock step (no real head does that)
+        dev = make_sim(lp, gp, speed=1)
         task, host, port = await started(dev)
         drv = Xt32Driver(SensorSpec("lidar", "hesai_xt32", Mount(), Xt32Options(
             listen=f"127.0.0.1:{lp}", gps_listen=f"127.0.0.1:{gp}", ptc_host=host,
@@ -246,7 +248,8 @@ def test_driver_reads_ptc_and_follows_a_switch_to_dual(caplog: pytest.LogCapture
         return drv
 
     drv = asyncio.run(asyncio.wait_for(main(), 60))
-    assert drv.counters["sequence_gaps"] == 0  # settings changes kept the sequence whole
+    # settings changes kept the sequence whole
+    assert drv.counters["sequence_gaps"] == 0, str(dict(drv.counters))
     # each difference reported once, however many rotations showed it
     mode_logs = [r for r in caplog.records if "return mode" in r.getMessage()]
     rpm_logs = [r for r in caplog.records if "rpm" in r.getMessage()]
@@ -387,4 +390,4 @@ def test_push_tool_rejects_a_bad_file(tmp_path: Path) -> None:
     assert main(["--host", "127.0.0.1", str(bad)]) == 2
     shipped = load_settings(REPO / "firmware_configs" / "hesai_xt32" / "settings.yaml")
     assert shipped.wanted()["spin_rate"] == 600
-    assert shipped.wanted()["dest_gps_udp_port"] == 10110
+    assert shipped.wanted()["dest_gps_udp_port"] == 10112  # pushed off the NMEA port (firmware_configs)
