@@ -89,8 +89,9 @@ class ReplayGuess:
 
     ``confidence`` is 0..1; the packets weigh most, so that a stray file cannot outvote
     them. By convention: 0.5 when the packets are the device's, plus 0.2 for a file beside
-    the capture that parses as the driver's or 0.3 for one given with ``--metadata``. ``needs`` says what is missing to decode (e.g. "its metadata
-    JSON: give --metadata FILE") when the packets are recognised but cannot be replayed.
+    the capture that parses as the driver's or 0.3 for one given with ``--metadata``.
+    ``needs`` says what is missing to decode (e.g. "its metadata JSON: give --metadata
+    FILE") when the packets are recognised but cannot be replayed.
     """
 
     confidence: float
