@@ -340,8 +340,7 @@ def test_a_missing_right_device_is_a_clear_error(server: PartServer) -> None:
     drv = make(server.url, right={"device": "/dev/video-not-here"})
     with pytest.raises(DeviceOpenError, match="does not exist"):
         asyncio.run(drv.run(lambda m: None))
-    with pytest.raises(NotImplementedError, match="recorded raw"):
-        drv.make_decoder()
+    drv.make_decoder()  # a device is recorded too (encoded frames): replay can decode it
 
 
 def test_option_errors_name_the_key() -> None:

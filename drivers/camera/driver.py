@@ -7,7 +7,9 @@ to the event loop with ``call_soon_threadsafe``; ``run`` publishes them. An http
 read as a multipart stream (JPEG or 16-bit PNG parts) by the driver itself (http.client), so
 the payloads are kept for recordings (``raw("frames"|"right", payload, t)``, plus the
 ``X-Timestamp`` header values on ``stamps``/``right_stamps``) and replay decodes them with
-``make_decoder``; any other source goes through VideoCapture and records nothing raw.
+``make_decoder``. Any other source goes through VideoCapture; while recording, each frame is
+encoded (JPEG of ``record_jpeg_quality``, or a 16-bit PNG for thermal16 so the counts survive)
+and recorded on the same streams, so replay decodes it on the same path.
 
 Capture time (``timestamps``): host UTC at the receive (TimeQuality.HOST, the default), the
 hardware-trigger instant (GNSS), or the part's ``X-Timestamp`` header (SENSOR); see
@@ -22,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import http.client
+import logging
 import os
 import threading
 import time
@@ -31,7 +34,7 @@ from urllib.parse import urlsplit
 import cv2
 
 from drivers.camera.decoder import FRAME_STREAM, STAMP_STREAM, CameraDecoder
-from drivers.camera.frames import MjpegReader, boundary_of
+from drivers.camera.frames import MjpegReader, boundary_of, convert
 from drivers.camera.options import ENCODING, CameraOptions, Mode, SourceOptions
 from drivers.camera.pairing import Side
 from drivers.camera.rectify import rectifier_for
@@ -42,6 +45,7 @@ from edge.messages import ImageFrame
 
 __all__ = ["ENCODING", "CameraDriver", "CameraOptions", "Mode", "gstreamer_available",
            "open_capture"]
+_LOG = logging.getLogger(__name__)
 QUEUE = 4  # frame batches waiting for the loop; older ones are dropped when it lags
 
 
@@ -126,9 +130,32 @@ class CameraDriver(Driver):
         return 1.0 / rate if rate else None
 
     def make_decoder(self) -> CameraDecoder:
-        if not all(s.mjpeg_http for s in self.sources.values()):
-            raise NotImplementedError("only http(s) MJPEG/PNG camera streams are recorded raw")
         return CameraDecoder(self.name, self.opts, self.rectifier)
+
+    def _record_payload(self, img: Any) -> bytes | None:
+        """A captured frame as the image payload a recording keeps (None: not encodable)."""
+        out = convert(img, self.opts.encoding)
+        if out is None:
+            return None  # the decoder counts and drops it too
+        if self.opts.encoding == "mono16":
+            ok, buf = cv2.imencode(".png", out, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        else:
+            ok, buf = cv2.imencode(".jpg", out,
+                                   [cv2.IMWRITE_JPEG_QUALITY, self.opts.record_jpeg_quality])
+        if not ok:
+            self._decoder.count("record_encode_errors")
+            return None
+        return bytes(buf.tobytes())
+
+    def _say_how_recorded(self) -> None:
+        """Once per run while recording: what a VideoCapture source is kept as."""
+        captured = [src.describe() for src in self.sources.values() if not src.mjpeg_http]
+        if self.tap is None or not captured:
+            return
+        how = ("lossless 16-bit PNG" if self.opts.encoding == "mono16" else
+               f"JPEG quality {self.opts.record_jpeg_quality} (re-encoded, lossy)")
+        self.notes["recorded_as"] = how
+        _LOG.info("%s: recording %s as %s", self.name, ", ".join(captured), how)
 
     def status(self) -> dict[str, Any]:
         out = super().status()
@@ -156,6 +183,7 @@ class CameraDriver(Driver):
 
         workers = []
         self._decoder.problem = None  # a restart looks again
+        self._say_how_recorded()
         try:
             for side, src in self.sources.items():
                 target: Any
@@ -216,6 +244,10 @@ class CameraDriver(Driver):
                 self._decoder.count("read_failures")
                 time.sleep(0.01)  # a failing device: the stall watchdog decides
                 continue
+            if self.tap is not None:
+                payload = self._record_payload(img)
+                if payload is not None:
+                    self.raw(FRAME_STREAM[side], payload, t)
             self._emit(self._decoder.accept(img, t, side), hand)
 
     def _read_mjpeg(self, side: Side, src: SourceOptions, _: None, hand: Any,

@@ -141,6 +141,9 @@ class CameraOptions(SourceOptions):
     rectify_alpha: float = Field(0.0, ge=0, le=1, description="stereoRectify's alpha: 0 keeps "
                                  "only valid pixels, 1 keeps every source pixel")
     stall_s: float = Field(3.0, gt=0, description="no frame this long = a stalled camera")
+    record_jpeg_quality: int = Field(90, ge=1, le=100, description="recording a device, "
+                                     "GStreamer, RTSP or file source: each frame is kept as a "
+                                     "JPEG of this quality (thermal16: a lossless 16-bit PNG)")
 
     @model_validator(mode="after")
     def _consistent(self) -> CameraOptions:
