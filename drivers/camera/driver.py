@@ -47,6 +47,15 @@ __all__ = ["ENCODING", "CameraDriver", "CameraOptions", "Mode", "gstreamer_avail
            "open_capture"]
 _LOG = logging.getLogger(__name__)
 QUEUE = 4  # frame batches waiting for the loop; older ones are dropped when it lags
+JOIN_S = 2.0  # how long a stopping driver waits for its reader threads
+
+
+def _join(threads: list[threading.Thread], timeout_s: float) -> None:
+    """Join ``threads`` within ``timeout_s`` in all."""
+    end = time.monotonic() + timeout_s
+    for t in threads:
+        if t.is_alive():
+            t.join(max(0.0, end - time.monotonic()))
 
 
 def gstreamer_available() -> bool:
@@ -217,6 +226,11 @@ class CameraDriver(Driver):
             for c in closers:
                 with contextlib.suppress(Exception):
                     (c.release if hasattr(c, "release") else c.close)()
+            # Wait (off the loop) for the readers to leave: a reader still inside OpenCV when
+            # the process exits makes libstdc++ abort it ("terminate called without an active
+            # exception"). A reader blocked on a dead socket is left; it holds no OpenCV.
+            with contextlib.suppress(BaseException):
+                await loop.run_in_executor(None, _join, workers, JOIN_S)
 
     def _guard(self, target: Any, side: Side, src: SourceOptions, arg: Any, hand: Any,
                stop: threading.Event, closers: list[Any]) -> None:
