@@ -50,12 +50,24 @@ QUEUE = 4  # frame batches waiting for the loop; older ones are dropped when it 
 JOIN_S = 2.0  # how long a stopping driver waits for its reader threads
 
 
-def _join(threads: list[threading.Thread], timeout_s: float) -> None:
-    """Join ``threads`` within ``timeout_s`` in all."""
-    end = time.monotonic() + timeout_s
-    for t in threads:
+def _stop_readers(workers: list[threading.Thread], closers: list[Any],
+                  loop: asyncio.AbstractEventLoop, done: asyncio.Future[None]) -> None:
+    """Close the HTTP connections (a blocked reader then leaves), join the readers (already
+    told to stop) within JOIN_S, then release the VideoCaptures."""
+    for c in closers:
+        if not hasattr(c, "release"):
+            with contextlib.suppress(Exception):
+                c.close()
+    end = time.monotonic() + JOIN_S
+    for t in workers:
         if t.is_alive():
             t.join(max(0.0, end - time.monotonic()))
+    for c in closers:
+        if hasattr(c, "release"):
+            with contextlib.suppress(Exception):
+                c.release()
+    with contextlib.suppress(RuntimeError):  # the loop has closed
+        loop.call_soon_threadsafe(lambda: done.done() or done.set_result(None))
 
 
 def gstreamer_available() -> bool:
@@ -223,14 +235,16 @@ class CameraDriver(Driver):
                 self.mark_published()
         finally:
             stop.set()
-            for c in closers:
-                with contextlib.suppress(Exception):
-                    (c.release if hasattr(c, "release") else c.close)()
-            # Wait (off the loop) for the readers to leave: a reader still inside OpenCV when
-            # the process exits makes libstdc++ abort it ("terminate called without an active
-            # exception"). A reader blocked on a dead socket is left; it holds no OpenCV.
+            # Off the loop, in a thread of its own: wait for the readers to leave, then close
+            # their sources. Releasing a VideoCapture while its reader is inside read()
+            # deadlocks OpenCV, and a reader still inside OpenCV when the process exits makes
+            # libstdc++ abort it ("terminate called without an active exception"). A reader
+            # stuck on a dead device keeps only that thread waiting, never the loop.
+            done = loop.create_future()
+            threading.Thread(target=_stop_readers, args=(workers, closers, loop, done),
+                             name=f"camera-{self.name}-stop", daemon=True).start()
             with contextlib.suppress(BaseException):
-                await loop.run_in_executor(None, _join, workers, JOIN_S)
+                await asyncio.wait_for(asyncio.shield(done), JOIN_S + 1.0)
 
     def _guard(self, target: Any, side: Side, src: SourceOptions, arg: Any, hand: Any,
                stop: threading.Event, closers: list[Any]) -> None:
