@@ -42,10 +42,13 @@ def test_a_video_file_is_recorded_and_replays_close_to_live(
     assert any("as JPEG quality 95" in r.getMessage() for r in caplog.records)
     assert {s for s, _, _ in raw} == {"frames"}
     assert all(p.startswith(b"\xff\xd8") for _, p, _ in raw)  # JPEG payloads
-    replayed = [m for s, p, t in raw for m in drv.make_decoder().feed(s, p, t)]
-    assert len(replayed) >= len(live)
-    for a, b in zip(live, replayed, strict=False):
-        assert (b.t_ns, b.encoding, b.image.shape) == (a.t_ns, a.encoding, a.image.shape)
+    replayed = {m.t_ns: m for s, p, t in raw for m in drv.make_decoder().feed(s, p, t)}
+    # a file reads faster than the loop takes frames, so some recorded frames were dropped
+    # as lagging before publication: match by time, not by position
+    assert set(replayed) >= {a.t_ns for a in live}
+    for a in live:
+        b = replayed[a.t_ns]
+        assert (b.encoding, b.image.shape) == (a.encoding, a.image.shape)
         err = np.abs(a.image.astype(int) - b.image.astype(int))
         assert err.mean() < 2.0
         assert np.percentile(err, 99) < 12
