@@ -23,6 +23,9 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from pydantic import BaseModel, Field, field_validator
+
+from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE
 from edge.errors import DriverError
 from edge.udp import Source, parse_hostport
 
@@ -30,6 +33,26 @@ _LOG = logging.getLogger(__name__)
 Key = Callable[[bytes], "int | None"]
 
 MAX_TRACKED = 64  # candidate sources remembered while learning (a flood of spoofed ports)
+
+
+class PacketSourceOptions(BaseModel):
+    """The options every UDP LiDAR driver shares: whose packets it takes, when it gives up."""
+
+    sensor_address: str | None = Field(
+        None, description="host or host:port the sensor sends from; datagrams from anywhere "
+                          "else are dropped. Unset: the sensor's configured host (ptc_host, "
+                          "sensor_host), the port learned; else learned from the stream "
+                          "(reported in the status)")
+    max_decode_exceptions: int = Field(
+        DEFAULT_MAX_CONSECUTIVE, ge=1, description="decoder exceptions in a row that fail "
+                                                   "the driver (the supervisor restarts it)")
+
+    @field_validator("sensor_address")
+    @classmethod
+    def _sensor_address(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_hostport(value, 0)
+        return value
 
 
 class SourceFilter:

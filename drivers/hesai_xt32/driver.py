@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from drivers.hesai_xt32.assembler import FrameAssembler, FrameStats, Xt32Decoder
 from drivers.hesai_xt32.calibration import CalibrationError, Xt32Calibration, parse_angles
@@ -31,12 +31,12 @@ from drivers.hesai_xt32.protocol import DEFAULT_MAX_RANGE_M, DEFAULT_MIN_RANGE_M
 from drivers.hesai_xt32.ptc import PTC_PORT, RETURN_MODE_CODES, read_sensor_info, return_mode_name
 from drivers.hesai_xt32.replay_guess import guess_replay
 from edge.config import SensorSpec
-from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
+from edge.decode_guard import DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import PointCloud
 from edge.pcap import read_udp
-from edge.source_filter import SourceFilter, resolve_source
+from edge.source_filter import PacketSourceOptions, SourceFilter, resolve_source
 from edge.udp import (
     DEFAULT_RCVBUF,
     Source,
@@ -52,7 +52,7 @@ _LOG = logging.getLogger(__name__)
 DEFAULT_PORT = 2368
 
 
-class Xt32Options(BaseModel):
+class Xt32Options(PacketSourceOptions):
     """Settings of one XT32 (the keys of its block under ``sensors:``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -74,13 +74,6 @@ class Xt32Options(BaseModel):
                                                "null disables")
     ptc_host: str | None = Field(None, description="sensor address: read calibration, config "
                                                    "and status over PTC (TCP) at start")
-    sensor_address: str | None = Field(
-        None, description="host or host:port the sensor sends from; datagrams from anywhere "
-                          "else are dropped. Unset: ptc_host's address, else learned from the "
-                          "stream (reported in the status)")
-    max_decode_exceptions: int = Field(
-        DEFAULT_MAX_CONSECUTIVE, ge=1, description="decoder exceptions in a row that fail "
-                                                   "the driver (the supervisor restarts it)")
     ptc_port: int = Field(PTC_PORT, ge=1, le=65535)
     ptc_timeout_s: float = Field(3.0, gt=0, le=60)
     rpm: Literal[600, 1200] | None = Field(None, description="expected spin rate; a sensor "
@@ -93,13 +86,6 @@ class Xt32Options(BaseModel):
     @classmethod
     def _listen(cls, value: str) -> str:
         return validate_hostport(value)
-
-    @field_validator("sensor_address")
-    @classmethod
-    def _sensor_address(cls, value: str | None) -> str | None:
-        if value is not None:
-            parse_hostport(value, 0)
-        return value
 
     @field_validator("gps_listen")
     @classmethod

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO, ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from drivers.ouster.assembler import FrameAssembler, SensorClock
 from drivers.ouster.metadata import (
@@ -30,12 +30,12 @@ from drivers.ouster.metadata import (
 from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
 from drivers.ouster.replay_guess import guess_replay
 from edge.config import SensorSpec
-from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
+from edge.decode_guard import DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import Message, PointCloud
 from edge.pcap import read_udp
-from edge.source_filter import SourceFilter, resolve_source
+from edge.source_filter import PacketSourceOptions, SourceFilter, resolve_source
 from edge.udp import (
     DEFAULT_RCVBUF,
     Source,
@@ -52,7 +52,7 @@ IMU_PORT = 7503
 __all__ = ["FrameAssembler", "OusterDecoder", "OusterDriver", "OusterOptions", "replay_pcap"]
 
 
-class OusterOptions(BaseModel):
+class OusterOptions(PacketSourceOptions):
     """Settings of one Ouster (the keys of its block under ``sensors:``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -73,25 +73,11 @@ class OusterOptions(BaseModel):
     ptp_utc_offset_s: float = Field(
         37.0, ge=0, le=100, description="PTP time (TAI) minus UTC, used in TIME_FROM_PTP_1588")
     http_timeout_s: float = Field(5.0, gt=0)
-    sensor_address: str | None = Field(
-        None, description="host or host:port the sensor sends from; datagrams from anywhere "
-                          "else are dropped. Unset: sensor_host's address, the port learned; "
-                          "else learned from the stream (reported in the status)")
-    max_decode_exceptions: int = Field(
-        DEFAULT_MAX_CONSECUTIVE, ge=1, description="decoder exceptions in a row that fail "
-                                                   "the driver (the supervisor restarts it)")
 
     @field_validator("lidar_listen", "imu_listen")
     @classmethod
     def _listen(cls, value: str | None) -> str | None:
         return value if value is None else validate_hostport(value)
-
-    @field_validator("sensor_address")
-    @classmethod
-    def _sensor_address(cls, value: str | None) -> str | None:
-        if value is not None:
-            parse_hostport(value, 0)
-        return value
 
     @model_validator(mode="after")
     def _check(self) -> OusterOptions:
