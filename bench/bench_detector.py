@@ -31,8 +31,8 @@ from edge.perception.detection2d import (  # noqa: E402
     to_blob,
     to_boxes,
 )
-from plugins.detector_dataset import random_specs, render_frame  # noqa: E402
-from plugins.onnx_detector import make_detector  # noqa: E402
+from plugins.detectors.onnx_detector import make_detector  # noqa: E402
+from plugins.tools.detector_dataset import random_specs, render_frame  # noqa: E402
 
 GOAL_MS = 25.0
 

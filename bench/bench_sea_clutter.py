@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.common import cpu_model  # noqa: E402
-from plugins.feed_score import score_files  # noqa: E402
+from plugins.tools.feed_score import score_files  # noqa: E402
 
 CASES = {
     "demo": [],

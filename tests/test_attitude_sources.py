@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from plugins.feed_score import load_truth, parse_feed, score
+from plugins.tools.feed_score import load_truth, parse_feed, score
 from tests.conftest import free_udp_port
 
 pytestmark = pytest.mark.integration

@@ -15,7 +15,7 @@ import numpy as np
 from drivers.camera import CameraDriver, CameraOptions, ImageFrame
 from edge.config import Mount, SensorSpec
 from edge.messages import TimeQuality
-from plugins.thermal_hotspot import ThermalHotspotDetector, ThermalHotspotOptions
+from plugins.detectors.thermal_hotspot import ThermalHotspotDetector, ThermalHotspotOptions
 from simulators.camera import CameraSim, CameraSimOptions
 from simulators.clock import SimClock
 from simulators.device import SimDeviceSpec

@@ -24,7 +24,7 @@ from edge.perception.dataset import (
     split_clusters,
 )
 from edge.perception.features import FEATURE_NAMES
-from plugins.train_classifier import render_xt32
+from plugins.tools.train_classifier import render_xt32
 
 HELD_OUT_SEED = 424242  # the shipped model was trained on seed 1
 
@@ -152,9 +152,9 @@ def test_unavailable_provider_falls_back_to_cpu(caplog: pytest.LogCaptureFixture
 def test_train_command_round_trip(tmp_path: Path) -> None:
     pytest.importorskip("skl2onnx")
     from edge.plugins import build_registry
-    from plugins.train_classifier import add_train_command
+    from plugins.tools.train_classifier import add_train_command
 
-    reg = build_registry(load_entry_points=False, builtins=("plugins.train_classifier",))
+    reg = build_registry(load_entry_points=False, builtins=("plugins.tools.train_classifier",))
     assert "train-classifier" in reg.commands
     ap = argparse.ArgumentParser()
     handler = add_train_command(ap.add_subparsers(dest="command"))

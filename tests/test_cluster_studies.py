@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from edge.messages import Detection
-from plugins.studies import clustering, plan_view
-from plugins.studies.clustering import range_errors, rmse_mae_r2, segmentation
+from plugins.tools.studies import clustering, plan_view
+from plugins.tools.studies.clustering import range_errors, rmse_mae_r2, segmentation
 from tests.conftest import RECORDINGS
-
 
 
 def test_segmentation_counts_one_split_and_one_merge():

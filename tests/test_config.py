@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def registry():
     return build_registry(extra_plugins=[fake], load_entry_points=False,
-                          builtins=("plugins.lidar_strategy",))
+                          builtins=("plugins.strategies.lidar",))
 
 
 def good() -> dict:

@@ -541,7 +541,7 @@ def test_real_pipeline_and_nav_history(tmp_path):
     """No injected parts: the lidar strategy, edge.pipeline.Pipeline and edge.navstate."""
     plugin = Plugin()
     registry = build_registry(extra_plugins=[plugin], load_entry_points=False,
-                              builtins=("plugins.lidar_strategy",))
+                              builtins=("plugins.strategies.lidar",))
     cfg = validate_config({
         "sensors": {"lidar": {"driver": "fake_lidar"}, "gnss": {"driver": "fake_gnss"}},
         "fusion": {"strategy": "lidar", "master": "lidar"},

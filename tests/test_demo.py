@@ -65,7 +65,7 @@ def test_demo_recording_replays_to_the_truth(tmp_path):
 def test_demo_at_sea_state_4_shows_no_phantom_targets(tmp_path):
     """The short version of bench/bench_sea_clutter.py: the harbour at sea state 4 (2 m waves,
     +-10 deg roll), the demo's own NMEA feed captured and scored in time against its truth."""
-    from plugins.feed_score import score_files
+    from plugins.tools.feed_score import score_files
 
     feed, truth = tmp_path / "feed.nmea", tmp_path / "truth.jsonl"
     demo = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "ERROR", "demo",

@@ -10,7 +10,7 @@ import numpy as np
 
 from edge.geo import ned_to_geodetic
 from edge.outputs.nmea import format_lat, format_lon, sentence, utc_hms
-from plugins.feed_score import score_files
+from plugins.tools.feed_score import score_files
 
 NS = 1_000_000_000
 T0 = 1_797_450_000 * NS  # 2026-12-16, whole second

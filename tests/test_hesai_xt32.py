@@ -443,7 +443,7 @@ def test_options_and_registration(real):
     with pytest.raises(ValidationError):
         Xt32Options(colour="red")
     registry = build_registry(load_entry_points=False,
-                              builtins=("drivers.hesai_xt32", "plugins.lidar_strategy"))
+                              builtins=("drivers.hesai_xt32", "plugins.strategies.lidar"))
     entry = registry.drivers.get("hesai_xt32")
     assert entry.options is Xt32Options
     cfg = validate_config({"sensors": {"gnss_like": {"driver": "hesai_xt32", "listen": ":2369"},

@@ -19,7 +19,7 @@ from edge.perception.camera_model import CameraModel
 from edge.perception.motion import deskew, merge_to_body_at, relative_motion, to_time
 from edge.perception.projection import project_points, project_points_at
 from edge.strategy import StageClock
-from plugins.lidar_strategy import LidarStrategy, LidarStrategyOptions
+from plugins.strategies.lidar import LidarStrategy, LidarStrategyOptions
 
 T0 = 1_750_000_000 * 1_000_000_000 + 123_456  # not on a whole millisecond
 MS = 1_000_000

@@ -18,7 +18,7 @@ from edge.channel import Latest
 from edge.config import SinkSpec
 from edge.messages import GnssFix, NavState, Target, TargetReport
 from edge.plugins import build_registry
-from plugins.nmea_udp import NmeaUdpOptions, NmeaUdpSink, is_broadcast
+from plugins.sinks.nmea_udp import NmeaUdpOptions, NmeaUdpSink, is_broadcast
 
 NS = 1_000_000_000
 T = 1_748_779_200 * NS  # 2025-06-01T12:00:00Z
@@ -85,7 +85,7 @@ def test_options_and_registration() -> None:
         NmeaUdpOptions(target="no-port")
     with pytest.raises(ValidationError):
         NmeaUdpOptions(talker="ra1")
-    reg = build_registry(builtins=("plugins.nmea_udp",), load_entry_points=False)
+    reg = build_registry(builtins=("plugins.sinks.nmea_udp",), load_entry_points=False)
     assert reg.sinks.get("nmea_udp").options is NmeaUdpOptions
 
 

@@ -16,8 +16,13 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from edge.perception.detection2d import Box2D
-from plugins import onnx_detector
-from plugins.onnx_detector import DetectorError, OnnxDetector, OnnxDetectorOptions, make_detector
+from plugins.detectors import onnx_detector
+from plugins.detectors.onnx_detector import (
+    DetectorError,
+    OnnxDetector,
+    OnnxDetectorOptions,
+    make_detector,
+)
 
 A = (100.0, 200.0, 300.0, 400.0)
 B = (600.0, 500.0, 800.0, 700.0)

@@ -417,7 +417,7 @@ def test_options_and_registration(recordings):
     with pytest.raises(ValidationError):
         OusterOptions(metadata=meta, colour="red")
     registry = build_registry(load_entry_points=False, builtins=("drivers.ouster",
-                                                                 "plugins.lidar_strategy"))
+                                                                 "plugins.strategies.lidar"))
     entry = registry.drivers.get("ouster")
     assert entry.options is OusterOptions
     cfg = validate_config({"sensors": {"mast": {"driver": "ouster", "metadata": str(meta),

@@ -59,7 +59,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
 PACKAGES = {"edge-example-pashr": "edge_example_pashr",
             "edge-example-range-gate": "edge_example_range_gate",
             "edge-example-jsonl-udp": "edge_example_jsonl_udp"}
-BUILTINS = ("drivers.hesai_xt32", "drivers.nmea_gnss", "plugins.lidar_strategy")
+BUILTINS = ("drivers.hesai_xt32", "drivers.nmea_gnss", "plugins.strategies.lidar")
 XT32 = ("hesai", "nebula_xt32_dual", "xt32_dual_4scans.pcap")
 NS = 1_000_000_000
 

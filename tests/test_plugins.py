@@ -53,7 +53,7 @@ def installed_plugin(tmp_path, monkeypatch):
 
 
 def test_entry_point_plugin_usable_from_config(installed_plugin):
-    registry = build_registry(builtins=("plugins.lidar_strategy",))
+    registry = build_registry(builtins=("plugins.strategies.lidar",))
     assert "acme_sonar" in registry.drivers
     assert registry.drivers.get("acme_sonar").plugin == "acme"
     cfg = validate_config({"sensors": {"sonar": {"driver": "acme_sonar", "heading_deg": 90}}},
@@ -95,7 +95,7 @@ def test_duplicate_names_rejected():
 
 
 def test_unknown_name_lists_known():
-    registry = build_registry(load_entry_points=False, builtins=("plugins.lidar_strategy",))
+    registry = build_registry(load_entry_points=False, builtins=("plugins.strategies.lidar",))
     with pytest.raises(UnknownNameError, match=r"known: lidar"):
         registry.strategies.get("mid")
 

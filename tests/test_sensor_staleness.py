@@ -24,7 +24,7 @@ def test_health_uses_each_sensors_own_timeout():
 
 def test_daemon_derives_the_timeout_from_the_frame_period():
     registry = build_registry(extra_plugins=[fake], load_entry_points=False,
-                              builtins=("plugins.lidar_strategy",))
+                              builtins=("plugins.strategies.lidar",))
     cfg = validate_config({"sensors": {"a": {"driver": "fake_lidar"},
                                        "b": {"driver": "fake_lidar"}}}, registry)
     daemon = Daemon(cfg, registry)

@@ -10,9 +10,9 @@ import pytest
 
 from edge.perception.detection2d import DEFAULT_DETECTOR_MODEL
 from edge.perception.detection_metrics import DetectionReport
-from plugins.detector_dataset import CLASSES, random_specs, render_set
-from plugins.onnx_detector import DetectorError, make_detector
-from plugins.train_detector import evaluate_model
+from plugins.detectors.onnx_detector import DetectorError, make_detector
+from plugins.tools.detector_dataset import CLASSES, random_specs, render_set
+from plugins.tools.train_detector import evaluate_model
 
 HELD_OUT_SEED = 777_777  # never used in training (the shipped model: seed 1, held-out 1001)
 FRAMES = 36

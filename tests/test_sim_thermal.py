@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from edge.config import Mount
-from plugins.thermal_hotspot import ThermalHotspotDetector
+from plugins.detectors.thermal_hotspot import ThermalHotspotDetector
 from simulators.camera import CameraSim, CameraSimOptions
 from simulators.camera_thermal import agc8, raw16
 from simulators.clock import SimClock

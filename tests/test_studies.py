@@ -14,7 +14,7 @@ pytest.importorskip("matplotlib")
 
 from edge.perception.dataset import ClusterSet  # noqa: E402
 from edge.perception.features import FEATURE_NAMES  # noqa: E402
-from plugins.studies import rfe, truncation  # noqa: E402
+from plugins.tools.studies import rfe, truncation  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -120,7 +120,7 @@ def test_truncation_first_failure_is_the_known_level(tmp_path: Path) -> None:
 def test_shipped_model_whole_clusters_give_the_plain_accuracy() -> None:
     pytest.importorskip("onnxruntime")
     from edge.perception.classifier import ClusterClassifier
-    from plugins.train_classifier import render_xt32
+    from plugins.tools.train_classifier import render_xt32
 
     clf = ClusterClassifier()
     clusters = truncation.held_out_clusters(4, 1, 4242, render_xt32, progress=False)
@@ -136,7 +136,7 @@ def test_bench_command_registers_and_reports_missing_modules(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     from edge.cli import build_parser
     from edge.plugins import build_registry
-    from plugins import bench_command
+    from plugins.tools import bench_command
 
     reg = build_registry(load_entry_points=False)  # bench is a built-in
     assert "bench" in [e.name for e in reg.commands]
@@ -150,6 +150,6 @@ def test_bench_command_registers_and_reports_missing_modules(
     assert bench_command.load_report("truncation") is truncation.main
     with pytest.raises(SystemExit):
         parser.parse_args(["bench", "nonsense"])
-    monkeypatch.setitem(bench_command.REPORTS, "rfe", ("plugins.studies.no_such:main", ""))
+    monkeypatch.setitem(bench_command.REPORTS, "rfe", ("plugins.tools.studies.no_such:main", ""))
     assert handlers["bench"](argparse.Namespace(report="rfe")) == 2
     assert "report 'rfe' is not available" in capsys.readouterr().err

@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plugins.thermal_hotspot import ThermalHotspotDetector, ThermalHotspotOptions, make_detector
+from plugins.detectors.thermal_hotspot import (
+    ThermalHotspotDetector,
+    ThermalHotspotOptions,
+    make_detector,
+)
 
 
 def boxes(det: ThermalHotspotDetector, frame: np.ndarray) -> list[tuple[float, ...]]:

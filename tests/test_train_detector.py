@@ -13,22 +13,22 @@ import pytest
 torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 
-from plugins.detector_dataset import (  # noqa: E402
+from plugins.detectors.onnx_detector import make_detector  # noqa: E402
+from plugins.tools.detector_dataset import (  # noqa: E402
     CLASSES,
     MIN_PIXELS,
     mask_boxes,
     random_specs,
     render_frame,
 )
-from plugins.detector_net import (  # noqa: E402
+from plugins.tools.detector_net import (  # noqa: E402
     DetectorNet,
     YoloV8Export,
     anchor_points,
     assign,
     export_onnx,
 )
-from plugins.onnx_detector import make_detector  # noqa: E402
-from plugins.train_detector import INPUT_HW, make_batch, to_sample  # noqa: E402
+from plugins.tools.train_detector import INPUT_HW, make_batch, to_sample  # noqa: E402
 
 
 def test_boxes_are_the_tight_boxes_of_the_mask() -> None:
@@ -146,9 +146,9 @@ def test_batches_flip_boxes_with_the_image() -> None:
 
 def test_train_command_end_to_end(tmp_path: Path) -> None:
     from edge.plugins import build_registry
-    from plugins.train_detector import add_train_command
+    from plugins.tools.train_detector import add_train_command
 
-    reg = build_registry(load_entry_points=False, builtins=("plugins.train_detector",))
+    reg = build_registry(load_entry_points=False, builtins=("plugins.tools.train_detector",))
     assert "train-detector" in reg.commands
     ap = argparse.ArgumentParser()
     handler = add_train_command(ap.add_subparsers(dest="command"))

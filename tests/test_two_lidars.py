@@ -8,7 +8,7 @@ import numpy as np
 from edge.config import Mount, PerceptionConfig, StrategySpec, VesselConfig
 from edge.messages import Bundle, PointCloud
 from edge.strategy import StageClock
-from plugins.lidar_strategy import LidarStrategy, LidarStrategyOptions
+from plugins.strategies.lidar import LidarStrategy, LidarStrategyOptions
 
 RNG = np.random.default_rng(5)
 BOW = Mount(x=4.0, y=0.0, z=-2.0, yaw=0.0)

@@ -10,7 +10,7 @@ range, barely resolved.
 
 This module holds no simulator code (``edge`` never imports ``simulators``): the scenarios
 are plain dicts in the simulator's scenario schema, and the rendering is a callable passed in
-(``plugins.train_classifier.render_xt32`` ray-casts them with the Hesai XT32 simulator).
+(``plugins.tools.train_classifier.render_xt32`` ray-casts them with the Hesai XT32 simulator).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from edge.perception.cluster import Cluster
 from edge.perception.lidar_pipeline import detections_from, merge_to_body, segment
 from edge.strategy import StageClock
 
-DATA = Path(__file__).resolve().parents[2] / "tests" / "data"  # the recordings the repo carries
+DATA = Path(__file__).resolve().parents[3] / "tests" / "data"  # the recordings the repo carries
 MOUNT = Mount(z=-2.0)
 OUSTER = (("OS-1-64_1024x10_fw20.pcap", "OS-1-64_sensor_config_reduced.json"),
           ("OS-1-32-G_v2.1.1_1024x10.pcap", "OS-1-32-G_v2.1.1_1024x10.json"),
@@ -142,7 +142,7 @@ def run_recording(name: str, pcap: Path, meta: Path, out: Path, classifier: Any,
 
 def simulated(out: Path, classifier: Any, cfg: LidarPerceptionConfig) -> dict[str, Any]:
     """The harbour scenario's bow XT32, one revolution, with the truth centres marked."""
-    from plugins.studies.clustering import SCENARIOS, render_xt32
+    from plugins.tools.studies.clustering import SCENARIOS, render_xt32
 
     xyz, inten, _, centres, world = render_xt32(SCENARIOS[0], 0)
     clusters, dets = detect(xyz, inten, 0, "sim", classifier, cfg)

@@ -30,7 +30,7 @@ from edge.hookspecs import hookimpl
 from edge.perception.detection2d import DEFAULT_DETECTOR_MODEL, letterbox
 from edge.perception.detection_metrics import DetectionReport, FrameDetections, FrameTruth, evaluate
 from edge.progress import Progress
-from plugins.detector_dataset import (
+from plugins.tools.detector_dataset import (
     CLASSES,
     MIN_PIXELS,
     DetFrame,
@@ -38,7 +38,7 @@ from plugins.detector_dataset import (
     render_set,
 )
 
-REPORT_DIR = Path(__file__).resolve().parents[1] / "bench" / "out"
+REPORT_DIR = Path(__file__).resolve().parents[2] / "bench" / "out"
 INPUT_HW = (480, 640)
 EVAL_SCORE_THRESHOLD = 0.01  # low, so the ranking (hence AP) covers the whole PR curve
 
@@ -172,7 +172,7 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
 
     import torch
 
-    from plugins.detector_net import DetectionLoss, DetectorNet, ModelEma
+    from plugins.tools.detector_net import DetectionLoss, DetectorNet, ModelEma
 
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, threads))
@@ -256,7 +256,7 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
 def detect_all(model: Path, frames: Sequence[DetFrame], threads: int = 1,
                score_threshold: float = EVAL_SCORE_THRESHOLD) -> list[FrameDetections]:
     """Run the exported model through the "onnx" plugin on each frame's original image."""
-    from plugins.onnx_detector import make_detector
+    from plugins.detectors.onnx_detector import make_detector
 
     det = make_detector({"model": model, "providers": ["CPUExecutionProvider"],
                          "score_threshold": score_threshold, "max_det": 100,
@@ -379,7 +379,7 @@ def run_train(args: argparse.Namespace) -> int:
         "seed": args.seed, "fog_share": args.fog, "epochs": args.epochs, "boxes": n_boxes,
         "render_s": round(render_s, 1), **{k: v for k, v in train_log.items() if k != "history"}}
     out = Path(args.out)
-    from plugins.detector_net import export_onnx
+    from plugins.tools.detector_net import export_onnx
 
     export_onnx(net, out, CLASSES, INPUT_HW, training=summary)
     report, dets = evaluate_model(out, val, threads=1)

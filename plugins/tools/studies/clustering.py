@@ -50,7 +50,7 @@ from edge.perception.voxel import voxel_downsample
 if TYPE_CHECKING:
     from simulators.world import World
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = (ROOT / "simulators/scenarios/harbour.yaml", ROOT / "tests/scenarios/four_targets.yaml")
 MIN_POINTS = 51
 SIL_SAMPLE = 3000

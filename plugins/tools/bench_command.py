@@ -17,13 +17,13 @@ from typing import Any
 from edge.hookspecs import hookimpl
 
 REPORTS: dict[str, tuple[str, str]] = {
-    "rfe": ("plugins.studies.rfe:main",
+    "rfe": ("plugins.tools.studies.rfe:main",
             "recursive feature elimination: features vs accuracy vs extraction time"),
-    "truncation": ("plugins.studies.truncation:main",
+    "truncation": ("plugins.tools.studies.truncation:main",
                    "accuracy of the shipped classifier as clusters are cut along PC1"),
-    "clustering": ("plugins.studies.clustering:main",
+    "clustering": ("plugins.tools.studies.clustering:main",
                    "clustering benchmark as paper 000's Tables 2 and 3"),
-    "plan-view": ("plugins.studies.plan_view:main",
+    "plan-view": ("plugins.tools.studies.plan_view:main",
                   "plan view PNG of the clusters found in the recordings"),
 }
 

@@ -165,8 +165,8 @@ def held_out_clusters(n_scenarios: int, frames: int, seed: int, render: Any,
 
 def main(args: argparse.Namespace) -> int:
     from edge.perception.classifier import DEFAULT_MODEL, ClusterClassifier
-    from plugins.studies.rfe import opt
-    from plugins.train_classifier import render_xt32
+    from plugins.tools.studies.rfe import opt
+    from plugins.tools.train_classifier import render_xt32
 
     quick = bool(getattr(args, "quick", False))
     out = Path(opt(args, "out", "bench/out"))

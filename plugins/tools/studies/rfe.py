@@ -194,7 +194,7 @@ def opt(args: argparse.Namespace, name: str, default: Any) -> Any:
 
 def main(args: argparse.Namespace) -> int:
     from edge.perception.dataset import build_dataset
-    from plugins.train_classifier import render_xt32
+    from plugins.tools.train_classifier import render_xt32
 
     quick = bool(getattr(args, "quick", False))
     out = Path(opt(args, "out", "bench/out"))

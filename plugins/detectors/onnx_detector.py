@@ -162,7 +162,7 @@ def make_detector(options: OnnxDetectorOptions | dict[str, Any]) -> OnnxDetector
 
 
 def _thermal_factory(options: Any) -> Any:
-    from plugins.thermal_hotspot import make_detector as make_thermal
+    from plugins.detectors.thermal_hotspot import make_detector as make_thermal
 
     return make_thermal(options)
 

@@ -1,0 +1,1 @@
+"""2D detectors, registered by name through edge_register_detectors."""

@@ -1,0 +1,1 @@
+"""Fusion strategies: each composes the perception blocks of edge.perception into one tick."""

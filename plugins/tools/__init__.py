@@ -1,0 +1,1 @@
+"""Command-line tools: trainers, studies, benchmarks, the feed scorer."""
