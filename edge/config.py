@@ -9,7 +9,7 @@ collected into one :class:`edge.errors.ConfigError`, each naming its key path
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -147,13 +147,15 @@ class PerceptionConfig(StrictModel):
 class FusionConfig(BaseModel):
     """Which strategy runs, on which master sensor, within which budget.
 
-    Keys other than those below are the strategy's own options.
+    The strategy's own options go under ``options:``; keys other than those below are
+    taken as its options too (the older, flat form), but not both at once.
     """
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
     strategy: str = "lidar"
     master: str | None = Field(None, description="sensor whose frames drive the ticks")
+    options: dict[str, Any] | None = Field(None, description="the strategy's own options")
     budget_ms: float | None = Field(None, gt=0, description="frame budget; default from profile")
     sync_tolerance_ms: float = Field(150.0, gt=0)
 
@@ -289,13 +291,24 @@ class SensorSpec:
 
 @dataclass(frozen=True)
 class StrategySpec:
-    """What a strategy factory receives."""
+    """What a strategy factory receives.
+
+    ``cameras`` and ``detectors`` are built once at start-up by :func:`edge.equip.equip`
+    from the sensors and detectors the strategy's options name: ``cameras`` maps a camera
+    sensor's name to its :class:`edge.perception.camera_rig.CameraRig`, ``detectors`` an
+    options field (``"detector"``, ``"thermal_detector"``) to the detector instance.
+    ``problems`` says what could not be built and why (a detector model that fails to load),
+    by key path: the strategy runs without it, at the levels it can.
+    """
 
     name: str
     options: BaseModel
     perception: PerceptionConfig
     vessel: VesselConfig
     mounts: dict[str, Mount]
+    cameras: dict[str, Any] = field(default_factory=dict)
+    detectors: dict[str, Any] = field(default_factory=dict)
+    problems: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -321,6 +334,7 @@ class Config:
     outputs: list[SinkSpec]
     master: str
     warnings: tuple[ConfigProblem, ...] = ()
+    strategy_prefix: str = "fusion"  # key path of the strategy's options: "fusion.options"
 
     @property
     def fusion(self) -> FusionConfig:
@@ -407,17 +421,32 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
             sensors[name] = SensorSpec(name, block.driver, block.mount, opts)
 
     strategy_opts: BaseModel | None = None
+    prefix = "fusion"
     try:
         fusion = FusionConfig.model_validate(_section(data, "fusion", dict))
     except ValidationError:
         fusion = None
     if fusion is not None:
+        flat = dict(fusion.model_extra or {})
+        given = flat
+        if fusion.options is not None:
+            prefix, given = "fusion.options", dict(fusion.options)
+            if flat:
+                problems.append(ConfigProblem(f"fusion.{next(iter(flat))}", flat[next(iter(flat))],
+                                              "a key under fusion.options (the strategy's "
+                                              "options go there, or all beside 'strategy', "
+                                              "not both)"))
         try:
             sentry = registry.strategies.get(fusion.strategy)
-            strategy_opts = _validate_options(sentry.options, dict(fusion.model_extra or {}),
-                                              ("fusion",), problems)
+            strategy_opts = _validate_options(sentry.options, given,
+                                              tuple(prefix.split(".")), problems)
         except UnknownNameError as err:
             problems.append(_unknown("fusion.strategy", err))
+        if strategy_opts is not None:
+            from edge.equip import check_references
+
+            problems.extend(check_references(strategy_opts, prefix, sensors,
+                                             list(_section(data, "sensors", dict)), registry))
 
     outputs: list[SinkSpec] = []
     enabled_outputs = 0
@@ -470,7 +499,7 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
     strategy = StrategySpec(raw.fusion.strategy, strategy_opts, raw.perception, raw.vessel,
                             {n: s.mount for n, s in sensors.items()})
     return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master,
-                  warnings=tuple(found.warnings))
+                  warnings=tuple(found.warnings), strategy_prefix=prefix)
 
 
 def read_yaml(path: str | Path) -> Any:

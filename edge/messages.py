@@ -237,6 +237,14 @@ class Detection:
     class_prob: float = 0.0
     orientation_rad: float = 0.0  # the box's long axis in the body frame (from x, to starboard)
     extremity: F64 | None = None  # PCA-K-Means: the PC1 end nearest the vessel (paper 000)
+    # what measured it: "lidar" (LiDAR alone), "fused" (a camera box with LiDAR or stereo
+    # depth), "camera" (a camera box alone: bearing from the box, range from the sea)
+    source: DetectionSource = "lidar"
+    sigma_m: float = 0.0  # 1-sigma horizontal position error where known (0: LiDAR-grade)
+    camera: str = ""  # the camera whose box it came from ("" for LiDAR alone)
+
+
+DetectionSource = Literal["lidar", "fused", "camera"]
 
 
 @dataclass(frozen=True)
@@ -255,6 +263,7 @@ class Target:
     class_name: str = "unknown"
     status: str = "T"  # T tracking, Q acquiring, L lost
     n_points: int = 0
+    source: DetectionSource = "lidar"  # of its latest detection ("camera": camera-only)
 
 
 @dataclass(frozen=True)
@@ -264,6 +273,7 @@ class TargetReport:
     t_ns: int
     own: NavState | None
     targets: tuple[Target, ...] = field(default_factory=tuple)
+    level: str = ""  # the strategy level that produced it ("mid", "late", "lidar", "camera")
 
 
 Encoding = Literal["bgr8", "mono8", "mono16"]

@@ -25,22 +25,27 @@ class Pipeline:
         self.ungeolocated = 0  # ticks whose detections could not be placed (no nav state)
 
     def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport:
-        detections = self.strategy.process(bundle, quality, clock)
+        """``quality`` is the budget's cap; the strategy runs the best level at or below it
+        that the bundle's sensors allow, and the report says which."""
+        level = self.strategy.select_level(bundle, quality)
+        name = self.strategy.levels[level].name
+        detections = self.strategy.process(bundle, level, clock)
         nav = bundle.nav
         # Dead reckoning keeps the targets: their range and bearing (TTM) stay right even
         # when the absolute position has drifted past what TLL may carry (``valid``).
         if nav is None or not (nav.valid or nav.mode == "dead_reckoning"):
             if detections:
                 self.ungeolocated += 1
-            return TargetReport(bundle.t_ns, nav, ())
+            return TargetReport(bundle.t_ns, nav, (), level=name)
         with clock.stage("geolocate"):
             geo: list[GeoDetection] = []
             if detections:
                 pts = np.array([d.position for d in detections])
                 lat, lon, _ = body_to_geodetic(pts, nav)
                 geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name,
-                                    float(max(d.extent[0], d.extent[1])), d.class_prob)
+                                    float(max(d.extent[0], d.extent[1])), d.class_prob,
+                                    source=d.source, sigma_m=d.sigma_m)
                        for a, o, d in zip(lat, lon, detections, strict=True)]
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)
-        return TargetReport(bundle.t_ns, nav, tuple(targets))
+        return TargetReport(bundle.t_ns, nav, tuple(targets), level=name)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from time import perf_counter
 
 from edge.config import StrategySpec
 from edge.messages import Bundle, Detection
+
+_LOG = logging.getLogger(__name__)
 
 
 class StageClock:
@@ -26,18 +30,67 @@ class StageClock:
             self.costs[name] = self.costs.get(name, 0.0) + perf_counter() - t0
 
 
+@dataclass(frozen=True)
+class Level:
+    """One way a strategy can run a tick, and the sensors it needs for it: ``needs`` are
+    sensor names that must have fresh, usable data in the bundle (a LiDAR's frame, a
+    camera's image, both images of a stereo pair)."""
+
+    name: str
+    needs: frozenset[str] = frozenset()
+
+
 class Strategy(ABC):
     """Runs in a worker thread, never on the event loop.
 
-    ``quality_levels`` lists what the strategy can do, best first; the scheduler passes the
-    index of the level that fits the frame budget.
+    ``levels`` lists what the strategy can do, best first, each with the sensors it needs
+    (simple strategies declare only the names, as ``quality_levels``, and need nothing
+    beyond the master's frame). For each tick the pipeline asks :meth:`select_level` for the
+    best level at or below the budget's cap that the bundle's sensors allow, and passes its
+    index to :meth:`process`. ``unavailable`` holds levels that cannot run at all (a
+    detector that failed to load), with the reason, for the status. ``tick_streams`` are
+    camera streams whose images drive ticks while the master LiDAR is silent (so camera-only
+    detections continue without it); empty for a strategy that needs the LiDAR.
     """
 
     quality_levels: tuple[str, ...] = ("full",)
 
     def __init__(self, spec: StrategySpec) -> None:
         self.spec = spec
+        self.levels: tuple[Level, ...] = tuple(Level(n) for n in type(self).quality_levels)
+        self.unavailable: dict[str, str] = {}
+        self.tick_streams: tuple[str, ...] = ()
+
+    def set_levels(self, levels: Iterable[Level]) -> None:
+        """Declare the levels (best first); ``quality_levels`` follows their names."""
+        self.levels = tuple(levels)
+        self.quality_levels = tuple(lv.name for lv in self.levels)
+
+    def present(self, bundle: Bundle) -> set[str]:
+        """The sensors with usable data in this bundle: every LiDAR frame, every camera with
+        its image (a stereo camera with both of its images). Override to refuse data the
+        strategy cannot use (an image of the wrong size for its calibration)."""
+        have = set(bundle.clouds)
+        streams = set(bundle.images)
+        for stream in streams:
+            base, sep, side = stream.rpartition("/")
+            if not sep:
+                have.add(stream)
+            elif side == "left" and f"{base}/right" in streams:
+                have.add(base)
+        return have
+
+    def select_level(self, bundle: Bundle, cap: int = 0) -> int:
+        """The best level at index ``cap`` or below (cheaper) whose sensors are all present;
+        the last level when none fits (it then works with whatever the bundle has)."""
+        have = self.present(bundle)
+        for i in range(max(0, cap), len(self.levels)):
+            lv = self.levels[i]
+            if lv.name not in self.unavailable and lv.needs <= have:
+                return i
+        return len(self.levels) - 1
 
     @abstractmethod
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
-        """Detections in the body frame for one bundle, timing each stage on ``clock``."""
+        """Detections in the body frame for one bundle, timing each stage on ``clock``.
+        ``quality`` is the index into ``levels`` that :meth:`select_level` chose."""

@@ -38,6 +38,8 @@ class GeoDetection:
     class_name: str = "unknown"
     length_m: float = 0.0  # longest horizontal extent of its box
     class_prob: float = 0.0
+    source: str = "lidar"  # "lidar", "fused" or "camera" (a camera box alone)
+    sigma_m: float = 0.0  # 1-sigma horizontal position error (0: LiDAR-grade)
 
 
 @dataclass
@@ -55,6 +57,7 @@ class _Track:
     votes: dict[str, float] = field(default_factory=dict)  # class -> summed probability
     first: list[tuple[int, float, float]] = field(default_factory=list)  # (t, lat, lon) seen
     frames: int = 1  # tracker updates since it was born, that one included
+    source: str = "lidar"  # of the latest detection
 
 
 class NearestTracker:
@@ -102,7 +105,9 @@ class NearestTracker:
         matched_det: set[int] = set()
         if len(self._tracks) and len(detections):
             cost = np.linalg.norm(pred_ne[:, None, :] - det_ne[None, :, :], axis=2)
-            cost = np.where(cost <= self.cfg.gate_m, cost, _BIG)
+            # a camera-only detection's range is metres uncertain: its gate widens with it
+            gate = np.maximum(self.cfg.gate_m, 3.0 * np.array([d.sigma_m for d in detections]))
+            cost = np.where(cost <= gate[None, :], cost, _BIG)
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] >= _BIG:
@@ -126,7 +131,7 @@ class NearestTracker:
             reach.append(self.cfg.fragment_m + det.length_m / 2)
             track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
                            np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
-                           first=[(t_ns, det.lat_deg, det.lon_deg)])
+                           first=[(t_ns, det.lat_deg, det.lon_deg)], source=det.source)
             self._vote(track, det)
             self._tracks.append(track)
             self._next_id += 1
@@ -160,8 +165,9 @@ class NearestTracker:
         dt = (t_ns - tr.t_ns) * _NS
         resid = ne - pred
         norm = float(np.hypot(*resid))
-        if norm > self.huber_m:  # bounded influence: one split cluster cannot yank a track
-            resid = resid * (self.huber_m / norm)
+        huber = max(self.huber_m, det.sigma_m)
+        if norm > huber:  # bounded influence: one split cluster cannot yank a track
+            resid = resid * (huber / norm)
         # A detection much shorter than the obstacle it belongs to saw part of it (a
         # superstructure above a hull the beams miss, a bow beside an occluder): its centre is
         # not the obstacle's, so it moves the track in proportion to how much of it it saw.
@@ -181,6 +187,7 @@ class NearestTracker:
         tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
         tr.hits += 1
         tr.n_points = det.n_points
+        tr.source = det.source
         self._vote(tr, det)
         if tr.class_name in STATIC_CLASSES:
             tr.vel_ne = np.zeros(2)
@@ -221,7 +228,8 @@ class NearestTracker:
             track_id=tr.track_id, number=tr.number, t_ns=t, lat_deg=lat,
             lon_deg=lon, range_m=float(rng), bearing_rad=float(brg),
             course_rad=math.atan2(ve, vn) % (2 * math.pi), speed_mps=math.hypot(vn, ve),
-            class_name=tr.class_name, status=status, n_points=tr.n_points)
+            class_name=tr.class_name, status=status, n_points=tr.n_points,
+            source=tr.source)  # type: ignore[arg-type]
 
 
 

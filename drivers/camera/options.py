@@ -13,7 +13,10 @@ from urllib.parse import urlsplit
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from edge.config import Mount
 from edge.messages import Encoding
+from edge.perception.camera_model import CalibrationError, StereoCamera
+from edge.perception.camera_rig import CameraFacts, CameraKind, CameraRig, mono_rig, stereo_rig
 
 Mode = Literal["visual", "thermal8", "thermal16"]
 TimeSource = Literal["host", "trigger", "header"]
@@ -227,6 +230,36 @@ class CameraOptions(SourceOptions):
         else:
             ms = DEFAULT_SKEW_MS
         return round(ms * 1e6)
+
+    def camera_facts(self) -> CameraFacts:
+        """What a fusion strategy's configuration check needs (edge.equip)."""
+        return CameraFacts(stereo=self.stereo,
+                           kind="thermal" if self.mode.startswith("thermal") else "visual",
+                           calibrated=self.has_calibration)
+
+    def camera_rig(self, name: str, mount: Mount) -> CameraRig:
+        """The geometry of the frames this driver delivers: a rectified pair, an undistorted
+        or a raw mono camera (edge.equip builds it once at start-up). CalibrationError when
+        the calibration cannot be read or does not fit the configured size."""
+        from drivers.camera.rectify import load_calibration, rectifier_for
+
+        kind: CameraKind = "thermal" if self.mode.startswith("thermal") else "visual"
+        rect = rectifier_for(name, self)
+        if rect is not None and rect.stereo is not None:
+            return stereo_rig(name, mount, rect.stereo, kind)
+        if rect is not None and rect.mono is not None:
+            return mono_rig(name, mount, rect.mono, kind, undistorted=True)
+        if self.calibration is None:
+            raise CalibrationError(f"{name}: no calibration configured")
+        cal = load_calibration(self.calibration)
+        if isinstance(cal, StereoCamera):
+            raise CalibrationError(f"{name}: calibration: {self.calibration} is a stereo pair "
+                                   "but the camera is mono")
+        if self.size is not None and self.size != cal.size:
+            raise CalibrationError(f"{name}: calibration {self.calibration} is for "
+                                   f"{cal.width}x{cal.height} images but width/height give "
+                                   f"{self.size[0]}x{self.size[1]}")
+        return mono_rig(name, mount, cal, kind)
 
     def to_kelvin(self, raw: np.ndarray) -> np.ndarray:
         """Radiometric raw counts -> kelvin (float32), the linear TLinear-style mapping."""

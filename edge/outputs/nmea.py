@@ -83,8 +83,12 @@ def _num(value: float, decimals: int) -> str:
 
 
 def target_name(target: Target) -> str:
-    """``CLASSNAME`` + track id, upper case, letters and digits only, at most 20 chars."""
+    """``CLASSNAME`` + track id, upper case, letters and digits only, at most 20 chars; a
+    camera-only target (range from where its box meets the sea, metres uncertain) is
+    ``CAM`` + that, so the plotter's operator knows what kind of fix it is."""
     cls = "".join(ch for ch in target.class_name.upper() if ch.isascii() and ch.isalnum())
+    if target.source == "camera":
+        cls = "CAM" + cls
     tid = str(target.track_id)
     return (cls[:max(0, NAME_MAX - len(tid))] + tid)[-NAME_MAX:]
 
