@@ -125,6 +125,7 @@ class Daemon:
         self.sinks: dict[str, tuple[Sink, Latest[TargetReport]]] = {}
         self.children: dict[str, Supervised] = {}
         self.scheduler: Scheduler | None = None
+        self.strategy: Any = None  # the fusion strategy (None with an injected pipeline)
         self.nav: Any = None
         self.health: SensorHealth | None = None
         self.last_report: TargetReport | None = None
@@ -177,10 +178,15 @@ class Daemon:
                 f"sink:{sspec.name}", functools.partial(sink.run, channel), policy)
         pipeline = self._pipeline
         if pipeline is None:
+            from edge.equip import equip
             from edge.pipeline import Pipeline
 
-            strategy = reg.strategies.get(cfg.strategy.name).factory(cfg.strategy)
-            pipeline = Pipeline(cfg, strategy)
+            # cameras' rigs and the detectors, built once (a detector that fails to load is
+            # noted in the spec's problems and the strategy runs without it)
+            self.strategy = reg.strategies.get(cfg.strategy.name).factory(equip(cfg, reg))
+            pipeline = Pipeline(cfg, self.strategy)
+        else:
+            self.strategy = getattr(pipeline, "strategy", None)
         gnss = [n for n, s in cfg.sensors.items() if _role(s) == "gnss"]
         self._nav_source = gnss[0] if gnss else None
         self.nav = self._make_nav(self._nav_source)
@@ -191,6 +197,8 @@ class Daemon:
             lidars=[n for n, s in cfg.sensors.items() if n != cfg.master and _role(s) == "lidar"],
             cameras=[n for n, s in cfg.sensors.items() if _role(s) == "camera"],
             missing=lambda: self.health.missing() if self.health else (),
+            master=cfg.master,
+            tick_streams=getattr(self.strategy, "tick_streams", ()),
             sync_tolerance_s=fusion.sync_tolerance_ms / 1e3,
             ewma_alpha=cfg.raw.scheduler.ewma_alpha)
         if callable(getattr(self.nav, "poses", None)):
@@ -504,6 +512,27 @@ class Daemon:
 
     # -- status ------------------------------------------------------------------------------
 
+    def _strategy_status(self) -> dict[str, Any]:
+        """The strategy, its levels and what each needs, what cannot run and why, and the
+        strategy's own counters (``status()``, when it has one)."""
+        st = self.strategy
+        if st is None:
+            return {}
+        out: dict[str, Any] = {
+            "name": self.config.strategy.name,
+            "level": self.scheduler.ran_level if self.scheduler is not None else None,
+            "levels": [{"name": lv.name, "needs": sorted(lv.needs)}
+                       for lv in getattr(st, "levels", ())],
+            "unavailable": dict(getattr(st, "unavailable", {})),
+            "problems": dict(getattr(getattr(st, "spec", None), "problems", {}) or {})}
+        own = getattr(st, "status", None)
+        if callable(own):
+            try:
+                out.update(own())
+            except Exception as exc:  # a plugin's status must not break ours
+                out["status_error"] = repr(exc)
+        return out
+
     def status(self) -> dict[str, Any]:
         """A JSON-ready snapshot of everything (see edge.status for the layout)."""
         now = time.monotonic()
@@ -532,7 +561,8 @@ class Daemon:
         pipeline: dict[str, Any] = {}
         if self.scheduler is not None:
             pipeline = {"supervisor": self.children["pipeline"].snapshot(),
-                        "scheduler": self.scheduler.snapshot()}
+                        "scheduler": self.scheduler.snapshot(),
+                        "strategy": self._strategy_status()}
         return {
             "state": self.state,
             "time_utc_ns": time.time_ns(),

@@ -64,6 +64,16 @@ class TickPipeline(Protocol):
     def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport: ...
 
 
+@dataclass(frozen=True)
+class _Trigger:
+    """What starts a tick: a master LiDAR frame, or (while the master is silent) a camera
+    image of one of the strategy's ``tick_streams`` (``cloud`` None)."""
+
+    cloud: PointCloud | None
+    t_ns: int
+    arrived: float
+
+
 QualityPolicy = Callable[[Mapping[str, float], float, Sequence[str], int], int]
 
 
@@ -155,10 +165,11 @@ class TickRecord:
     targets: int = 0
     missing: tuple[str, ...] = ()
     error: str | None = None
+    ran: str = ""  # the level the strategy ran (the report's), at or below ``level``
 
     def to_dict(self) -> dict[str, Any]:
         return {"seq": self.seq, "t_ns": self.t_ns, "quality": self.quality,
-                "level": self.level, "cost_ms": round(self.cost_s * 1e3, 3),
+                "level": self.level, "ran": self.ran, "cost_ms": round(self.cost_s * 1e3, 3),
                 "stages_ms": {k: round(v * 1e3, 3) for k, v in self.stages.items()},
                 "missed": self.missed, "targets": self.targets,
                 "missing": list(self.missing), "error": self.error}
@@ -175,6 +186,12 @@ class Scheduler:
     TargetReport on the loop. ``poses`` (own-ship poses at any instants, for motion
     compensation) goes into every bundle that has a nav state; with no ``nav`` given, into
     every bundle.
+
+    ``tick_streams`` are camera streams whose images start ticks while no frame of the master
+    (``master``) came for ``master_timeout_s``: a dead LiDAR leaves the cameras' detections
+    running (the bundle then has no clouds and names the master missing). The level each tick
+    ran (``TargetReport.level``, chosen by the strategy from the sensors present) is recorded;
+    a change is counted and logged once, with what was missing, never per tick.
     """
 
     def __init__(
@@ -189,6 +206,9 @@ class Scheduler:
         lidars: Iterable[str] = (),
         cameras: Iterable[str] = (),
         missing: Callable[[], Iterable[str]] | None = None,
+        master: str | None = None,
+        tick_streams: Iterable[str] = (),
+        master_timeout_s: float = 0.5,
         sync_tolerance_s: float = 0.15,
         ewma_alpha: float = 0.2,
         executor: Executor | None = None,
@@ -209,6 +229,12 @@ class Scheduler:
         self._lidars = tuple(lidars)
         self._cameras = tuple(cameras)
         self._missing = missing
+        self._master = master
+        self._tick_streams = frozenset(tick_streams)
+        self._master_timeout = master_timeout_s
+        self._last_master: float | None = None
+        self._started = monotonic()
+        self.ran_level: str | None = None  # the level the latest tick ran
         self._tol_ns = int(sync_tolerance_s * 1e9)
         self.alpha = ewma_alpha
         self._own_executor = executor is None
@@ -218,7 +244,7 @@ class Scheduler:
         self._max_errors = max_consecutive_errors
         self._mono = monotonic
         self._timer = timer
-        self._pending: Latest[tuple[PointCloud, float]] = Latest()
+        self._pending: Latest[_Trigger] = Latest()
         self._pending_since: float | None = None
         self._busy_since: float | None = None
         self._clouds: dict[str, PointCloud] = {}
@@ -238,9 +264,18 @@ class Scheduler:
         """A master frame arrived: it becomes the pending tick, replacing an unstarted one."""
         now = self._mono()
         self.counters["frames"] += 1
+        self._last_master = now
+        self._trigger(_Trigger(cloud, cloud.stamp_ns, now))
+
+    def _trigger(self, trig: _Trigger) -> None:
         if self._pending.peek() is None:
-            self._pending_since = now
-        self._pending.put((cloud, now))
+            self._pending_since = trig.arrived
+        self._pending.put(trig)
+
+    def master_silent(self) -> bool:
+        """No master frame for ``master_timeout_s`` (or none yet, that long after start)."""
+        since = self._last_master if self._last_master is not None else self._started
+        return self._mono() - since > self._master_timeout
 
     def on_cloud(self, cloud: PointCloud) -> None:
         """Another LiDAR's frame: kept as that sensor's latest, for the next bundle."""
@@ -256,6 +291,9 @@ class Scheduler:
         if ring is None:
             ring = self._images[frame.sensor] = deque(maxlen=IMAGES_KEPT)
         ring.append(frame)
+        if frame.sensor in self._tick_streams and self.master_silent():
+            self.counters["camera_ticks"] += 1
+            self._trigger(_Trigger(None, frame.t_ns, self._mono()))
 
     @property
     def dropped(self) -> int:
@@ -282,20 +320,22 @@ class Scheduler:
         loop = asyncio.get_running_loop()
         self._errors_in_row = 0
         while True:
-            cloud, arrived = await self._pending.get()
+            trig = await self._pending.get()
             self._pending_since = None
-            await self._tick(loop, cloud, arrived)
+            await self._tick(loop, trig)
 
-    def _bundle(self, cloud: PointCloud) -> Bundle:
-        t = cloud.stamp_ns
-        clouds = {cloud.sensor: cloud}
+    def _bundle(self, trig: _Trigger) -> Bundle:
+        t, cloud = trig.t_ns, trig.cloud
+        clouds = {cloud.sensor: cloud} if cloud is not None else {}
         missing = set(self._missing()) if self._missing is not None else set()
+        if cloud is None and self._master is not None:
+            missing.add(self._master)
         for name in self._lidars:
             other = self._clouds.get(name)
             if other is None or abs(other.stamp_ns - t) > self._tol_ns:
                 missing.add(name)
         for name, other in self._clouds.items():
-            if name != cloud.sensor and abs(other.stamp_ns - t) <= self._tol_ns:
+            if name not in clouds and abs(other.stamp_ns - t) <= self._tol_ns:
                 clouds[name] = other
                 missing.discard(name)
         images = self._nearest_images(t)
@@ -335,21 +375,20 @@ class Scheduler:
         report = self.pipeline.run_tick(bundle, quality, clock)
         return report, self._timer() - t0
 
-    async def _tick(self, loop: asyncio.AbstractEventLoop, cloud: PointCloud,
-                    arrived: float) -> None:
+    async def _tick(self, loop: asyncio.AbstractEventLoop, trig: _Trigger) -> None:
         seq = self.counters["ticks"] + self.counters["errors"]
         q = self.quality
         clock = StageClock()
         self._busy_since = self._mono()
         try:
-            bundle = self._bundle(cloud)
+            bundle = self._bundle(trig)
             report, cost = await loop.run_in_executor(self._executor, self._timed, bundle, q,
                                                       clock)
         except Exception as exc:
             self._errors_in_row += 1
             self.counters["errors"] += 1
             err = f"{type(exc).__name__}: {exc}"
-            self.recent.append(TickRecord(seq, cloud.stamp_ns, q, self.levels[q], 0.0,
+            self.recent.append(TickRecord(seq, trig.t_ns, q, self.levels[q], 0.0,
                                           dict(clock.costs), error=err))
             if self._errors_in_row >= self._max_errors:
                 raise  # the supervisor restarts us; a persistent fault escalates
@@ -365,15 +404,29 @@ class Scheduler:
         self.counters["ticks"] += 1
         self.counters["misses"] += missed
         self._observe(clock.costs, cost)
+        ran = getattr(report, "level", "") or self.levels[q]
         self.recent.append(TickRecord(seq, bundle.t_ns, q, self.levels[q], cost,
                                       dict(clock.costs), missed, len(report.targets),
-                                      bundle.missing))
+                                      bundle.missing, ran=ran))
+        self._note_level(ran, bundle.missing)
         self._adapt()
         try:
             self._on_report(report)
         except Exception:  # a consumer's bug must not stop the ticks
             self.counters["report_errors"] += 1
             _LOG.exception("on_report failed")
+
+    def _note_level(self, ran: str, missing: Sequence[str]) -> None:
+        """Count and log a change of the level run, once per change."""
+        old = self.ran_level
+        self.ran_level = ran
+        if old is None or old == ran:
+            return
+        self.counters["level_changes"] += 1
+        why = f"missing: {', '.join(missing)}" if missing else "every sensor present"
+        worse = ran in self.levels and old in self.levels and \
+            self.levels.index(ran) > self.levels.index(old)
+        (_LOG.warning if worse else _LOG.info)("level %s -> %s (%s)", old, ran, why)
 
     def _observe(self, stages: Mapping[str, float], total: float) -> None:
         a = self.alpha
@@ -404,8 +457,11 @@ class Scheduler:
         return {
             "budget_ms": round(self.budget_s * 1e3, 3),
             "quality": self.quality,
-            "level": self.levels[self.quality],
+            "level": self.levels[self.quality],  # the budget's cap
+            "ran": self.ran_level,  # the level the latest tick ran (sensors allowing)
             "levels": list(self.levels),
+            "level_changes": self.counters["level_changes"],
+            "camera_ticks": self.counters["camera_ticks"],
             "frames": self.counters["frames"],
             "ticks": self.counters["ticks"],
             "dropped": self.dropped,

@@ -122,6 +122,8 @@ def summary_line(status: Mapping[str, Any]) -> str:
     parts.append(f"missing: {', '.join(missing) if missing else 'none'}")
     parts += [f"drops {sched.get('dropped', 0)}", f"misses {sched.get('misses', 0)}",
               f"q={sched.get('level', '?')}"]
+    if sched.get("ran") and sched.get("ran") != sched.get("level"):
+        parts.append(f"level {sched['ran']}")  # the sensors present allowed only this
     nav = status.get("nav") or {}
     if nav.get("mode") == "dead reckoning":
         parts.append(f"dead reckoning +-{nav.get('position_error_m', '?')} m")
