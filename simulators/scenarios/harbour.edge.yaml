@@ -18,7 +18,19 @@ sensors:
     fps: 5
     timestamps: trigger     # hardware-triggered from the PPS clock (the simulator aligns)
     trigger: {rate_hz: 5, latency_ms: 30, max_error_ms: 80}
+    # a ROS camera_info; relative paths are from the working directory (the repository
+    # root here; `edge demo` makes its own configuration's paths absolute)
+    calibration: simulators/scenarios/calibration/camera_bow.yaml
     mount: {x: 2.2, y: 0.0, z: -3.2}
+  stereo_bow:               # side-by-side 1280x480, rectified to stereo_bow/left and /right
+    driver: camera
+    url: "http://127.0.0.1:18081/stream"
+    side_by_side: true
+    fps: 10
+    timestamps: trigger
+    trigger: {rate_hz: 10, latency_ms: 30, max_error_ms: 45}
+    calibration: simulators/scenarios/calibration/stereo_bow.yaml  # OpenCV K1 D1 K2 D2 R T
+    mount: {x: 2.2, y: -0.375, z: -3.4}   # the left eye
   gnss:
     driver: nmea_gnss
     listen: "127.0.0.1:10111"

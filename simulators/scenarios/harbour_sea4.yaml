@@ -71,3 +71,16 @@ devices:
     sim: mavlink_autopilot
     target: "127.0.0.1:14550"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry
     mount: {x: -1.0, z: -1.5}
+  - name: stereo_bow           # a side-by-side stereo pair beside the bow camera (calibration/)
+    sim: camera
+    listen: "127.0.0.1:18081"
+    mount: {x: 2.2, y: -0.375, z: -3.4}  # the left eye; the right one baseline_m to starboard
+    side_by_side: true
+    baseline_m: 0.75
+    fps: 10
+    width: 640                 # per eye: the stream is 1280x480, left | right
+    height: 480
+    fx: 760
+    fy: 760
+    trigger_aligned: true      # triggered with the LiDAR's 10 Hz from the PPS clock
+    latency_ms: 30
