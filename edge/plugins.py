@@ -29,6 +29,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.pps",
     "drivers.gpsd",
     "plugins.strategies.lidar",
+    "plugins.strategies.late",
     "plugins.tools.bench_command",
     "plugins.sinks.nmea_udp",
     "plugins.tools.feed_score",

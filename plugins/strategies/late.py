@@ -1,0 +1,416 @@
+"""The "late" strategy (paper 002): camera boxes meet the LiDAR's clusters.
+
+Each detection camera's 2D boxes are matched to the LiDAR: the frame's obstacle points are
+projected into the image at the image's own time, the box keeps the nearest dense mode of
+its points' depths (not their mean, which the water in front and the quay behind pull), and
+the cluster(s) those points belong to give the position, with the same box fit the LiDAR
+path uses; the class is the LiDAR classifier's and the detector's fused
+(:func:`edge.perception.late_fusion.fuse_class`). Clusters no box claims stay LiDAR
+detections; boxes no LiDAR point supports become camera-only detections placed where the
+box's bottom edge meets the sea.
+
+Levels, best first: ``late`` needs the master LiDAR's frame and an image of the first
+detection camera; ``lidar`` the master's frame; ``camera`` nothing (camera-only from
+whatever images the bundle has). The strategy is not told which sensor is the master, so
+its frame appears in the needs as ``"lidar"``: the scheduler gives a bundle clouds only on
+a master tick (a camera-driven tick has ``clouds == {}``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field, model_validator
+from scipy.spatial import cKDTree
+
+from edge.config import StrategySpec
+from edge.equip import DetectorRef
+from edge.hookspecs import hookimpl
+from edge.messages import Bundle, Detection, ImageFrame
+from edge.perception.camera_rig import CameraRig
+from edge.perception.cluster import Cluster
+from edge.perception.detection2d import Box2D
+from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
+from edge.perception.late_fusion import (
+    CAMERA_MAX_RANGE_M,
+    camera_only_position,
+    contained_clusters,
+    fuse_class,
+    nearest_dense_mode,
+)
+from edge.perception.lidar_pipeline import detections_from, sea_level, segment
+from edge.perception.obstacles import measure_cluster
+from edge.perception.projection import (
+    Projection,
+    box_point_indices,
+    project_points,
+    project_points_at,
+)
+from edge.strategy import Level, StageClock
+from plugins.strategies.lidar import LidarStrategy, LidarStrategyOptions
+
+_LOG = logging.getLogger(__name__)
+
+# a cluster wholly inside a box joins its object when it starts no further behind the
+# range mode than this (metres, or this share of the range)
+CONTAINED_SLACK_M = 5.0
+CONTAINED_SLACK_SHARE = 0.1
+LIDAR_NEED = "lidar"  # the master LiDAR's frame, in the levels' needs (see the module doc)
+
+
+class LateOptions(LidarStrategyOptions):
+    CAMERA_FIELDS: ClassVar[dict[str, str]] = {"cameras": "camera", "thermal": "thermal"}
+    DETECTOR_FIELDS: ClassVar[tuple[str, ...]] = ("detector", "thermal_detector")
+
+    cameras: list[str] = Field(default_factory=list,
+                               description="detection cameras (visual), the first one best")
+    thermal: str | None = Field(None, description="a thermal camera, read by the thermal "
+                                                  "detector")
+    detector: DetectorRef = Field(DetectorRef(plugin="onnx"),
+                                  description="the 2D detector of the visual cameras")
+    thermal_detector: DetectorRef = Field(DetectorRef(plugin="thermal_hotspot"),
+                                          description="the 2D detector of the thermal camera")
+    camera_only: bool = Field(True, description="report boxes without LiDAR support, placed "
+                                                "where their bottom edge meets the sea")
+    camera_only_max_range_m: float = Field(CAMERA_MAX_RANGE_M, gt=0.0)
+    min_box_points: int = Field(3, ge=1, description="LiDAR points a box needs to be fused")
+    min_cluster_share: float = Field(
+        0.25, gt=0.0, le=1.0, description="a cluster joins a box holding this share of its mode")
+
+    def own_cameras(self) -> list[str]:
+        """Cameras a subclass's options name besides ``cameras`` (a stereo pair)."""
+        return []
+
+    @model_validator(mode="after")
+    def _some_camera(self) -> LateOptions:
+        if not self.cameras and not self.own_cameras():
+            raise ValueError("cameras: name at least one detection camera")
+        return self
+
+
+@dataclass(frozen=True)
+class LidarFrame:
+    """One bundle's LiDAR, as late fusion needs it, all in the body frame at ``t_ns``.
+
+    ``points``/``intensity``: the obstacle points (range-limited, hull, water and spray
+    removed), the ones projected into the cameras; ``clusters`` and ``detections``: the
+    LiDAR path's clusters and their detections, same order (clusters longer than the
+    configured maximum dropped from both).
+    """
+
+    t_ns: int
+    points: np.ndarray  # (N, 3) float32
+    intensity: np.ndarray  # (N,) float32
+    clusters: list[Cluster] = field(default_factory=list)
+    detections: list[Detection] = field(default_factory=list)
+    link_m: float = 0.35  # a point further than this from every cluster point is in none
+    _tree: list[Any] = field(default_factory=list, repr=False)  # lazily built KD tree
+
+    def cluster_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every cluster's points, concatenated, and the cluster index of each."""
+        if not self.clusters:
+            return np.empty((0, 3), np.float32), np.empty(0, np.int64)
+        xyz = np.concatenate([c.xyz for c in self.clusters]).astype(np.float32)
+        labels = np.repeat(np.arange(len(self.clusters)), [len(c.xyz) for c in self.clusters])
+        return xyz, labels
+
+    @property
+    def empty(self) -> bool:
+        return len(self.points) == 0
+
+    def cluster_of(self, indices: np.ndarray) -> np.ndarray:
+        """The cluster index of each of ``points[indices]``, -1 for none (the clusters hold
+        voxel centroids, so a point belongs to the cluster whose centroid is nearest)."""
+        if not self.clusters or len(indices) == 0:
+            return np.full(len(indices), -1, np.int64)
+        if not self._tree:
+            xyz, labels = self.cluster_points()
+            self._tree.extend([cKDTree(xyz), labels])
+        tree, labels = self._tree
+        dist, j = tree.query(self.points[indices], distance_upper_bound=self.link_m)
+        out = np.full(len(indices), -1, np.int64)
+        hit = np.isfinite(dist)
+        out[hit] = labels[j[hit]]
+        return out
+
+
+class LateStrategy(LidarStrategy):
+    """Late fusion of the detection cameras' boxes and the LiDAR's clusters (paper 002)."""
+
+    quality_levels = ("late", "lidar", "camera")
+
+    def __init__(self, spec: StrategySpec) -> None:
+        super().__init__(spec)
+        self.options: LateOptions = spec.options  # type: ignore[assignment]
+        self.rigs: list[CameraRig] = [spec.cameras[n] for n in self.detection_cameras()
+                                      if n in spec.cameras]
+        able = [r.name for r in self.rigs if self._detector_key(r) in spec.detectors]
+        first = able[0] if able else (self.rigs[0].name if self.rigs else None)
+        self.set_levels([Level("late", frozenset({LIDAR_NEED, first} if first else
+                                                 {LIDAR_NEED})),
+                         Level("lidar", frozenset({LIDAR_NEED})), Level("camera")])
+        self.tick_streams = tuple(r.image_stream for r in self.rigs)
+        if not any(self._detector_key(r) in spec.detectors for r in self.rigs):
+            self.unavailable["late"] = "; ".join(spec.problems.values()) or \
+                "no detection camera with a detector"
+        self.refused: dict[str, int] = {}  # images refused per camera (size vs calibration)
+        self.detector_failures: dict[str, int] = {}
+        self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
+
+    @staticmethod
+    def _detector_key(rig: CameraRig) -> str:
+        return "thermal_detector" if rig.kind == "thermal" else "detector"
+
+    def detection_cameras(self) -> list[str]:
+        """The cameras whose boxes are fused, in order (the visual ones, then thermal)."""
+        names = list(self.options.cameras)
+        if self.options.thermal:
+            names.append(self.options.thermal)
+        return names
+
+    # -- what the bundle offers ---------------------------------------------------------------
+
+    def present(self, bundle: Bundle) -> set[str]:
+        have = super().present(bundle)
+        if bundle.clouds:
+            have.add(LIDAR_NEED)
+        for rig in self.spec.cameras.values():
+            for stream in rig.streams:
+                img = bundle.images.get(stream)
+                why = rig.size_problem(img.width, img.height) if img is not None else None
+                if why is None:
+                    continue
+                have.discard(rig.name)
+                n = self.refused.get(rig.name, 0) + 1
+                self.refused[rig.name] = n
+                if n == 1:
+                    _LOG.error("%s; its images are not used (counted from now on)", why)
+                break
+        return have
+
+    # -- the LiDAR side -----------------------------------------------------------------------
+
+    def lidar_frame(self, bundle: Bundle, clock: StageClock) -> LidarFrame:
+        """The bundle's LiDAR in the body frame at ``bundle.t_ns`` (deskewed when it has
+        poses): obstacle points, clusters and their LiDAR-only detections."""
+        if not bundle.clouds:
+            return LidarFrame(bundle.t_ns, np.empty((0, 3), np.float32),
+                              np.empty(0, np.float32))
+        xyz, intensity = self._to_body(bundle, clock)
+        cfg, vessel = self.spec.perception.lidar, self.spec.vessel
+        with clock.stage("obstacle_points"):
+            keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
+            if vessel.hull_box is not None:
+                keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
+            sea = sea_level(xyz, intensity, cfg, vessel, bundle.nav)
+            keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m,
+                                cfg.water_intensity_max, sea.below_m, sea.roll_rad,
+                                sea.pitch_rad, sea.crest_m)
+            keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
+        clusters = segment(xyz, intensity, cfg, vessel, bundle.nav, clock)
+        sensor = "+".join(sorted(bundle.clouds))
+        with clock.stage("measure"):
+            dets = detections_from(clusters, bundle.t_ns, sensor, self.classifier)
+        top = cfg.cluster.max_extent_m
+        if top is not None:
+            ok = [i for i, d in enumerate(dets) if d.extent[:2].max() <= top]
+            clusters, dets = [clusters[i] for i in ok], [dets[i] for i in ok]
+        link = float(np.sqrt(3.0) * cfg.voxel_m) + 0.05
+        return LidarFrame(bundle.t_ns, xyz[keep], intensity[keep], clusters, dets, link)
+
+    # -- the camera side ----------------------------------------------------------------------
+
+    def boxes(self, bundle: Bundle, rig: CameraRig, clock: StageClock) -> list[Box2D]:
+        """The 2D detector's boxes in the rig's image (none without an image or a detector);
+        run once per image (cached by stream and frame), so a 5 Hz camera read by 10 Hz
+        ticks costs one detection per image."""
+        stream = rig.image_stream
+        frame = bundle.images.get(stream)
+        key = self._detector_key(rig)
+        detector = self.spec.detectors.get(key)
+        if frame is None or detector is None:
+            return []
+        ident = (frame.frame_id, frame.t_ns)
+        cached = self._box_cache.get(stream)
+        if cached is not None and cached[0] == ident:
+            return cached[1]
+        with clock.stage("detect"):
+            try:
+                found = list(detector.detect(self._detector_input(frame)))
+            except Exception as exc:  # noqa: BLE001 - a detector must not stop the tick
+                n = self.detector_failures.get(rig.name, 0) + 1
+                self.detector_failures[rig.name] = n
+                if n == 1 or n % 1000 == 0:
+                    _LOG.error("camera %s: the %s failed (%d times so far): %s: %s",
+                               rig.name, key, n, type(exc).__name__, exc)
+                found = []
+        self._box_cache[stream] = (ident, found)
+        return found
+
+    @staticmethod
+    def _detector_input(frame: ImageFrame) -> np.ndarray:
+        """Radiometric thermal frames in kelvin, anything else as delivered."""
+        return frame.kelvin() if frame.radiometric is not None else frame.image
+
+    def _project(self, bundle: Bundle, pts: np.ndarray, t_ns: int, rig: CameraRig
+                 ) -> Projection:
+        """Body-frame points of ``t_ns`` into the rig's image, at the image's own time."""
+        img = bundle.images.get(rig.image_stream)
+        if img is not None and bundle.poses is not None and self.options.motion_compensation:
+            try:
+                return project_points_at(pts, t_ns, rig.model, rig.pose, img.t_ns,
+                                         bundle.poses)
+            except ValueError:  # no usable pose: as they are (counted by the deskew)
+                self.deskew_failures += 1
+        return project_points(pts, rig.model, rig.pose)
+
+    def fuse_boxes(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
+                   boxes: list[Box2D], clock: StageClock,
+                   taken: set[int] | None = None
+                   ) -> tuple[list[Detection], set[int], list[Box2D]]:
+        """Fused detections, the cluster indices they used, and the boxes no LiDAR point
+        supports. Boxes are taken best score first; a box whose clusters an earlier box (or
+        ``taken``: another camera's) already claimed is supported but adds nothing."""
+        if frame.empty or not boxes:
+            return [], set(), list(boxes)
+        with clock.stage("project"):
+            c_xyz, c_label = frame.cluster_points()
+            n = len(frame.points)
+            both = self._project(bundle, np.concatenate([frame.points, c_xyz]), frame.t_ns, rig)
+            proj = Projection(both.uv[:n], both.depth[:n], both.mask[:n], both.width,
+                              both.height)
+            cproj = Projection(both.uv[n:], both.depth[n:], both.mask[n:], both.width,
+                               both.height)
+            c_seen = c_label[cproj.mask]
+        fused: list[Detection] = []
+        used: set[int] = set()
+        claimed = set(taken or ())
+        unsupported: list[Box2D] = []
+        opts = self.options
+        with clock.stage("fuse"):
+            for box in sorted(boxes, key=lambda b: -b.score):
+                idx = box_point_indices(proj, (box.x0, box.y0, box.x1, box.y1))
+                sel = idx[nearest_dense_mode(proj.depth[idx])] if len(idx) else idx
+                if len(sel) < opts.min_box_points:
+                    unsupported.append(box)
+                    continue
+                owner = frame.cluster_of(sel)
+                ids, counts = np.unique(owner[owner >= 0], return_counts=True)
+                mine = [int(i) for i, c in zip(ids, counts, strict=True)
+                        if c >= opts.min_cluster_share * len(sel)]
+                if mine:  # parts of the same object the range mode cut off (a mast)
+                    far = float(proj.depth[sel].max())
+                    cidx = box_point_indices(cproj, (box.x0, box.y0, box.x1, box.y1))
+                    whole = contained_clusters(c_label[cidx], c_seen, len(frame.clusters))
+                    near = np.zeros(len(frame.clusters), bool)
+                    if cidx.size:
+                        order = np.argsort(c_label[cidx], kind="stable")
+                        lab, d = c_label[cidx][order], cproj.depth[cidx][order]
+                        starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+                        near[lab[starts]] = np.minimum.reduceat(d, starts) <= far + max(
+                            CONTAINED_SLACK_M, CONTAINED_SLACK_SHARE * far)
+                    mine = sorted(set(mine) | {int(i) for i in np.flatnonzero(whole & near)})
+                if mine and set(mine) <= claimed:
+                    continue  # another box (a mast, another camera) already has it
+                mine = [i for i in mine if i not in claimed]
+                det = self._fused_detection(frame, sel, mine, box, rig)
+                claimed.update(mine)
+                used.update(mine)
+                fused.append(det)
+        return fused, used, unsupported
+
+    def _fused_detection(self, frame: LidarFrame, sel: np.ndarray, mine: list[int],
+                         box: Box2D, rig: CameraRig) -> Detection:
+        """The detection of one box from its clusters (or, when its points are in none,
+        the mode's points themselves)."""
+        if len(mine) == 1:
+            base = frame.detections[mine[0]]
+        else:
+            if mine:
+                pts = np.concatenate([frame.clusters[i].xyz for i in mine])
+                w = np.concatenate([frame.clusters[i].weights for i in mine])
+            else:
+                pts, w = frame.points[sel], np.ones(len(sel), np.int64)
+            s = measure_cluster(pts, w)
+            biggest = max(mine, key=lambda i: frame.clusters[i].n_points, default=None)
+            ref = frame.detections[biggest] if biggest is not None else None
+            base = Detection(t_ns=frame.t_ns, sensor=ref.sensor if ref else "lidar",
+                             position=s.centre, centroid=s.centroid, nearest=s.nearest,
+                             extent=s.extent, n_points=s.n_points,
+                             class_name=ref.class_name if ref else "unknown",
+                             class_prob=ref.class_prob if ref else 0.0,
+                             orientation_rad=s.heading_rad)
+        rng = float(np.hypot(base.position[0], base.position[1]))
+        if rig.kind == "thermal":  # a hot spot says nothing of the class
+            name, prob = base.class_name, base.class_prob
+        else:
+            name, prob = fuse_class(base.class_name, base.class_prob, base.n_points,
+                                    box.class_name, box.score, rng)
+        return Detection(t_ns=base.t_ns, sensor=base.sensor, position=base.position,
+                         centroid=base.centroid, nearest=base.nearest, extent=base.extent,
+                         n_points=base.n_points, class_name=name, class_prob=prob,
+                         orientation_rad=base.orientation_rad, extremity=base.extremity,
+                         source="fused", camera=rig.name)
+
+    def camera_only(self, bundle: Bundle, rig: CameraRig, boxes: list[Box2D]
+                    ) -> list[Detection]:
+        """Detections of boxes alone: bearing from the box, range from where its bottom edge
+        meets the sea, ``sigma_m`` from that geometry; boxes that do not reach the sea (at
+        or above the horizon) or lie beyond ``camera_only_max_range_m`` are dropped."""
+        out: list[Detection] = []
+        for box in boxes:
+            found = camera_only_position(box, rig, bundle.nav, self.spec.vessel.waterline_z,
+                                         self.options.camera_only_max_range_m)
+            if found is None:
+                continue
+            p, sigma = found
+            p = np.asarray(p, np.float64)
+            dist = float(np.linalg.norm(p - np.asarray(rig.pose[1], np.float64)))
+            width = box.width / rig.model.fx * dist
+            height = box.height / rig.model.fy * dist
+            out.append(Detection(t_ns=bundle.t_ns, sensor=rig.name, position=p,
+                                 centroid=p.copy(), nearest=p.copy(),
+                                 extent=np.array([width, width, height]), n_points=0,
+                                 class_name=box.class_name, class_prob=float(box.score),
+                                 source="camera", sigma_m=float(sigma), camera=rig.name))
+        return out
+
+    # -- one tick -----------------------------------------------------------------------------
+
+    def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
+        level = self.levels[quality].name if 0 <= quality < len(self.levels) else "camera"
+        have = self.present(bundle)
+        rigs = [r for r in self.rigs if r.name in have]
+        if level == "camera":
+            out: list[Detection] = []
+            for rig in rigs:
+                boxes = self.boxes(bundle, rig, clock)
+                with clock.stage("camera_only"):
+                    out += self.camera_only(bundle, rig, boxes)
+            return out
+        frame = self.lidar_frame(bundle, clock)
+        if level != "late":
+            return list(frame.detections)
+        fused: list[Detection] = []
+        used: set[int] = set()
+        alone: list[Detection] = []
+        for rig in rigs:
+            boxes = self.boxes(bundle, rig, clock)
+            got, claimed, unsupported = self.fuse_boxes(bundle, frame, rig, boxes, clock, used)
+            fused += got
+            used |= claimed
+            if self.options.camera_only and unsupported:
+                with clock.stage("camera_only"):
+                    alone += self.camera_only(bundle, rig, unsupported)
+        lidar = [d for i, d in enumerate(frame.detections) if i not in used]
+        return lidar + fused + alone
+
+
+@hookimpl
+def edge_register_strategies(catalog: Any) -> None:
+    catalog.add("late", LateStrategy, options=LateOptions,
+                summary="late fusion (paper 002): camera boxes on LiDAR clusters, nearest "
+                        "dense mode, camera-only from the waterline")
