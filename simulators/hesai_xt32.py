@@ -30,6 +30,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from edge.udp import parse_hostport
+from simulators import lidar_physics as phys
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
 from simulators.hesai_xt32_control import (
@@ -135,6 +136,8 @@ class Xt32SimOptions(BaseModel):
     calibration: Path | None = Field(None, description="angle CSV; nominal angles if unset")
     max_range_m: float = Field(200.0, gt=0, le=262.0)
     range_noise_m: float = Field(0.02, ge=0)
+    beam_divergence_deg: float | None = Field(
+        None, ge=0, le=2, description="FWHM; None: the product's (lidar_physics.PRODUCTS)")
     seq0: int = Field(0, ge=0, lt=1 << 32)
     source_port: int = Field(0, ge=0, le=65535)
     burst_ms: float = Field(5.0, gt=0, le=100, description="packets are sent in bursts this long")
@@ -214,6 +217,11 @@ class HesaiXt32Sim(SimDevice):
         self._rmount = spec.mount.rotation()
         self._tmount = spec.mount.translation()
         self._refl = world.reflectivity()
+        self._surf = world.surfaces()
+        self.product = phys.PRODUCTS["XT32"]
+        self._alpha = phys.extinction(world.scenario.visibility_m)
+        self.divergence_deg = (self.product.divergence_deg if o.beam_divergence_deg is None
+                               else o.beam_divergence_deg)
         self.render_ms: list[float] = []
 
     def _set_geometry(self, rpm: int, return_mode: str) -> None:
@@ -292,14 +300,12 @@ class HesaiXt32Sim(SimDevice):
         rng_ = np.random.default_rng((self.seed, rev, 0x32))
         wp = self.world.scenario.water
         echo = water_returns(d_ned.reshape(-1, 3)[:, 2], wp.return_probability, wp.falloff, rng_)
-        hits = cast(np.repeat(origins, C, axis=0), d_ned.reshape(-1, 3), scene, dt.ravel(),
+        beams = phys.jitter_directions(d_ned.reshape(-1, 3), self.divergence_deg, rng_)
+        hits = cast(np.repeat(origins, C, axis=0), beams, scene, dt.ravel(),
                     max_range=self.opts.max_range_m, water_returns=echo)
-        rng, lab, cos_inc = hits.range.copy(), hits.label.copy(), hits.cos_inc
-        refl = np.zeros(rng.shape)
-        tgt = lab >= 0
-        refl[tgt] = self._refl[lab[tgt]] * (0.55 + 0.45 * cos_inc[tgt])
-        refl[tgt] += rng_.normal(0.0, 3.0, int(tgt.sum()))
-        refl[tgt] = np.clip(refl[tgt], 11, 255)
+        rng, lab = hits.range.copy(), hits.label.copy()
+        refl = phys.apply_to_hits(self.product, rng, lab, hits.cos_inc, self._refl, self._surf,
+                                  self._alpha, rng_)
         wat = np.flatnonzero(lab == WATER)
         keep = echo[wat]
         lost = wat[~keep]

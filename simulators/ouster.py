@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from edge.udp import parse_hostport
+from simulators import lidar_physics as phys
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
 from simulators.ouster_http import (
@@ -104,6 +105,8 @@ class OusterSimOptions(BaseModel):
     max_range_m: float = Field(200.0, gt=0, le=1000)
     min_range_m: float = Field(0.3, ge=0)
     range_noise_m: float = Field(0.01, ge=0)
+    beam_divergence_deg: float | None = Field(
+        None, ge=0, le=2, description="FWHM; None: the product's (lidar_physics.PRODUCTS)")
     imu_rate_hz: float = Field(100.0, ge=1, le=1000)
     burst_ms: float = Field(5.0, gt=0, le=100, description="packets are sent in bursts this long")
     source_port: int = Field(0, ge=0, le=65535)
@@ -176,6 +179,15 @@ class OusterSim(SimDevice):
         self._imu_lever = self._t_sb + self._r_sb @ (self.model.imu_to_sensor[:3, 3] * 1e-3)
         self._body_to_imu = self.model.imu_to_sensor[:3, :3].T @ self._r_sb.T
         self._refl = world.reflectivity()
+        self._surf = world.surfaces()
+        # the product line the metadata names (OS-1-64, OS-2-128, ...) sets the link budget
+        line = self.model.prod_line.replace("OS-", "OS")
+        line = "OS2-128" if line.startswith("OS2") else (
+            "OS1-32" if line.startswith("OS1") and self.model.h <= 32 else "OS1-64")
+        self.product = phys.PRODUCTS[line]
+        self._alpha = phys.extinction(world.scenario.visibility_m)
+        self.divergence_deg = (self.product.divergence_deg if o.beam_divergence_deg is None
+                               else o.beam_divergence_deg)
         self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.http: OusterHttpServer | None = None
         self.render_ms: list[float] = []
@@ -242,7 +254,8 @@ class OusterSim(SimDevice):
         gen = np.random.default_rng((self.seed, s.gen, k, 0x0517))
         wp = self.world.scenario.water
         echo = water_returns(d_ned[:, 2], wp.return_probability, wp.falloff, gen)
-        hits = cast(o_ned, d_ned, self.world.scene(t_ref), dt, max_range=self.opts.max_range_m,
+        beams = phys.jitter_directions(d_ned, self.divergence_deg, gen)
+        hits = cast(o_ned, beams, self.world.scene(t_ref), dt, max_range=self.opts.max_range_m,
                     water_returns=echo)
         rng, lab, refl = self._returns(hits, o_ned[:, 2], d_ned[:, 2], gen, echo)
         max_m = min(self.opts.max_range_m, MAX_RANGE_MM[p["udp_profile_lidar"]] / 1000)
@@ -268,11 +281,9 @@ class OusterSim(SimDevice):
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Range (m, inf = none), label and reflectivity of the single (strongest) return:
         targets strong, the sea sparse and weak, spray droplets near the bow weaker still."""
-        rng, lab, cos_inc = hits.range.copy(), hits.label.copy(), hits.cos_inc
-        refl = np.zeros(rng.shape)
-        tgt = lab >= 0
-        refl[tgt] = np.clip(self._refl[lab[tgt]] * (0.55 + 0.45 * cos_inc[tgt])
-                            + gen.normal(0.0, 3.0, int(tgt.sum())), 11, 255)
+        rng, lab = hits.range.copy(), hits.label.copy()
+        refl = phys.apply_to_hits(self.product, rng, lab, hits.cos_inc, self._refl, self._surf,
+                                  self._alpha, gen)
         wat = np.flatnonzero(lab == WATER)
         wp = self.world.scenario.water
         keep = echo[wat]  # drawn before the cast (raycast.water_returns)

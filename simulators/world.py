@@ -121,8 +121,11 @@ class Size(_Strict):
 DEFAULT_SIZE: dict[str, tuple[float, float, float]] = {
     "motor_boat": (8.0, 3.0, 2.8), "sailing_boat": (10.0, 3.2, 14.0),
     "ship": (60.0, 12.0, 16.0), "buoy": (1.6, 1.6, 2.5), "quay": (80.0, 10.0, 1.6)}
-DEFAULT_REFLECTIVITY = {"motor_boat": 60.0, "sailing_boat": 50.0, "ship": 80.0,
-                        "buoy": 120.0, "quay": 40.0}
+# % of a Lambertian target, 101-255 retro-reflective (simulators.lidar_physics): white GRP
+# gelcoat, a dark steel hull, harbour concrete, a buoy's retro-reflective tape.
+DEFAULT_REFLECTIVITY = {"motor_boat": 70.0, "sailing_boat": 70.0, "ship": 15.0,
+                        "buoy": 150.0, "quay": 30.0}
+Surface = Literal["matte", "dark", "wet"]
 
 
 class TargetSpec(_Strict):
@@ -134,7 +137,11 @@ class TargetSpec(_Strict):
     course_deg: float = 0.0
     speed_mps: float = Field(0.0, ge=0, le=40)
     size: Size | None = None
-    reflectivity: float | None = Field(None, ge=11, le=255)
+    reflectivity: float | None = Field(None, ge=1, le=255, description=(
+        "0-100: % of a Lambertian target; 101-255: retro-reflective (the packets' scale)"))
+    surface: Surface = Field("matte", description=(
+        "matte: Lambertian; dark: dark paint (a fifth of the reflectivity); wet: strong "
+        "only near normal incidence"))
 
     @model_validator(mode="after")
     def _static_quay(self) -> TargetSpec:
@@ -206,6 +213,8 @@ class Scenario(_Strict):
     water: Water = Water()
     sea: Sea | None = None
     spray: Spray = Spray()
+    visibility_m: float | None = Field(None, gt=0, description=(
+        "meteorological visibility in fog (LiDAR extinction 3.912 / visibility); None: clear"))
     devices: list[DeviceBlock] = []
 
     @model_validator(mode="after")
@@ -459,3 +468,8 @@ class World:
     def reflectivity(self) -> np.ndarray:
         return np.array([t.reflectivity or DEFAULT_REFLECTIVITY[t.cls] for t in self.targets],
                         dtype=np.float64)
+
+    def surfaces(self) -> np.ndarray:
+        """Per target, its surface as an index into ``lidar_physics.SURFACES``."""
+        order = ("matte", "dark", "wet")
+        return np.array([order.index(t.surface) for t in self.targets], dtype=np.int8)

@@ -188,7 +188,9 @@ def test_points_land_on_the_target_solids() -> None:
              "course_deg": 10, "speed_mps": 3},
             {"id": "b", "class": "buoy", "position": {"range": 15, "bearing_deg": 150}}]}
     mount = Mount(x=2.0, y=0.5, z=-2.5, yaw=20.0, pitch=3.0, roll=-2.0)
-    dev = make(world_kw, mount, range_noise_m=0.0)
+    # a pencil beam: the footprint's spread (up to R * divergence / 2 off the solid, see
+    # tests/test_lidar_physics.py) would hide the geometry this measures
+    dev = make(world_kw, mount, range_noise_m=0.0, beam_divergence_deg=0.0)
     f = dev.render_frame(3)
     d = decode(f.packets, dev.elevation, dev.azimuth_offset)
     valid = d["raw"].reshape(-1, 32) > 0

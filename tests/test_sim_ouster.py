@@ -243,8 +243,11 @@ def test_points_land_on_the_target_solids(profile: str) -> None:
         "heading_deg": 30, "speed_mps": 3.0, "turn_rate_deg_s": 2.0,
         "waves": {"roll_amp_deg": 4, "pitch_amp_deg": 2, "heave_amp_m": 0.4, "period_s": 3}}}
     mount = Mount(x=2.0, y=0.5, z=-2.5, yaw=20.0, pitch=3.0, roll=-2.0)
+    # a pencil beam: the footprint's spread (tests/test_lidar_physics.py) would hide the
+    # geometry this measures
     dev = make(world_kw, mount, udp_profile_lidar=profile, range_noise_m=0.0,
-               timestamp_mode="TIME_FROM_SYNC_PULSE_IN")  # with NMEA: stamps are UTC
+               timestamp_mode="TIME_FROM_SYNC_PULSE_IN",  # with NMEA: stamps are UTC
+               beam_divergence_deg=0.0)
     f = frame(dev, 3)
     d = decode(f.packets, 64, profile)
     valid = d["range"] > 0
