@@ -1,0 +1,420 @@
+"""Paper 000's M-ACF fusion, one 2D detection at a time: object-centric crops, LiDAR and
+stereo depth in each crop with their confidences, the confidence-weighted fused depth, its
+back-projection to 3D and the object's position from PCA-K-Means.
+
+The steps, as the paper gives them ("M-ACF Net" section), and what we chose where it is
+silent:
+
+- **Crop.** Each 2D box is grown by ``margin`` (a fraction of the box's own width and height,
+  on each side) and clipped to the image (:func:`object_crop`). The paper names the crop step
+  but gives no margin; the default :data:`DEFAULT_MARGIN` (0.1) keeps the boat's edges that a
+  detector's box cuts off and gives the stereo matcher context, without taking in much sea.
+- **LiDAR depth** (:func:`lidar_view`, :func:`lidar_depth`). The frame's body points are
+  cropped to the camera's field of view (its image: the exact FOV, where the paper takes
+  +-60 deg), reduced to 0.2 m voxel centroids (Eqs. 4-5), and, per crop, passed through SOR
+  with ``std_ratio`` 1.5 (Eqs. 6-7). SOR runs on each crop's points, not on the whole frame:
+  its statistics are global to the cloud it sees, and over a whole frame a sparse boat at
+  100 m looks like an outlier beside near hulls (see ``edge.perception.sor``). The surviving
+  voxels projected into the crop are the sparse map ``D_L`` (optical-axis depth, the nearest
+  per pixel) and ``C_L = N_filtered / N_raw`` (Eq. 10): voxels kept over raw returns whose
+  pixel falls in the crop.
+- **Stereo depth** (:func:`stereo_depth`): SGBM with the left-right check on a band of rows
+  spanning the crop, and columns widened by the disparity search range (both views need it),
+  so the cost scales with the boxes, not with the image. ``D_S = f B / d``;
+  ``C_S = 1 - N_occ / N_total`` (Eq. 11) over the crop.
+- **Fusion** (:func:`fuse_depth`): ``alpha = C_L / (C_L + C_S)`` (Eq. 9), one value per crop
+  (the paper's "local region"), ``F = alpha D_L + (1 - alpha) D_S`` (Eq. 8) where both exist,
+  the one that exists elsewhere.
+- **3D** (:func:`backproject`): Eq. 12, ``X = Z (u - cx) / fx``, ``Y = Z (v - cy) / fy``, then
+  the rig's pose into the body frame.
+- **Object** (:func:`object_points`, :func:`object_position`): the pixels of the nearest
+  dense mode of the fused depths inside the box (:func:`nearest_mode`: water in front and the
+  quay behind a boat are other modes), then Algorithm 1 (``clustering.pca_kmeans``): the
+  position is the mean of the K-Means centroids (weighted by their points: the object's mean)
+  or the PC1 extremity nearest the vessel.
+
+Depths here are optical-axis (z) depths in metres, NaN where a map has none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from edge.messages import PoseFn
+from edge.perception.camera_model import CameraModel
+from edge.perception.camera_rig import CameraRig
+from edge.perception.clustering import PcaKMeans, pca_kmeans
+from edge.perception.detection2d import Box2D
+from edge.perception.obstacles import measure_cluster
+from edge.perception.projection import FRD_TO_OPTICAL, project_points_at
+from edge.perception.sor import sor_mask
+from edge.perception.stereo import StereoMatcher, lr_inconsistent
+from edge.perception.voxel import voxel_downsample
+
+DEFAULT_MARGIN = 0.1
+VOXEL_M = 0.2  # paper 000's grid-searched voxel size
+SOR_STD_RATIO = 1.5  # paper 000's SOR multiplier k
+SOR_NEIGHBOURS = 20  # PCL's and Open3D's neighbour count (the paper gives none)
+MODE_BIN = 0.02  # nearest_mode's bin width in log-depth: 2 % of the depth
+Position = Literal["box", "centroid", "extremity"]
+
+
+# --- crops --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Window:
+    """A pixel window ``[x0, x1) x [y0, y1)`` of an image."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @property
+    def width(self) -> int:
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> int:
+        return self.y1 - self.y0
+
+    @property
+    def empty(self) -> bool:
+        return self.width <= 0 or self.height <= 0
+
+    @property
+    def slices(self) -> tuple[slice, slice]:
+        """``image[window.slices]`` is the crop (rows, then columns)."""
+        return slice(self.y0, self.y1), slice(self.x0, self.x1)
+
+
+def _box_tuple(box: Box2D | npt.ArrayLike) -> tuple[float, float, float, float]:
+    if isinstance(box, Box2D):
+        return box.x0, box.y0, box.x1, box.y1
+    b = np.asarray(box, np.float64).ravel()
+    return float(b[0]), float(b[1]), float(b[2]), float(b[3])
+
+
+def object_crop(box: Box2D | npt.ArrayLike, margin: float, width: int, height: int) -> Window:
+    """The object-centric crop of a box ``(x0, y0, x1, y1)``: grown by ``margin`` times the
+    box's width (left and right) and height (top and bottom), rounded outwards, clipped to
+    the ``width`` x ``height`` image."""
+    if margin < 0:
+        raise ValueError("margin must be >= 0")
+    x0, y0, x1, y1 = _box_tuple(box)
+    mx, my = margin * max(x1 - x0, 0.0), margin * max(y1 - y0, 0.0)
+    return Window(int(np.clip(np.floor(x0 - mx), 0, width)),
+                  int(np.clip(np.floor(y0 - my), 0, height)),
+                  int(np.clip(np.ceil(x1 + mx), 0, width)),
+                  int(np.clip(np.ceil(y1 + my), 0, height)))
+
+
+def box_window(box: Box2D | npt.ArrayLike, width: int, height: int) -> Window:
+    """The box itself as a pixel window (a crop with no margin)."""
+    return object_crop(box, 0.0, width, height)
+
+
+# --- LiDAR depth in a crop ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class LidarView:
+    """One tick's LiDAR points as one camera image sees them (made once per camera)."""
+
+    raw_uv: np.ndarray  # (N, 2) float32: pixels of the raw returns inside the image
+    xyz: np.ndarray  # (M, 3) float32 body points: voxel centroids of the kept in-view points
+    uv: np.ndarray  # (M, 2) float32 their pixels
+    depth: np.ndarray  # (M,) float32 their optical-axis depth (m)
+
+
+def lidar_view(raw_xyz: npt.ArrayLike, kept: npt.ArrayLike | None, t_points_ns: int,
+               rig: CameraRig, image_t_ns: int, poses: PoseFn | None,
+               voxel_m: float = VOXEL_M) -> LidarView:
+    """Project a tick's body points (at ``t_points_ns``) into ``rig``'s image taken at
+    ``image_t_ns`` (moved there with ``poses``): the raw returns for ``N_raw``, and the
+    ``kept`` ones (a bool mask: the points the LiDAR path's water, hull and spray filters
+    keep; all when None) inside the field of view as ``voxel_m`` voxel centroids."""
+    pts = np.asarray(raw_xyz, np.float32).reshape(-1, 3)
+    keep = np.ones(len(pts), bool) if kept is None else np.asarray(kept, bool)
+    proj = project_points_at(pts, t_points_ns, rig.model, rig.pose, image_t_ns, poses)
+    raw_uv = proj.uv[proj.mask]
+    sel = proj.mask & keep
+    if not sel.any():
+        e2, e1 = np.zeros((0, 2), np.float32), np.zeros(0, np.float32)
+        return LidarView(raw_uv, np.zeros((0, 3), np.float32), e2, e1)
+    vox = voxel_downsample(pts[sel], np.zeros(int(sel.sum()), np.float32), voxel_m)
+    vp = project_points_at(vox.xyz, t_points_ns, rig.model, rig.pose, image_t_ns, poses)
+    m = vp.mask  # a centroid can fall just outside the image its points were in
+    return LidarView(raw_uv, vox.xyz[m], vp.uv[m], vp.depth[m])
+
+
+@dataclass(frozen=True)
+class LidarDepth:
+    """The sparse LiDAR depth of one crop and its confidence."""
+
+    depth: np.ndarray  # (h, w) float32 metres, NaN where no point
+    confidence: float  # C_L = n_filtered / n_raw (0 with no raw return)
+    n_raw: int  # raw returns in the crop
+    n_filtered: int  # voxels left in the crop after SOR
+    xyz: np.ndarray  # (n_filtered, 3) float32 body points of those voxels
+
+
+def _in_window(uv: np.ndarray, w: Window) -> np.ndarray:
+    u, v = uv[:, 0], uv[:, 1]
+    return (u >= w.x0) & (u < w.x1) & (v >= w.y0) & (v < w.y1)
+
+
+def lidar_depth(view: LidarView, window: Window, std_ratio: float = SOR_STD_RATIO,
+                neighbours: int = SOR_NEIGHBOURS) -> LidarDepth:
+    """``D_L`` and ``C_L`` of one crop: SOR on the crop's voxels, the survivors' depth at
+    their pixels (the nearest where two share one)."""
+    depth = np.full((max(window.height, 0), max(window.width, 0)), np.nan, np.float32)
+    n_raw = int(np.count_nonzero(_in_window(view.raw_uv, window))) if not window.empty else 0
+    idx = np.flatnonzero(_in_window(view.uv, window)) if not window.empty else np.zeros(0, int)
+    if idx.size:
+        idx = idx[sor_mask(view.xyz[idx], neighbours, std_ratio)]
+    if idx.size:
+        u = view.uv[idx, 0].astype(np.int64) - window.x0
+        v = view.uv[idx, 1].astype(np.int64) - window.y0
+        d = view.depth[idx]
+        lin = v * window.width + u
+        order = np.lexsort((-d, lin))  # per pixel the nearest written last: it wins
+        depth.ravel()[lin[order]] = d[order]
+    conf = idx.size / n_raw if n_raw else 0.0
+    return LidarDepth(depth, float(min(conf, 1.0)), n_raw, int(idx.size), view.xyz[idx])
+
+
+# --- stereo depth in a crop ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class StereoDepth:
+    """The stereo depth of one crop and its confidence."""
+
+    depth: np.ndarray  # (h, w) float32 metres, NaN where no consistent disparity
+    disparity: np.ndarray  # (h, w) float32 px, 0 where none
+    inconsistent: np.ndarray  # (h, w) bool: failed the left-right check
+    confidence: float  # C_S = 1 - n_occ / n_total (0 for an empty crop)
+
+
+def stereo_band(window: Window, matcher: StereoMatcher, width: int, height: int) -> Window:
+    """The window SGBM matches for a crop: its rows (plus the block's half height), its
+    columns widened on both sides by the search range and the block (the left view's matches
+    lie up to that far left, the right view's to the right), aligned to the downscale."""
+    p = matcher.params
+    s = p.downscale
+    reach = (p.min_disparity + p.num_disparities) * s + p.block_size * s
+    half = p.block_size * s
+    x0, x1 = max(window.x0 - reach, 0), min(window.x1 + reach, width)
+    y0, y1 = max(window.y0 - half, 0), min(window.y1 + half, height)
+    x0, y0 = x0 - x0 % s, y0 - y0 % s
+    x1, y1 = min(x1 + (-x1) % s, width), min(y1 + (-y1) % s, height)
+    return Window(x0, y0, x1, y1)
+
+
+def stereo_depth(left: np.ndarray, right: np.ndarray, window: Window, matcher: StereoMatcher,
+                 focal_px: float, baseline_m: float) -> StereoDepth:
+    """``D_S = f B / d`` and ``C_S`` of one crop of a rectified pair, SGBM and the
+    left-right check run on :func:`stereo_band` only."""
+    h, w = left.shape[:2]
+    shape = (max(window.height, 0), max(window.width, 0))
+    if window.empty:
+        return StereoDepth(np.full(shape, np.nan, np.float32), np.zeros(shape, np.float32),
+                           np.zeros(shape, bool), 0.0)
+    band = stereo_band(window, matcher, w, h)
+    lb, rb = left[band.slices], right[band.slices]
+    dl = matcher.disparity_left(lb, rb)
+    if matcher.params.lr_check:
+        bad = lr_inconsistent(dl, matcher.disparity_right(lb, rb),
+                              matcher.params.lr_tolerance_px)
+    else:
+        bad = ~(dl > 0)
+    rows = slice(window.y0 - band.y0, window.y1 - band.y0)
+    cols = slice(window.x0 - band.x0, window.x1 - band.x0)
+    d, inc = dl[rows, cols], bad[rows, cols]
+    ok = ~inc & (d > 0)
+    z = np.full(d.shape, np.nan, np.float32)
+    z[ok] = np.float32(focal_px * baseline_m) / d[ok]
+    conf = 1.0 - float(np.count_nonzero(inc)) / inc.size
+    return StereoDepth(z, d, inc, conf)
+
+
+def stereo_sigma_m(depth_m: float | np.ndarray, focal_px: float, baseline_m: float,
+                   sigma_d_px: float) -> float | np.ndarray:
+    """The stereo depth error model ``sigma_Z = Z^2 sigma_d / (f B)`` (1 sigma, metres)."""
+    return np.asarray(depth_m) ** 2 * sigma_d_px / (focal_px * baseline_m)
+
+
+# --- fusion -------------------------------------------------------------------------------------
+def fusion_weight(c_l: float, c_s: float) -> float:
+    """Eq. 9, ``alpha = C_L / (C_L + C_S)``; 0.5 when neither has any confidence."""
+    total = c_l + c_s
+    return 0.5 if total <= 0 else float(c_l / total)
+
+
+def fuse_depth(d_l: np.ndarray, d_s: np.ndarray, c_l: float, c_s: float) -> np.ndarray:
+    """Eq. 8 per pixel: ``alpha D_L + (1 - alpha) D_S`` where both maps have a depth, the one
+    that has it elsewhere, NaN where neither (a map marks "none" with NaN or 0)."""
+    a = fusion_weight(c_l, c_s)
+    dl = np.asarray(d_l, np.float32)
+    ds = np.asarray(d_s, np.float32)
+    has_l, has_s = np.isfinite(dl) & (dl > 0), np.isfinite(ds) & (ds > 0)
+    out = np.full(dl.shape, np.nan, np.float32)
+    both = has_l & has_s
+    out[both] = np.float32(a) * dl[both] + np.float32(1.0 - a) * ds[both]
+    out[has_l & ~has_s] = dl[has_l & ~has_s]
+    out[has_s & ~has_l] = ds[has_s & ~has_l]
+    return out
+
+
+# --- 3D -----------------------------------------------------------------------------------------
+def backproject(depth_crop: np.ndarray, window: Window, model: CameraModel,
+                pose: tuple[npt.ArrayLike, npt.ArrayLike] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 12 for every pixel of the crop with a depth: ``(points (N, 3) float64, flat pixel
+    indices into the crop (N,))``. Points are in the camera's optical frame, or, with
+    ``pose`` (``rig.pose``: camera FRD -> body rotation and position), in the body frame.
+    A distorted model's pixels are undistorted first."""
+    d = np.asarray(depth_crop, np.float64)
+    flat = np.flatnonzero(np.isfinite(d) & (d > 0))
+    z = d.ravel()[flat]
+    v, u = np.divmod(flat, d.shape[1])
+    uv = np.stack([u + window.x0, v + window.y0], axis=1).astype(np.float64)
+    if np.any(model.D) and len(uv):
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), model.K, model.D).reshape(-1, 2)
+    else:
+        n = (uv - [model.cx, model.cy]) / [model.fx, model.fy]
+    p = np.column_stack([n * z[:, None], z])
+    if pose is not None:
+        r_cb = np.asarray(pose[0], np.float64).reshape(3, 3)
+        t_cb = np.asarray(pose[1], np.float64).reshape(3)
+        p = p @ (r_cb @ FRD_TO_OPTICAL.T).T + t_cb  # optical -> camera FRD -> body
+    return p, flat
+
+
+# --- the object ---------------------------------------------------------------------------------
+def nearest_mode(depths: npt.ArrayLike, min_share: float = 0.15, bin_rel: float = MODE_BIN
+                 ) -> np.ndarray:
+    """Bool mask of the depths in the nearest dense mode of their distribution.
+
+    A histogram over log-depth (bins ``bin_rel`` wide: 2 % of the depth, so a mode keeps its
+    width in bins at any range), smoothed over 3 bins. The mode is the nearest local maximum
+    holding at least ``min_share`` of all the depths in its 3 bins ("dense"); it extends
+    either side while the smoothed count stays above a fifth of its peak. Sea in front of a
+    boat and the quay behind it are other modes, or a thin spread that is no mode at all.
+    Without any dense mode, the highest peak is taken.
+    """
+    z = np.asarray(depths, np.float64)
+    out = np.zeros(z.shape, bool)
+    ok = np.isfinite(z) & (z > 0)
+    if not ok.any():
+        return out
+    lz = np.log(z[ok])
+    lo = lz.min()
+    idx = ((lz - lo) / bin_rel).astype(np.int64)
+    counts = np.bincount(idx)
+    smooth = np.convolve(counts, np.ones(3), mode="same")
+    n = lz.size
+    left = np.r_[-1.0, smooth[:-1]]
+    right = np.r_[smooth[1:], -1.0]
+    peaks = np.flatnonzero((smooth >= left) & (smooth >= right) & (smooth >= min_share * n))
+    peak = int(peaks[0]) if peaks.size else int(np.argmax(smooth))
+    floor = 0.2 * smooth[peak]
+    below = np.flatnonzero(smooth[:peak] < floor)
+    above = np.flatnonzero(smooth[peak:] < floor)
+    first = int(below[-1]) + 1 if below.size else 0
+    last = peak + int(above[0]) - 1 if above.size else len(smooth) - 1
+    sel = (idx >= first) & (idx <= last)
+    out[np.flatnonzero(ok)[sel]] = True
+    return out
+
+
+def robust_depth(depth_map: np.ndarray) -> float:
+    """One depth for an object from a depth map (its box's pixels): the median of the
+    nearest dense mode (:func:`nearest_mode`); NaN when the map has no depth."""
+    z = np.asarray(depth_map, np.float64).ravel()
+    m = nearest_mode(z)
+    return float(np.median(z[m])) if m.any() else float("nan")
+
+
+def _inner(crop: np.ndarray, window: Window, inner: Window) -> np.ndarray:
+    """The part of a crop's map inside ``inner`` (a window within ``window``), NaN outside."""
+    out = np.full(crop.shape, np.nan, np.float32)
+    r = slice(max(inner.y0 - window.y0, 0), max(inner.y1 - window.y0, 0))
+    c = slice(max(inner.x0 - window.x0, 0), max(inner.x1 - window.x0, 0))
+    out[r, c] = crop[r, c]
+    return out
+
+
+def object_points(fused: np.ndarray, window: Window, box: Window, rig: CameraRig
+                  ) -> np.ndarray:
+    """The object's body points (N, 3) from a fused crop: the pixels inside the box (not its
+    margin) in the nearest dense depth mode, back-projected."""
+    inside = _inner(fused, window, box)
+    mode = nearest_mode(inside.ravel()).reshape(inside.shape)
+    pts, _ = backproject(np.where(mode, inside, np.nan), window, rig.model, rig.pose)
+    return pts
+
+
+def object_position(points: np.ndarray, position: Position = "box"
+                    ) -> tuple[np.ndarray, PcaKMeans] | None:
+    """Algorithm 1 on the object's points, and the object's position: ``centroid`` (the mean
+    of the K-Means centroids weighted by their points), ``extremity`` (the PC1 end nearest
+    the vessel) or ``box`` (the centre of the box the LiDAR path fits,
+    ``obstacles.measure_cluster``: a camera sees only the near faces, whose centroid lies
+    short of the hull's centre). None with too few points for PCA.
+
+    Measured on rendered stereo + XT32 scenes against the simulator's target centres:
+    ``box`` is the closest, ``extremity`` the furthest (it is an end of the hull by design:
+    the point that matters for collision avoidance, not the centre)."""
+    if len(points) < 3:
+        return None
+    r = pca_kmeans(points)
+    if position == "extremity":
+        return np.asarray(r.extremity, np.float64), r
+    if position == "box":
+        return np.asarray(measure_cluster(points).centre, np.float64), r
+    mass = np.bincount(r.labels, minlength=len(r.centroids)).astype(np.float64)
+    return (mass @ r.centroids) / mass.sum(), r
+
+
+# --- per-object depths for the accuracy harness -------------------------------------------------
+@dataclass(frozen=True)
+class ObjectDepth:
+    """One box's object depth (optical-axis, metres; NaN where that map has none)."""
+
+    lidar: float  # from D_L alone
+    stereo: float  # from D_S alone
+    fused: float  # from the fused map
+    alpha: float  # the crop's fusion weight
+    c_lidar: float
+    c_stereo: float
+
+
+def object_depths(boxes: list[Box2D] | list[tuple[float, float, float, float]],
+                  left: np.ndarray, right: np.ndarray, view: LidarView, rig: CameraRig,
+                  matcher: StereoMatcher, margin: float = DEFAULT_MARGIN) -> list[ObjectDepth]:
+    """Per box, the object's depth from LiDAR alone, stereo alone and M-ACF fused.
+
+    ``left``/``right``: the rectified pair ``rig`` delivers; ``view``: the tick's LiDAR points
+    in that image (:func:`lidar_view`); ``matcher``: SGBM with the left-right check. Each
+    depth is the same robust estimator (:func:`robust_depth`: median of the nearest dense
+    mode) over the box's pixels of one map: ``D_L``, ``D_S``, and the fused map of Eq. 8
+    with the crop's alpha. Nothing here looks at ground truth; to score it, compare with the
+    truth depth of the target's visible surface along the optical axis (e.g. the median of
+    the renderer's z-depth over the target's mask in the box).
+    """
+    h, w = left.shape[:2]
+    out: list[ObjectDepth] = []
+    for box in boxes:
+        win = object_crop(box, margin, w, h)
+        inner = box_window(box, w, h)
+        ld = lidar_depth(view, win)
+        sd = stereo_depth(left, right, win, matcher, rig.focal_px, rig.baseline_m)
+        fused = fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
+        out.append(ObjectDepth(robust_depth(_inner(ld.depth, win, inner)),
+                               robust_depth(_inner(sd.depth, win, inner)),
+                               robust_depth(_inner(fused, win, inner)),
+                               fusion_weight(ld.confidence, sd.confidence),
+                               ld.confidence, sd.confidence))
+    return out
