@@ -108,9 +108,13 @@ CAMERA_MAX_RANGE_M = 300.0
 _OPTICAL_TO_FRD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
+def _attitude_known(nav: NavState | None) -> bool:
+    return nav is not None and bool(getattr(nav, "attitude_sensor", ""))
+
+
 def _level(nav: NavState | None) -> np.ndarray:
     """Body -> levelled body (heading-free) rotation: un-roll and un-pitch when measured."""
-    if nav is None or not getattr(nav, "attitude_sensor", ""):
+    if nav is None or not _attitude_known(nav):
         return np.eye(3)
     return rotation_zyx(0.0, float(nav.pitch_rad), float(nav.roll_rad))
 
@@ -161,7 +165,7 @@ def camera_only_position(box: Box2D, rig: CameraRig, nav: NavState | None,
     p_l = o_l + s * d_l
     if math.hypot(p_l[0], p_l[1]) > max_range_m:
         return None
-    att = ATTITUDE_SIGMA_KNOWN_RAD if np.any(lev != np.eye(3)) else ATTITUDE_SIGMA_LEVEL_RAD
+    att = ATTITUDE_SIGMA_KNOWN_RAD if _attitude_known(nav) else ATTITUDE_SIGMA_LEVEL_RAD
     sigma_theta = math.hypot(pixel_sigma / rig.model.fy, att)
     sigma_range = (dist * dist + h * h) / h * sigma_theta
     sigma_cross = dist * pixel_sigma / rig.model.fx
