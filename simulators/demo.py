@@ -16,17 +16,29 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from edge.errors import ConfigError, ConfigProblem
 from edge.hookspecs import hookimpl
 from edge.messages import TargetReport
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 DEMO_SCENARIO = SCENARIOS / "harbour.yaml"
 DEMO_CONFIG = SCENARIOS / "harbour.edge.yaml"
+ROOT = Path(__file__).resolve().parents[1]  # what the built-in config's relative paths are from
+CALIBRATION_KEYS = ("calibration", "calibration_left", "calibration_right")
+# `--strategy` for the built-in harbour: the fusion options each one reads (others: none)
+STRATEGY_OPTIONS: dict[str, dict[str, Any]] = {
+    "lidar": {},
+    "late": {"cameras": ["camera_bow"]},
+    "mid": {"cameras": ["camera_bow"], "stereo": "stereo_bow"},
+}
 START_WAIT_S = 30.0  # --seconds count from the first target report, or from this long after start
 
 
@@ -56,6 +68,9 @@ def add_demo_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
     p.add_argument("--drop-sensor", action="append", default=[], metavar="NAME",
                    help="leave this sensor out of the daemon's configuration (repeatable): "
                         "e.g. run without the attitude source")
+    p.add_argument("--strategy", default=None, metavar="NAME",
+                   help="the fusion strategy: lidar, late (the bow camera's detections), mid "
+                        "(with the stereo pair) or another registered one")
     return run_demo
 
 
@@ -63,6 +78,62 @@ def format_sensors(sensors: dict[str, Any]) -> str:
     """One line: each sensor's state and message count (the daemon status' sensors block)."""
     return "sensors: " + ", ".join(f"{name} {info.get('state', '?')} {info.get('messages', 0)}"
                                    for name, info in sensors.items())
+
+
+def with_strategy(data: dict[str, Any], name: str, known: list[str]) -> dict[str, Any]:
+    """The configuration with its fusion block set to strategy ``name`` (the built-in
+    harbour's cameras for late and mid); ConfigError listing ``known`` for any other name."""
+    if name not in known:
+        raise ConfigError([ConfigProblem("--strategy", name, "one of the registered "
+                                         f"strategies: {', '.join(known)}")], "edge demo")
+    fusion = {k: v for k, v in data.get("fusion", {}).items() if k != "options"}
+    options = STRATEGY_OPTIONS.get(name, {})
+    return {**data, "fusion": {**fusion, "strategy": name, **({"options": options}
+                                                              if options else {})}}
+
+
+def named_cameras(fusion: dict[str, Any]) -> set[str]:
+    """Every sensor name the fusion options mention (a name or a list of names)."""
+    names: set[str] = set()
+    for value in (fusion.get("options") or {}).values():
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, str):
+                names.add(v)
+    return names
+
+
+def unread_stereo(data: dict[str, Any]) -> list[str]:
+    """The stereo cameras no fusion option names: nothing would read them, and simulating one
+    (two rendered views a frame) costs more CPU than the LiDAR."""
+    named = named_cameras(data.get("fusion", {}))
+    return [n for n, s in data.get("sensors", {}).items()
+            if isinstance(s, dict) and s.get("driver") == "camera" and n not in named
+            and (s.get("side_by_side") or s.get("right"))]
+
+
+def absolute_calibrations(data: dict[str, Any], base: Path) -> None:
+    """Calibration paths made absolute from ``base`` (the camera driver reads them from the
+    working directory, and the demo may run anywhere)."""
+    for sensor in data.get("sensors", {}).values():
+        if not isinstance(sensor, dict):
+            continue
+        for key in CALIBRATION_KEYS:
+            value = sensor.get(key)
+            if isinstance(value, str) and not Path(value).is_absolute():
+                sensor[key] = str(base / value)
+
+
+def scenario_without(path: Path, devices: list[str], directory: Path) -> Path:
+    """The scenario file, or a copy in ``directory`` without the named devices."""
+    if not devices:
+        return path
+    from edge.config import read_yaml
+
+    scen = read_yaml(path)
+    scen["devices"] = [d for d in scen.get("devices", []) if d.get("name") not in devices]
+    out = directory / path.name
+    out.write_text(yaml.safe_dump(scen, sort_keys=False))
+    return out
 
 
 def format_table(report: TargetReport) -> str:
@@ -76,6 +147,7 @@ def format_table(report: TargetReport) -> str:
     own = report.own
     head = "own ship: unknown" if own is None else (
         f"own ship {own.lat_deg:.6f} {own.lon_deg:.6f} hdg {math.degrees(own.heading_rad):.1f}")
+    head += f"  level {report.level or '?'}"
     return "\n".join([head, *lines])
 
 
@@ -124,14 +196,29 @@ class _FeedCapture:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    """The demo; exit 2 with every problem of its options or configuration."""
+    try:
+        return _run_demo(args)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+
+
+def _run_demo(args: argparse.Namespace) -> int:
     from edge.config import read_yaml, validate_config
     from edge.daemon import Daemon
-    from edge.errors import ConfigError, ConfigProblem
     from edge.plugins import build_registry
     from simulators.runner import resolve_scenario
 
     registry = getattr(args, "registry", None) or build_registry()
     data = read_yaml(args.config or DEMO_CONFIG)
+    if args.config is None:
+        absolute_calibrations(data, ROOT)
+    if getattr(args, "strategy", None) is not None:
+        data = with_strategy(data, args.strategy, registry.strategies.names())
+    unread = unread_stereo(data) if args.config is None else []
+    for name in unread:
+        del data["sensors"][name]
     for name in args.drop_sensor:
         if name not in data.get("sensors", {}):
             raise ConfigError([ConfigProblem("--drop-sensor", name, "one of the configured "
@@ -145,7 +232,8 @@ def run_demo(args: argparse.Namespace) -> int:
             {**(nmea[0] if nmea else {"sink": "nmea_udp"}), "target": feed.address})
     config = validate_config(data, registry, source=str(args.config or DEMO_CONFIG))
     scenario = resolve_scenario(args.scenario) if args.scenario else DEMO_SCENARIO
-    sim = _start_simulator(args.truth, scenario)
+    scratch = tempfile.TemporaryDirectory(prefix="edge-demo-")
+    sim = _start_simulator(args.truth, scenario_without(scenario, unread, Path(scratch.name)))
     last_print = [0.0]
 
     def on_report(report: TargetReport) -> None:
@@ -191,4 +279,5 @@ def run_demo(args: argparse.Namespace) -> int:
                 sim.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 sim.kill()
+        scratch.cleanup()
     return code

@@ -77,3 +77,62 @@ def test_demo_at_sea_state_4_shows_no_phantom_targets(tmp_path):
     assert s.duration_s > 20, s.table()
     assert s.phantom_tracks <= 1, (s.table(), s.phantoms)
     assert s.recall >= 0.9, s.table()
+
+
+@pytest.mark.parametrize(("strategy", "cameras"), [("late", {"camera_bow"}),
+                                                   ("mid", {"camera_bow", "stereo_bow"})])
+def test_demo_strategy_sets_the_fusion_block_and_its_cameras_calibrate_anywhere(
+        tmp_path, monkeypatch, strategy, cameras):
+    """`--strategy late|mid` names the harbour's cameras; their calibration files are found
+    with the demo run from any directory (the camera driver reads paths from the cwd)."""
+    from edge.config import read_yaml, validate_config
+    from edge.equip import equip
+    from edge.plugins import build_registry
+    from simulators.demo import (
+        DEMO_CONFIG,
+        ROOT,
+        absolute_calibrations,
+        unread_stereo,
+        with_strategy,
+    )
+
+    registry = build_registry(load_entry_points=False)
+    data = read_yaml(DEMO_CONFIG)
+    absolute_calibrations(data, ROOT)
+    data = with_strategy(data, strategy, registry.strategies.names())
+    assert data["fusion"]["strategy"] == strategy
+    assert data["fusion"]["master"] == "lidar_bow"
+    # the stereo pair is simulated and read only when the strategy names it
+    assert unread_stereo(data) == ([] if "stereo_bow" in cameras else ["stereo_bow"])
+    monkeypatch.chdir(tmp_path)
+    spec = equip(validate_config(data, registry), registry)
+    assert set(spec.cameras) == cameras
+    if "stereo_bow" in cameras:
+        assert spec.cameras["stereo_bow"].baseline_m == pytest.approx(0.75)
+
+
+def test_demo_refuses_an_unknown_strategy_naming_the_known_ones(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "edge.cli", "demo", "--strategy", "early",
+                          "--seconds", "1", "--quiet"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "--strategy" in res.stderr
+    assert "'early'" in res.stderr
+    assert "lidar" in res.stderr
+    assert "late" in res.stderr
+
+
+def test_demo_late_from_elsewhere_shows_the_level_and_feeds_targets(tmp_path):
+    """`edge demo --strategy late` run outside the repository: the live table names the level
+    of the latest report, and the plotter feed carries targets."""
+    feed = tmp_path / "feed.nmea"
+    demo = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "ERROR", "demo",
+                           "--strategy", "late", "--seconds", "6", "--feed", str(feed)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=90)
+    assert demo.returncode == 0, demo.stderr[-3000:]
+    levels = [line.rsplit("level ", 1)[1] for line in demo.stdout.splitlines()
+              if line.startswith("own ship") and "level " in line]
+    assert levels, demo.stdout[-2000:]
+    assert set(levels) <= {"late", "lidar", "camera"}, levels
+    assert "late" in levels, levels  # the bow camera streams: its boxes fuse
+    assert any(",T," in line and "TLL" in line for line in feed.read_text().splitlines())
