@@ -157,6 +157,7 @@ class LateStrategy(LidarStrategy):
             self.unavailable["late"] = "; ".join(spec.problems.values()) or \
                 "no detection camera with a detector"
         self.refused: dict[str, int] = {}  # images refused per camera (size vs calibration)
+        self._last_refused: dict[str, tuple[str, int, int]] = {}
         self.detector_failures: dict[str, int] = {}
         self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
 
@@ -184,6 +185,10 @@ class LateStrategy(LidarStrategy):
                 if why is None:
                     continue
                 have.discard(rig.name)
+                ident = (stream, img.t_ns, img.frame_id)  # present() runs twice a tick
+                if self._last_refused.get(rig.name) == ident:
+                    break
+                self._last_refused[rig.name] = ident
                 n = self.refused.get(rig.name, 0) + 1
                 self.refused[rig.name] = n
                 if n == 1:

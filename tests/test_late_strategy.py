@@ -1,0 +1,253 @@
+"""The "late" strategy on one simulated world: the XT32's returns and the bow camera's render
+of the same instant, the shipped detector on the image. Every target in view comes out fused
+with its class and LiDAR position; without the LiDAR the boxes come out camera-only at about
+the right range; bad images and missing detectors degrade, never raise; ``edge check-config``
+names bad references in the late options."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import pytest
+
+from edge.config import Mount, PerceptionConfig, StrategySpec, VesselConfig, validate_config
+from edge.errors import ConfigError
+from edge.messages import Bundle, ImageFrame, PointCloud
+from edge.perception.camera_model import CameraModel
+from edge.perception.camera_rig import mono_rig
+from edge.perception.detection2d import DEFAULT_DETECTOR_MODEL
+from edge.plugins import build_registry
+from edge.strategy import StageClock
+from plugins.detectors.onnx_detector import make_detector
+from plugins.strategies.late import LateOptions, LateStrategy
+from simulators.camera import CameraSim, CameraSimOptions
+from simulators.clock import NS, SimClock
+from simulators.device import SimDeviceSpec
+from simulators.hesai_xt32 import HesaiXt32Sim, Xt32SimOptions
+from simulators.runner import parse_scenario
+from simulators.world import World, attitude_matrix
+
+pytestmark = pytest.mark.skipif(not DEFAULT_DETECTOR_MODEL.is_file(),
+                                reason="the shipped detector model is not in this checkout")
+
+LIDAR_MOUNT = Mount(x=2.0, z=-2.5)
+CAM_MOUNT = Mount(x=1.5, y=0.3, z=-3.0, yaw=-5.0)
+FX, W, H = 640.0, 640, 480
+SCENARIO = {
+    "origin": {"lat": 54.0, "lon": 10.0},
+    "own_ship": {"speed_mps": 0.0, "heading_deg": 0.0},
+    "water": {"wave_height_m": 0.0},
+    "targets": [
+        {"id": "boat", "class": "motor_boat", "position": {"north": 35.0, "east": -6.0},
+         "course_deg": 70.0},
+        {"id": "yacht", "class": "sailing_boat", "position": {"north": 60.0, "east": 12.0},
+         "course_deg": 200.0},
+        {"id": "ship", "class": "ship", "position": {"north": 95.0, "east": -20.0},
+         "course_deg": 100.0, "size": {"length": 40.0, "width": 7.0, "height": 12.0}},
+    ],
+}
+
+
+class CountingDetector:
+    """The shipped detector, counting its runs."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner, self.runs = inner, 0
+
+    def detect(self, image: np.ndarray) -> Any:
+        self.runs += 1
+        return self.inner.detect(image)
+
+
+@pytest.fixture(scope="module")
+def scene() -> dict[str, Any]:
+    clock = SimClock(1_750_000_000 * NS, speed=0)
+    world = World(parse_scenario(SCENARIO), clock.start_ns)
+    lidar = HesaiXt32Sim(SimDeviceSpec("lidar_bow", "hesai_xt32", LIDAR_MOUNT, None,
+                                       Xt32SimOptions(rpm=600, return_mode="last")),
+                         world, clock)
+    xyz, refl, _ = lidar.labelled_points(lidar.render_frame(1))  # body frame
+    t = lidar.rev_start_ns(1) + 50_000_000
+    cam = CameraSim(SimDeviceSpec("eo", "camera", CAM_MOUNT, None,
+                                  CameraSimOptions(width=W, height=H, fx=FX, fy=FX)), world, clock)
+    view = cam.render(t)[0]
+    st = world.own_state(t)
+    rot = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+    ned = world.target_ned(t).reshape(-1, 2)
+    truth = np.c_[ned - st["ned"][:2], np.zeros(len(ned))] @ rot  # NED -> body
+    n = len(xyz)
+    cloud = PointCloud("lidar_bow", t, xyz, np.full(n, t, np.int64), refl.astype(np.float32),
+                       np.zeros(n, np.uint16), np.zeros(n, np.uint8))
+    model = CameraModel(np.array([[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1]]), np.zeros(5),
+                        W, H, "eo")
+    return {"t": t, "cloud": cloud, "image": ImageFrame("eo", t, view.image, "bgr8", frame_id=7),
+            "rig": mono_rig("eo", CAM_MOUNT, model), "truth": truth,
+            "classes": [tg["class"] for tg in SCENARIO["targets"]],
+            "detector": make_detector({"providers": ["CPUExecutionProvider"]})}
+
+
+def strategy(scene: dict[str, Any], detector: Any = "shipped", **opts: Any) -> LateStrategy:
+    dets = {} if detector is None else {
+        "detector": scene["detector"] if detector == "shipped" else detector}
+    problems = {} if detector is not None else {
+        "fusion.options.detector": "detector onnx failed to load: test"}
+    spec = StrategySpec("late", LateOptions(cameras=["eo"], **opts), PerceptionConfig(),
+                        VesselConfig(), {"lidar_bow": Mount()}, cameras={"eo": scene["rig"]},
+                        detectors=dets, problems=problems)
+    return LateStrategy(spec)
+
+
+def run(s: LateStrategy, bundle: Bundle) -> tuple[str, list[Any]]:
+    q = s.select_level(bundle)
+    return s.levels[q].name, s.process(bundle, q, StageClock())
+
+
+def nearest_truth(scene: dict[str, Any], p: np.ndarray) -> tuple[int, float]:
+    d = np.hypot(*(scene["truth"][:, :2] - p[:2]).T)
+    return int(np.argmin(d)), float(d.min())
+
+
+def test_every_target_in_view_comes_out_fused_with_its_class_and_lidar_position(scene) -> None:
+    s = strategy(scene)
+    level, dets = run(s, Bundle(scene["t"], {"lidar_bow": scene["cloud"]}, None,
+                                images={"eo": scene["image"]}))
+    assert level == "late"
+    fused = [d for d in dets if d.source == "fused"]
+    found = {}
+    for d in fused:
+        i, err = nearest_truth(scene, d.position)
+        rng = float(np.hypot(*scene["truth"][i, :2]))
+        # the yacht's LiDAR fit sees the near half of its hull: 1.8 % of range
+        assert err < 0.02 * rng, f"{scene['classes'][i]}: {err:.2f} m off at {rng:.0f} m"
+        assert d.class_name == scene["classes"][i]
+        assert d.camera == "eo"
+        assert d.sigma_m == 0.0
+        found[i] = d
+    assert sorted(found) == [0, 1, 2]
+    assert len(fused) == 3
+    # nothing false: no camera-only or leftover LiDAR detection beside them (the yacht's
+    # hull and mast, two clusters, are one fused target)
+    assert len(dets) == 3
+
+
+def test_without_the_lidar_the_boxes_come_out_camera_only_at_about_the_range(scene) -> None:
+    s = strategy(scene)
+    level, dets = run(s, Bundle(scene["t"], {}, None, images={"eo": scene["image"]}))
+    assert level == "camera"
+    assert len(dets) == 3
+    seen = set()
+    for d in dets:
+        assert d.source == "camera"
+        assert d.sigma_m > 0.0
+        i, err = nearest_truth(scene, d.position)
+        rng = float(np.hypot(*scene["truth"][i, :2]))
+        assert err < 0.3 * rng
+        assert err < 2.0 * d.sigma_m + 3.0
+        seen.add(i)
+    assert seen == {0, 1, 2}
+    assert s.tick_streams == ("eo",)
+
+
+def test_the_detector_runs_once_per_image(scene) -> None:
+    counting = CountingDetector(scene["detector"])
+    s = strategy(scene, detector=counting)
+    bundle = Bundle(scene["t"], {"lidar_bow": scene["cloud"]}, None,
+                    images={"eo": scene["image"]})
+    run(s, bundle)
+    run(s, bundle)
+    assert counting.runs == 1
+    img = scene["image"]
+    nxt = ImageFrame("eo", img.t_ns + 100_000_000, img.image, "bgr8", frame_id=8)
+    run(s, Bundle(scene["t"], {}, None, images={"eo": nxt}))
+    assert counting.runs == 2
+
+
+def test_an_image_of_the_wrong_size_is_refused_and_logged_once(scene, caplog) -> None:
+    s = strategy(scene)
+    with caplog.at_level(logging.ERROR):
+        for k in range(3):
+            small = ImageFrame("eo", scene["t"], scene["image"].image[::2, ::2].copy(), "bgr8",
+                               frame_id=k)
+            bundle = Bundle(scene["t"], {"lidar_bow": scene["cloud"]}, None,
+                            images={"eo": small})
+            level, dets = run(s, bundle)
+            assert level == "lidar"
+            assert all(d.source == "lidar" for d in dets)
+    assert s.refused == {"eo": 3}
+    assert sum("320x240" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_without_its_detector_late_cannot_run_and_the_lidar_carries_on(scene) -> None:
+    s = strategy(scene, detector=None)
+    assert "failed to load" in s.unavailable["late"]
+    level, dets = run(s, Bundle(scene["t"], {"lidar_bow": scene["cloud"]}, None,
+                                images={"eo": scene["image"]}))
+    assert level == "lidar"
+    assert dets
+    assert all(d.source == "lidar" for d in dets)
+    level, dets = run(s, Bundle(scene["t"], {}, None, images={"eo": scene["image"]}))
+    assert (level, dets) == ("camera", [])
+
+
+def test_detector_failure_on_an_image_loses_the_boxes_not_the_tick(scene, caplog) -> None:
+    class Broken:
+        def detect(self, image: np.ndarray) -> Any:
+            raise RuntimeError("CUDA error: an illegal memory access")
+
+    s = strategy(scene, detector=Broken())
+    with caplog.at_level(logging.ERROR):
+        for k in range(3):
+            img = ImageFrame("eo", scene["t"], scene["image"].image, "bgr8", frame_id=k)
+            level, dets = run(s, Bundle(scene["t"], {"lidar_bow": scene["cloud"]}, None,
+                                        images={"eo": img}))
+            assert level == "late"
+            assert dets
+            assert all(d.source == "lidar" for d in dets)
+    assert s.detector_failures == {"eo": 3}
+    assert sum("illegal memory" in r.getMessage() for r in caplog.records) == 1
+
+
+# -- edge check-config on the late options ----------------------------------------------------
+
+CAMINFO = """image_width: 640
+image_height: 480
+camera_name: {name}
+camera_matrix: {{rows: 3, cols: 3, data: [640, 0, 320, 0, 640, 240, 0, 0, 1]}}
+distortion_model: plumb_bob
+distortion_coefficients: {{rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}}
+"""
+
+
+def config(tmp_path: Any, options: dict[str, Any]) -> dict[str, Any]:
+    cal = tmp_path / "eo.yaml"
+    cal.write_text(CAMINFO.format(name="eo"))
+    return {"sensors": {
+        "lidar_bow": {"driver": "hesai_xt32"},
+        "eo": {"driver": "camera", "url": "http://127.0.0.1:1/s", "calibration": str(cal)},
+        "gnss": {"driver": "nmea_gnss", "listen": "127.0.0.1:10111"}},
+        "fusion": {"strategy": "late", "master": "lidar_bow", "options": options}}
+
+
+def problems(data: dict[str, Any]) -> dict[str, str]:
+    with pytest.raises(ConfigError) as err:
+        validate_config(data, build_registry(load_entry_points=False))
+    return {p.path: p.expected for p in err.value.problems}
+
+
+def test_check_config_accepts_good_late_options(tmp_path: Any) -> None:
+    cfg = validate_config(config(tmp_path, {"cameras": ["eo"]}),
+                          build_registry(load_entry_points=False))
+    assert isinstance(cfg.strategy.options, LateOptions)
+    assert cfg.strategy.options.detector.plugin == "onnx"
+
+
+def test_check_config_names_bad_late_references(tmp_path: Any) -> None:
+    bad = problems(config(tmp_path, {"cameras": ["eo", "bow_cam"], "thermal": "eo",
+                                     "detector": {"plugin": "yolo9000"}}))
+    assert "not a configured sensor" in bad["fusion.options.cameras.1"]
+    assert "thermal camera" in bad["fusion.options.thermal"]
+    assert "onnx" in bad["fusion.options.detector.plugin"]
+    none = problems(config(tmp_path, {"cameras": []}))
+    assert any("detection camera" in why for why in none.values())
