@@ -211,6 +211,7 @@ class CameraSim(SimDevice):
         self.last: list[Render] = []
         self.last_t_ns: int | None = None
         self._server: ThreadingHTTPServer | None = None
+        self._bound: tuple[str, int] | None = None  # the address served last
 
     @property
     def url(self) -> str:
@@ -221,15 +222,21 @@ class CameraSim(SimDevice):
         """Start the HTTP server (idempotent); ``address`` becomes the bound address."""
         if self._server is not None:
             return
+        with self.cond:
+            self.closed = False
         host, _, port = (self.spec.target or self.opts.listen).rpartition(":")
+        if self._bound is not None and int(port) == 0:
+            host, port = self._bound[0], str(self._bound[1])  # back where clients look
         handler = type("Handler", (_Handler,), {"device": self})
         self._server = ThreadingHTTPServer((host, int(port)), handler)
         self._server.daemon_threads = True
-        self.address = self._server.server_address[:2]  # type: ignore[assignment]
+        self.address = self._bound = self._server.server_address[:2]  # type: ignore[assignment]
         threading.Thread(target=self._server.serve_forever, name=f"camsim-{self.name}",
                          daemon=True).start()
 
     def close(self) -> None:
+        """Shut the HTTP server and end every client's stream, as a camera that loses power
+        or its network; :meth:`serve` (or ``run``) serves again on the same address."""
         with self.cond:
             self.closed = True
             self.cond.notify_all()

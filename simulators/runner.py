@@ -89,6 +89,36 @@ class Simulation:
         self.scenario = scenario
         self.devices: list[SimDevice] = [
             catalog.get(s.sim).factory(s, self.world, self.clock) for s in specs]
+        self._tasks: dict[asyncio.Future[Any], str] = {}
+        self._changed: asyncio.Event | None = None
+
+    def device(self, name: str) -> SimDevice:
+        for d in self.devices:
+            if d.name == name:
+                return d
+        raise KeyError(f"no simulated device {name!r}; devices: "
+                       f"{', '.join(d.name for d in self.devices)}")
+
+    async def stop_device(self, name: str) -> None:
+        """Stop one running device, as if it lost power (the others carry on); call it on the
+        simulation's event loop. :meth:`start_device` powers it up again."""
+        for task, n in list(self._tasks.items()):
+            if n == name:
+                del self._tasks[task]
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+        self._wake()
+
+    def start_device(self, name: str) -> None:
+        """Run a stopped device again (on the simulation's event loop)."""
+        if name not in self._tasks.values():
+            self._tasks[asyncio.ensure_future(self.device(name).run())] = name
+        self._wake()
+
+    def _wake(self) -> None:
+        if self._changed is not None:
+            self._changed.set()
 
     def status(self) -> dict[str, Any]:
         return {"sim_time_s": round(self.clock.elapsed_s(), 3),
@@ -122,7 +152,8 @@ class Simulation:
         the scenario's ``duration_s``; none = forever) or a device fails (which re-raises)."""
         duration = duration_s if duration_s is not None else self.scenario.duration_s
         self.clock.start()
-        tasks = {asyncio.ensure_future(d.run()): d.name for d in self.devices}
+        self._changed = asyncio.Event()
+        self._tasks = tasks = {asyncio.ensure_future(d.run()): d.name for d in self.devices}
         extra: list[asyncio.Future[Any]] = []
         if truth_path is not None:
             extra.append(asyncio.ensure_future(self._truth(Path(truth_path), truth_rate_hz)))
@@ -134,14 +165,20 @@ class Simulation:
         if duration is not None:
             enders.append(asyncio.ensure_future(self._until(duration)))
         try:
-            waiting = [*tasks, *extra, *enders]
-            done, _ = await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
-            for t in done:
-                if t in tasks or t in extra:
+            while True:  # until an ender, or a device or helper ends by itself
+                self._changed.clear()
+                changed = asyncio.ensure_future(self._changed.wait())
+                waiting = [*tasks, *extra, *enders, changed]
+                done, _ = await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+                changed.cancel()
+                ended = [t for t in done if t in tasks or t in extra]
+                for t in ended:
                     exc = t.exception()
                     if exc is not None:
                         _LOG.error("simulated device %s failed: %r", tasks.get(t, "?"), exc)
                         raise exc
+                if ended or any(t in done for t in enders):
+                    break
         finally:
             self.clock.halt()
             for t in (*tasks, *extra, *enders):
