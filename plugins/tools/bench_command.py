@@ -25,6 +25,8 @@ REPORTS: dict[str, tuple[str, str]] = {
                    "clustering benchmark as paper 000's Tables 2 and 3"),
     "plan-view": ("plugins.tools.studies.plan_view:main",
                   "plan view PNG of the clusters found in the recordings"),
+    "fusion": ("plugins.tools.bench_fusion:main",
+               "accuracy of each fusion strategy with every sensor alive and with each one dead"),
 }
 
 

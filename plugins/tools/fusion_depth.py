@@ -1,0 +1,124 @@
+"""Paper 000's depth table: per-object depth RMSE of LiDAR alone, stereo alone and M-ACF fused,
+by range bin.
+
+Each object is a target the stereo left eye sees (its box from the renderer's mask, so the
+table measures depth, not the detector), its true depth the median optical-axis depth of its
+visible pixels. The estimates are ``edge.perception.macf.object_depths`` on the tick's
+rectified pair and its LiDAR points after the LiDAR path's own filters (range, hull, water,
+spray), the way the ``mid`` strategy sees them. Without that function (the mid strategy's
+module not there) the table stays empty and says why.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import numpy as np
+
+from edge.config import Config, Mount
+from plugins.tools import fusion_scenes as fs
+from plugins.tools.fusion_score import rmse
+
+DEPTH_BINS_M: tuple[float, ...] = (0.0, 25.0, 50.0, 100.0, 150.0, 200.0, 300.0)
+SOURCES: tuple[str, ...] = ("lidar", "stereo", "fused")
+
+
+def _bin_names() -> list[str]:
+    return [f"{int(a)}-{int(b)}" for a, b in zip(DEPTH_BINS_M, DEPTH_BINS_M[1:], strict=False)]
+
+
+def obstacle_mask(xyz: np.ndarray, intensity: np.ndarray, config: Config, nav: Any) -> np.ndarray:
+    """The LiDAR path's filters: the points an obstacle can be made of."""
+    from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
+    from edge.perception.lidar_pipeline import sea_level
+
+    cfg, vessel = config.strategy.perception.lidar, config.strategy.vessel
+    keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
+    if vessel.hull_box is not None:
+        keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
+    sea = sea_level(xyz, intensity, cfg, vessel, nav)
+    keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m, cfg.water_intensity_max,
+                        sea.below_m, sea.roll_rad, sea.pitch_rad, sea.crest_m)
+    keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
+    return np.asarray(keep, bool)
+
+
+class DepthTable:
+    """Collects (true depth, LiDAR, stereo, fused) per object and tick."""
+
+    def __init__(self, config: Config | None = None, profile: str = "balanced") -> None:
+        self.rows: list[tuple[float, float, float, float]] = []
+        self.note = ""
+        self._macf: Any = None
+        self.config = config
+        self.rig: Any = None
+        self.matcher: Any = None
+        try:
+            self._macf = importlib.import_module("edge.perception.macf")
+        except ImportError as err:
+            self.note = f"no depth table: edge.perception.macf is not there ({err})"
+            return
+        if not hasattr(self._macf, "object_depths"):
+            self.note = "no depth table: edge.perception.macf has no object_depths"
+            self._macf = None
+            return
+        if config is None:
+            self.note = "no depth table: no configuration"
+            self._macf = None
+            return
+        from edge.perception.stereo import StereoMatcher
+
+        sensor = config.sensors[fs.STEREO]
+        self.rig = sensor.options.camera_rig(fs.STEREO, sensor.mount)  # type: ignore[attr-defined]
+        self.matcher = StereoMatcher(profile, focal_px=self.rig.focal_px,
+                                     baseline_m=self.rig.baseline_m)
+        self.note = (f"objects in the stereo left view (truth boxes), SGBM '{profile}' with "
+                     "the LR check, LiDAR after the LiDAR path's filters; RMSE of the "
+                     "optical-axis depth")
+
+    @property
+    def available(self) -> bool:
+        return self._macf is not None
+
+    def add(self, scene: fs.RenderedScene, tick: fs.Tick) -> None:
+        """The objects of one tick (every sensor alive)."""
+        left = tick.images.get(f"{fs.STEREO}/left")
+        right = tick.images.get(f"{fs.STEREO}/right")
+        if not self.available or tick.cloud is None or left is None or right is None \
+                or not tick.seen:
+            return
+        from edge.perception.motion import merge_to_body_at
+
+        assert self.config is not None
+        mounts = {fs.LIDAR: Mount(**fs.LIDAR_MOUNT)}
+        xyz, inten = merge_to_body_at([tick.cloud], mounts, tick.t_ns, scene.poses)
+        keep = obstacle_mask(xyz, inten, self.config, tick.nav)
+        view = self._macf.lidar_view(xyz, keep, tick.t_ns, self.rig, left.t_ns, scene.poses)
+        depths = self._macf.object_depths([o.box for o in tick.seen], left.image, right.image,
+                                          view, self.rig, self.matcher)
+        for obj, d in zip(tick.seen, depths, strict=True):
+            self.rows.append((obj.depth_m, d.lidar, d.stereo, d.fused))
+
+    def table(self) -> dict[str, dict[str, float | None]]:
+        """{source: {bin: RMSE}}, plus each bin's object count under ``objects`` and each
+        source's share of objects it gave a depth for under ``<source>_coverage``."""
+        names = _bin_names()
+        out: dict[str, dict[str, float | None]] = {s: {} for s in SOURCES}
+        out["objects"] = {}
+        for s in SOURCES:
+            out[f"{s}_coverage"] = {}
+        if not self.rows:
+            return out
+        a = np.array(self.rows, dtype=np.float64)
+        which = np.digitize(a[:, 0], DEPTH_BINS_M[1:-1])
+        inside = (a[:, 0] >= DEPTH_BINS_M[0]) & (a[:, 0] < DEPTH_BINS_M[-1])
+        for k, name in enumerate(names):
+            sel = inside & (which == k)
+            out["objects"][name] = int(sel.sum())
+            for j, s in enumerate(SOURCES, start=1):
+                est = a[sel, j]
+                out[s][name] = rmse(est - a[sel, 0])
+                out[f"{s}_coverage"][name] = (float(np.isfinite(est).mean()) if est.size
+                                              else None)
+        return out
