@@ -30,6 +30,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.gpsd",
     "plugins.strategies.lidar",
     "plugins.strategies.late",
+    "plugins.strategies.mid",
     "plugins.tools.bench_command",
     "plugins.sinks.nmea_udp",
     "plugins.tools.feed_score",

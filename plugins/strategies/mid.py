@@ -1,0 +1,214 @@
+"""The "mid" strategy (paper 000, M-ACF): stereo boxes fused with LiDAR and stereo depth.
+
+At level ``mid`` the 2D detector runs on the stereo pair's left (rectified) image; each box's
+object-centric crop gets its LiDAR depth and stereo depth with their confidences, fused per
+pixel with ``alpha = C_L / (C_L + C_S)``, back-projected and run through PCA-K-Means
+(``edge.perception.macf``). Such a detection is ``source="fused"``; with no LiDAR point in
+its crop its depth is the stereo's alone and ``sigma_m`` is the stereo error model's,
+``Z^2 sigma_d / (f B)``. LiDAR clusters no box claims keep the LiDAR-only path; boxes with no
+depth at all become camera-only detections (the late strategy's). Mono detection cameras
+(``cameras``) are fused late beside it.
+
+Levels, best first: ``mid`` (the master LiDAR and the stereo pair), then the late strategy's
+``late``, ``lidar`` and ``camera``. With ``cameras`` empty the stereo left eye is the late
+level's detection camera too.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from edge.config import StrategySpec
+from edge.hookspecs import hookimpl
+from edge.messages import Bundle, Detection
+from edge.perception import macf
+from edge.perception.camera_rig import CameraRig
+from edge.perception.detection2d import Box2D
+from edge.perception.late_fusion import fuse_class, nearest_dense_mode
+from edge.perception.obstacles import measure_cluster
+from edge.perception.projection import Projection, box_point_indices, project_points_at
+from edge.perception.stereo import PROFILES, StereoMatcher
+from edge.strategy import Level, StageClock
+from plugins.strategies.late import LIDAR_NEED, LateOptions, LateStrategy, LidarFrame
+
+
+class MidOptions(LateOptions):
+    CAMERA_FIELDS: ClassVar[dict[str, str]] = {**LateOptions.CAMERA_FIELDS,
+                                               "stereo": "stereo"}
+
+    stereo: str = Field(description="the stereo pair whose left image is detected and fused")
+    crop_margin: float = Field(macf.DEFAULT_MARGIN, ge=0.0, le=1.0,
+                               description="crop growth, a share of the box on each side")
+    sgbm: str = Field("jetson_fast", description="SGBM profile (edge/perception/stereo.py)")
+    position: Literal["box", "centroid", "extremity"] = Field(
+        "box", description="a fused object's position: the box fit of its points, the "
+                           "PCA-K-Means centroid, or the PC1 extremity nearest the vessel")
+    stereo_sigma_px: float = Field(0.25, gt=0.0, description="disparity noise, 1 sigma (px)")
+
+    def own_cameras(self) -> list[str]:
+        return [self.stereo]
+
+    @field_validator("sgbm")
+    @classmethod
+    def _known_profile(cls, v: str) -> str:
+        if v not in PROFILES:
+            raise ValueError(f"one of the stereo profiles: {', '.join(sorted(PROFILES))}")
+        return v
+
+
+class MidStrategy(LateStrategy):
+    """M-ACF mid-level fusion of the stereo pair and the LiDAR (paper 000)."""
+
+    quality_levels = ("mid", "late", "lidar", "camera")
+
+    def __init__(self, spec: StrategySpec) -> None:
+        super().__init__(spec)
+        self.options: MidOptions = spec.options  # type: ignore[assignment]
+        self.stereo: CameraRig | None = spec.cameras.get(self.options.stereo)
+        self.matcher = StereoMatcher(self.options.sgbm)
+        need = frozenset({LIDAR_NEED, self.options.stereo})
+        self.set_levels([Level("mid", need), *self.levels])
+        if "detector" not in spec.detectors:
+            self.unavailable["mid"] = "; ".join(spec.problems.values()) or "no detector"
+        elif self.stereo is None:
+            self.unavailable["mid"] = f"no camera rig for {self.options.stereo}"
+        if self.stereo is not None and self.stereo.image_stream not in self.tick_streams:
+            self.tick_streams = (*self.tick_streams, self.stereo.image_stream)
+
+    def detection_cameras(self) -> list[str]:
+        names = super().detection_cameras()
+        return names if self.options.cameras else [self.options.stereo, *names]
+
+    def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
+        level = self.levels[quality].name if 0 <= quality < len(self.levels) else "camera"
+        rig = self.stereo
+        if level != "mid" or rig is None or rig.name not in self.present(bundle):
+            return super().process(bundle, max(quality, 1), clock)
+        frame = self.lidar_frame(bundle, clock)
+        boxes = self.boxes(bundle, rig, clock)
+        fused, used, unsupported = self.fuse_stereo(bundle, frame, rig, boxes, clock)
+        alone: list[Detection] = []
+        for other in self.rigs:  # mono cameras: late fusion beside it
+            if other.name == rig.name or other.name not in self.present(bundle):
+                continue
+            got, claimed, rest = self.fuse_boxes(bundle, frame, other,
+                                                 self.boxes(bundle, other, clock), clock, used)
+            fused += got
+            used |= claimed
+            unsupported += [(other, b) for b in rest]
+        if self.options.camera_only:
+            with clock.stage("camera_only"):
+                for cam, box in unsupported:
+                    alone += self.camera_only(bundle, cam, [box])
+        lidar = [d for i, d in enumerate(frame.detections) if i not in used]
+        return lidar + fused + alone
+
+    def fuse_stereo(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
+                    boxes: list[Box2D], clock: StageClock
+                    ) -> tuple[list[Detection], set[int], list[tuple[CameraRig, Box2D]]]:
+        """M-ACF detections of the stereo boxes, the LiDAR clusters they claim, and the boxes
+        with no depth at all."""
+        left = bundle.images[f"{rig.name}/left"]
+        right = bundle.images[f"{rig.name}/right"]
+        h, w = left.image.shape[:2]
+        out: list[Detection] = []
+        used: set[int] = set()
+        none: list[tuple[CameraRig, Box2D]] = []
+        if not boxes:
+            return out, used, none
+        with clock.stage("lidar_depth"):
+            view = self._view(bundle, frame, rig, left.t_ns)
+            proj = self._points_in(bundle, frame, rig, left.t_ns) if not frame.empty else None
+        for box in sorted(boxes, key=lambda b: -b.score):
+            win, inner = macf.object_crop(box, self.options.crop_margin, w, h), \
+                macf.box_window(box, w, h)
+            with clock.stage("lidar_depth"):
+                ld = macf.lidar_depth(view, win)
+            with clock.stage("stereo"):
+                sd = macf.stereo_depth(left.image, right.image, win, self.matcher,
+                                       rig.focal_px, rig.baseline_m)
+            with clock.stage("fuse"):
+                fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
+                pts = macf.object_points(fused, win, inner, rig)
+            with clock.stage("cluster"):
+                found = macf.object_position(pts, self.options.position)
+            if found is None:
+                none.append((rig, box))
+                continue
+            mine = self._claim(frame, proj, box, used)
+            used |= mine
+            out.append(self._detection(bundle, frame, rig, box, pts, found, ld, sd, mine))
+        return out, used, none
+
+    def _view(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, image_t_ns: int
+              ) -> macf.LidarView:
+        """The frame's obstacle points in the stereo image (at its time when poses allow).
+        ``N_raw`` counts the points the LiDAR path's water, hull and spray filters leave."""
+        poses = bundle.poses if self.options.motion_compensation else None
+        try:
+            return macf.lidar_view(frame.points, None, frame.t_ns, rig, image_t_ns, poses)
+        except ValueError:  # no usable pose: as they are (counted by the deskew)
+            self.deskew_failures += 1
+            return macf.lidar_view(frame.points, None, frame.t_ns, rig, image_t_ns, None)
+
+    def _points_in(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, image_t_ns: int
+                   ) -> Projection:
+        """The frame's obstacle points in the image (to find the clusters a box claims)."""
+        poses = bundle.poses if self.options.motion_compensation else None
+        try:
+            return project_points_at(frame.points, frame.t_ns, rig.model, rig.pose,
+                                     image_t_ns, poses)
+        except ValueError:  # no usable pose: as they are
+            return project_points_at(frame.points, frame.t_ns, rig.model, rig.pose,
+                                     image_t_ns, None)
+
+    def _claim(self, frame: LidarFrame, proj: Projection | None, box: Box2D, used: set[int]) -> set[int]:
+        """The clusters whose points are the box's nearest dense mode (as late fusion)."""
+        if proj is None:
+            return set()
+        idx = box_point_indices(proj, (box.x0, box.y0, box.x1, box.y1))
+        sel = idx[nearest_dense_mode(proj.depth[idx])] if len(idx) else idx
+        if len(sel) < self.options.min_box_points:
+            return set()
+        owner = frame.cluster_of(sel)
+        ids, counts = np.unique(owner[owner >= 0], return_counts=True)
+        return {int(i) for i, c in zip(ids, counts, strict=True)
+                if c >= self.options.min_cluster_share * len(sel) and int(i) not in used}
+
+    def _detection(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, box: Box2D,
+                   pts: np.ndarray, found: tuple[np.ndarray, Any], ld: macf.LidarDepth,
+                   sd: macf.StereoDepth, mine: set[int]) -> Detection:
+        position, pk = found
+        shape = measure_cluster(pts)
+        rng = float(np.hypot(position[0], position[1]))
+        alpha = macf.fusion_weight(ld.confidence, sd.confidence)
+        z = float(np.median(np.linalg.norm(pts - np.asarray(rig.pose[1]), axis=1)))
+        sigma = float(macf.stereo_sigma_m(z, rig.focal_px, rig.baseline_m,
+                                          self.options.stereo_sigma_px))
+        if ld.n_filtered:  # Eq. 8 gives the stereo's error the weight 1 - alpha
+            sigma *= 1.0 - alpha
+        lidar = [frame.detections[i] for i in mine]
+        if lidar:
+            ref = max(lidar, key=lambda d: d.n_points)
+            name, prob = fuse_class(ref.class_name, ref.class_prob, ref.n_points,
+                                    box.class_name, box.score, rng)
+        else:
+            name, prob = box.class_name, float(box.score)
+        sensor = "+".join(sorted(bundle.clouds)) or rig.name
+        return Detection(t_ns=bundle.t_ns, sensor=sensor, position=position,
+                         centroid=np.asarray(pk.mean, np.float64),
+                         nearest=np.asarray(shape.nearest, np.float64), extent=shape.extent,
+                         n_points=len(pts), class_name=name, class_prob=prob,
+                         orientation_rad=shape.heading_rad,
+                         extremity=np.asarray(pk.extremity, np.float64), source="fused",
+                         sigma_m=sigma, camera=rig.name)
+
+
+@hookimpl
+def edge_register_strategies(catalog: Any) -> None:
+    catalog.add("mid", MidStrategy, options=MidOptions,
+                summary="mid-level fusion (paper 000, M-ACF): stereo boxes, confidence-"
+                        "weighted LiDAR and stereo depth, PCA-K-Means")

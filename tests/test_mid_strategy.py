@@ -1,0 +1,138 @@
+"""The "mid" strategy (paper 000, M-ACF) on a rendered stereo pair and XT32 frame, through
+the shipped ONNX detector: fused detections where the targets are, stereo-only depth when
+the LiDAR has nothing, and check-config's refusal of a stereo field on a mono camera."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from edge.config import PerceptionConfig, StrategySpec, VesselConfig, validate_config
+from edge.errors import ConfigError
+from edge.messages import Bundle, ImageFrame, PointCloud
+from edge.plugins import build_registry
+from edge.strategy import StageClock
+from plugins.detectors.onnx_detector import make_detector
+from plugins.strategies.mid import MidOptions, MidStrategy
+from tests.test_macf import LIDAR_MOUNT, TARGETS, _rig, render_scene
+
+
+@pytest.fixture(scope="module")
+def scene() -> dict:
+    return render_scene(TARGETS)
+
+
+@pytest.fixture(scope="module")
+def strategy() -> MidStrategy:
+    rig = _rig()
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": rig}, detectors={"detector": make_detector({})})
+    return MidStrategy(spec)
+
+
+def _bundle(scene: dict, with_lidar: bool = True) -> Bundle:
+    t = scene["t_ns"]
+    xyz = (scene["xyz"] - LIDAR_MOUNT.translation()).astype(np.float32)  # body -> sensor
+    n = len(xyz)
+    clouds = {"lidar_bow": PointCloud("lidar_bow", t, xyz, np.full(n, t, np.int64),
+                                      np.asarray(scene["refl"], np.float32),
+                                      np.zeros(n, np.uint16), np.zeros(n, np.uint8))}
+    images = {f"stereo_bow/{side}": ImageFrame(f"stereo_bow/{side}", t, scene[side].image,
+                                               "bgr8", frame_id=1)
+              for side in ("left", "right")}
+    return Bundle(t, clouds if with_lidar else {}, None, images=images)
+
+
+def _match(dets: list, centres: np.ndarray) -> dict[int, Any]:
+    """The detection nearest each truth centre (within 15 % of its range)."""
+    out = {}
+    for i, c in enumerate(centres):
+        rng = float(np.hypot(c[0], c[1]))
+        near = [d for d in dets if np.hypot(*(d.position[:2] - c[:2])) < 0.15 * rng]
+        if near:
+            out[i] = min(near, key=lambda d: np.hypot(*(d.position[:2] - c[:2])))
+    return out
+
+
+def test_mid_level_fuses_each_target_at_its_place(scene: dict, strategy: MidStrategy) -> None:
+    bundle = _bundle(scene)
+    q = strategy.select_level(bundle)
+    assert strategy.levels[q].name == "mid"
+    clock = StageClock()
+    dets = strategy.process(bundle, q, clock)
+    assert {"detect", "lidar_depth", "stereo", "fuse", "cluster"} <= set(clock.costs)
+    found = _match(dets, scene["centres"])
+    assert set(found) == {0, 1, 2}, dets
+    for i, d in found.items():
+        truth = scene["centres"][i]
+        rng = float(np.hypot(truth[0], truth[1]))
+        assert d.source == "fused", (TARGETS[i]["id"], d)
+        assert d.camera == "stereo_bow"
+        # the 60 m boat is seen end-on: half its hull hidden behind its near end
+        tol = 0.08 if TARGETS[i]["id"] == "mid" else 0.03
+        assert np.hypot(*(d.position[:2] - truth[:2])) < tol * rng, (TARGETS[i]["id"], d)
+        assert d.sigma_m < 0.05 * rng
+    # nothing false: every detection is one of the three targets
+    assert len(dets) == len(found), dets
+
+
+def test_without_lidar_points_the_depth_is_the_stereo_alone(scene: dict,
+                                                            strategy: MidStrategy) -> None:
+    bundle = _bundle(scene)
+    empty = Bundle(bundle.t_ns, {"lidar_bow": _empty_cloud(bundle)}, None,
+                   images=bundle.images)
+    q = strategy.select_level(empty)
+    assert strategy.levels[q].name == "mid"
+    dets = strategy.process(empty, q, StageClock())
+    found = _match(dets, scene["centres"])
+    assert set(found) == {0, 1, 2}, dets
+    for i, d in found.items():
+        truth = scene["centres"][i]
+        rng = float(np.hypot(truth[0], truth[1]))
+        assert d.source == "fused"
+        # the stereo error model at the object's distance from the camera
+        z = float(np.linalg.norm(d.centroid - np.asarray(strategy.stereo.pose[1])))
+        expect = z ** 2 * 0.25 / (strategy.stereo.focal_px * strategy.stereo.baseline_m)
+        assert d.sigma_m == pytest.approx(expect, rel=0.1)
+        # stereo alone is looser: at 30 m the near boat's box takes in textured sea, whose
+        # depths pull the mode off the hull's centre (2.5 m across, seen)
+        assert np.hypot(*(d.position[:2] - truth[:2])) < 0.1 * rng, (TARGETS[i]["id"], d)
+
+
+def _empty_cloud(bundle: Bundle) -> PointCloud:
+    z = np.zeros(0)
+    return PointCloud("lidar_bow", bundle.t_ns, z.reshape(0, 3).astype(np.float32),
+                      z.astype(np.int64), z.astype(np.float32), z.astype(np.uint16),
+                      z.astype(np.uint8))
+
+
+def test_without_the_stereo_pair_the_level_drops(scene: dict, strategy: MidStrategy) -> None:
+    bundle = _bundle(scene)
+    del bundle.images["stereo_bow/right"]
+    assert strategy.levels[strategy.select_level(bundle)].name != "mid"
+
+
+CAMINFO = """image_width: 640
+image_height: 480
+camera_name: eo
+camera_matrix: {rows: 3, cols: 3, data: [750, 0, 320, 0, 750, 240, 0, 0, 1]}
+distortion_model: plumb_bob
+distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}
+"""
+
+
+def test_check_config_rejects_stereo_pointed_at_a_mono_camera(tmp_path: Any) -> None:
+    cal = tmp_path / "eo.yaml"
+    cal.write_text(CAMINFO)
+    data = {"sensors": {"lidar_bow": {"driver": "hesai_xt32"},
+                        "eo": {"driver": "camera", "url": "http://127.0.0.1:1/s",
+                               "calibration": str(cal)}},
+            "fusion": {"strategy": "mid", "master": "lidar_bow",
+                       "options": {"stereo": "eo", "detector": {"plugin": "onnx"}}}}
+    with pytest.raises(ConfigError) as err:
+        validate_config(data, build_registry())
+    paths = {p.path: p.expected for p in err.value.problems}
+    assert "mono camera" in paths["fusion.options.stereo"]
