@@ -306,6 +306,7 @@ class StrategySpec:
     perception: PerceptionConfig
     vessel: VesselConfig
     mounts: dict[str, Mount]
+    master: str = ""  # the sensor whose frames drive the ticks (a level's needs name it)
     cameras: dict[str, Any] = field(default_factory=dict)
     detectors: dict[str, Any] = field(default_factory=dict)
     problems: dict[str, str] = field(default_factory=dict)
@@ -497,7 +498,7 @@ def validate_config(data: Any, registry: Registry, source: str = "config") -> Co
         raise ConfigError(problems, source)
     assert strategy_opts is not None
     strategy = StrategySpec(raw.fusion.strategy, strategy_opts, raw.perception, raw.vessel,
-                            {n: s.mount for n, s in sensors.items()})
+                            {n: s.mount for n, s in sensors.items()}, master=master)
     return Config(raw=raw, sensors=sensors, strategy=strategy, outputs=outputs, master=master,
                   warnings=tuple(found.warnings), strategy_prefix=prefix)
 

@@ -149,9 +149,9 @@ class LateStrategy(LidarStrategy):
                                       if n in spec.cameras]
         able = [r.name for r in self.rigs if self._detector_key(r) in spec.detectors]
         first = able[0] if able else (self.rigs[0].name if self.rigs else None)
-        self.set_levels([Level("late", frozenset({LIDAR_NEED, first} if first else
-                                                 {LIDAR_NEED})),
-                         Level("lidar", frozenset({LIDAR_NEED})), Level("camera")])
+        lidar = self.lidar_need
+        self.set_levels([Level("late", frozenset({lidar, first} if first else {lidar})),
+                         Level("lidar", frozenset({lidar})), Level("camera")])
         self.tick_streams = tuple(r.image_stream for r in self.rigs)
         if not any(self._detector_key(r) in spec.detectors for r in self.rigs):
             self.unavailable["late"] = "; ".join(spec.problems.values()) or \
@@ -174,9 +174,15 @@ class LateStrategy(LidarStrategy):
 
     # -- what the bundle offers ---------------------------------------------------------------
 
+    @property
+    def lidar_need(self) -> str:
+        """The master LiDAR's name in the levels' needs (any LiDAR frame when the spec does
+        not name a master)."""
+        return self.spec.master or LIDAR_NEED
+
     def present(self, bundle: Bundle) -> set[str]:
         have = super().present(bundle)
-        if bundle.clouds:
+        if bundle.clouds and not self.spec.master:
             have.add(LIDAR_NEED)
         for rig in self.spec.cameras.values():
             for stream in rig.streams:
