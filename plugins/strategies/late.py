@@ -182,8 +182,8 @@ class LateStrategy(LidarStrategy):
 
     def present(self, bundle: Bundle) -> set[str]:
         have = super().present(bundle)
-        if bundle.clouds and not self.spec.master:
-            have.add(LIDAR_NEED)
+        if bundle.clouds and (not self.spec.master or self.spec.master in bundle.clouds):
+            have.add(LIDAR_NEED)  # "the master's frame is here", whatever its name
         for rig in self.spec.cameras.values():
             for stream in rig.streams:
                 img = bundle.images.get(stream)
