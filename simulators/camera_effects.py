@@ -39,9 +39,16 @@ def exposure(factor: float) -> float:
     return factor ** 0.55
 
 
+# A CMOS sensor's temporal noise floor in daylight, 8-bit digital numbers (1 sigma): read and
+# shot noise of a machine-vision sensor at mid-grey (EMVA 1288 sheets of the Sony IMX2xx
+# class put it at 1-2 DN): enough that stereo on a textureless sea is not perfect.
+NOISE_FLOOR_DN = 1.5
+
+
 def noise_sigma(factor: float) -> float:
-    """Sensor noise (grey levels, 1 sigma) at that illuminance: none in daylight."""
-    return 5.0 * (1.0 - exposure(factor))
+    """Sensor noise (grey levels, 1 sigma) at that illuminance: the floor in daylight, the
+    auto-exposure's gain added in quadrature as the light fails."""
+    return math.hypot(NOISE_FLOOR_DN, 5.0 * (1.0 - exposure(factor)))
 
 
 def sun_vector(az_deg: float, el_deg: float) -> np.ndarray:

@@ -3,7 +3,8 @@
 One pass of geometry serves every mode: per-pixel rays, the sea plane (d = 0) with two wave
 trains, every target's solids (boxes; cylinders as their bounding boxes) as polygons
 z-buffered per pixel. Then either the visual picture (sky gradient, sea with the sun's glint,
-flat-shaded hulls with a boot-top and plating, fog; darkness, navigation lights and sun glare)
+flat-shaded hulls with a boot-top and plating, fog; darkness, navigation lights and sun glare;
+small targets area-sampled: their image box rendered again at 2-4x and averaged down)
 or the thermal one (camera_thermal). A lens with distortion is rendered on an ideal canvas
 and resampled: image and temperature bilinear, depth and mask nearest.
 
@@ -69,6 +70,7 @@ class Render:
     depth: np.ndarray
     mask: np.ndarray
     kelvin: np.ndarray | None = None
+    coverage: np.ndarray | None = None  # float32 share of each pixel on a target (visual)
 
 
 def camera_pose(world: World, t_ns: int, mount_r: np.ndarray, mount_t: np.ndarray
@@ -132,6 +134,8 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
             pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
             cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
             ys, xs = np.nonzero(sub)
+            inside = _centres_inside(poly, xs + x0, ys + y0)
+            ys, xs = ys[inside], xs[inside]
             idx = (ys + y0) * w + (xs + x0)
             dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
             with np.errstate(divide="ignore"):
@@ -146,6 +150,73 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
     return _Geometry(rays, norm, depth, mask, face_id,
                      np.array(normals, np.float32).reshape(-1, 3), sea,
                      wave.astype(np.float32), refl)
+
+
+# Small targets are area-sampled: their box in the image is rendered again at SUPERSAMPLE x
+# the resolution and averaged down (INTER_AREA), so a target a few pixels across covers the
+# fraction of each pixel it really covers instead of all of it or none. Larger ones only at
+# their edges matter, a smaller share of them: up to SMALL_PX across at 4x, MEDIUM_PX at 2x.
+SMALL_PX, MEDIUM_PX = 48, 160
+
+
+def _target_rois(scene: Scene, centre: np.ndarray, rot: np.ndarray, k: Intrinsics
+                 ) -> list[tuple[int, int, int, int, int]]:
+    """(x0, y0, x1, y1, factor) of every target's image box that is worth area sampling."""
+    by_label: dict[int, list[np.ndarray]] = {}
+    for c, half, yaw, label in target_boxes(scene):
+        corners, _ = box_corners(c, half, yaw)
+        uv, z = project(corners, centre, rot, k)
+        if np.all(z > 0.05):
+            by_label.setdefault(label, []).append(uv)
+    out = []
+    for uvs in by_label.values():
+        uv = np.concatenate(uvs)
+        x0, y0 = (int(v) for v in np.floor(uv.min(axis=0)) - 1)
+        x1, y1 = (int(v) for v in np.ceil(uv.max(axis=0)) + 2)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, k.width), min(y1, k.height)
+        size = max(x1 - x0, y1 - y0)
+        if x0 >= x1 or y0 >= y1 or size > MEDIUM_PX:
+            continue
+        out.append((x0, y0, x1, y1, 4 if size <= SMALL_PX else 2))
+    return out
+
+
+def _roi_intrinsics(k: Intrinsics, x0: int, y0: int, x1: int, y1: int, s: int) -> Intrinsics:
+    """The pinhole whose pixels tile pixels [x0, x1) x [y0, y1) of ``k`` s x s each."""
+    return Intrinsics(k.fx * s, k.fy * s, (k.cx - x0 + 0.5) * s - 0.5,
+                      (k.cy - y0 + 0.5) * s - 0.5, (x1 - x0) * s, (y1 - y0) * s)
+
+
+def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre: np.ndarray,
+                  rot: np.ndarray, k: Intrinsics, sun: np.ndarray, fog_m: float | None,
+                  sun_up: bool, glare: float) -> np.ndarray:
+    """``img`` (N, 3) with every small target's box replaced by its area-sampled render;
+    returns the (H, W) float32 share of each pixel that targets cover."""
+    h, w = k.height, k.width
+    view = img.reshape(h, w, 3)
+    cover = (g.mask >= 0).astype(np.float32).reshape(h, w)
+    for x0, y0, x1, y1, s in _target_rois(world.scene(t_ns), centre, rot, k):
+        ks = _roi_intrinsics(k, x0, y0, x1, y1, s)
+        gs = _geometry(world, t_ns, centre, rot, ks)
+        fine = _visual(gs, world, centre, sun, fog_m, sun_up, glare).reshape(ks.height,
+                                                                            ks.width, 3)
+        size = (x1 - x0, y1 - y0)
+        view[y0:y1, x0:x1] = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
+        hit = (gs.mask >= 0).astype(np.float32).reshape(ks.height, ks.width)
+        cover[y0:y1, x0:x1] = cv2.resize(hit, size, interpolation=cv2.INTER_AREA)
+    return cover
+
+
+def _centres_inside(poly: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Which pixel centres lie inside the convex polygon: the rasteriser's outline also takes
+    pixels the edges merely touch, which would grow every face by up to a pixel."""
+    ok = np.ones(xs.shape, bool)
+    area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1)
+                         * poly[:, 1]))
+    sign = 1.0 if area2 >= 0 else -1.0
+    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        ok &= sign * ((b[0] - a[0]) * (ys - a[1]) - (b[1] - a[1]) * (xs - a[0])) >= -1e-9
+    return ok
 
 
 def _sun_cos(vec: np.ndarray, sun: np.ndarray) -> np.ndarray:
@@ -249,12 +320,15 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
                                 else (world.scenario.seed, max(int(t_ns), 0)))
     shape2 = (kc.height, kc.width)
     kelvin: np.ndarray | None = None
+    coverage: np.ndarray | None = None
     if mode == "visual":
         factor = fx.light_factor(light)
         sun_up = sun_el_deg > -math.degrees(fx.SUN_RADIUS) and factor >= 0.1
         strength = (fx.glare_strength(fx.sun_off_view_deg(sun, rot, kc))
                     if glare and sun_up and not _sun_hidden(g, sun, centre, rot, kc) else 0.0)
         img = _visual(g, world, centre, sun, fog_m, sun_up, strength)
+        coverage = _area_sampled(img, g, world, t_ns, centre, rot, kc, sun, fog_m, sun_up,
+                                 strength)
         if factor < 1.0:
             img *= np.float32(fx.exposure(factor))
         if strength > 0.0:
@@ -279,6 +353,9 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         mask = np.where(ok, g.mask[near], np.int16(-1)).reshape(k.height, k.width)
         if kelvin is not None:
             kelvin = field = np.where(ok.reshape(depth.shape), field, np.float32(0.0))
+        if coverage is not None:
+            coverage = cv2.remap(coverage, canvas.map_x, canvas.map_y, cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     if mode == "visual":
         fx.add_noise(field, fx.noise_sigma(fx.light_factor(light)), rng)
         image = np.clip(field, 0, 255).astype(np.uint8)
@@ -290,4 +367,4 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
             measured = kelvin + rng.standard_normal(kelvin.shape, dtype=np.float32) * np.float32(
                 p.netd_k)
         image = th.raw16(measured) if mode == "thermal16" else th.agc8(measured, p)
-    return Render(image, depth.astype(np.float32, copy=False), mask, kelvin)
+    return Render(image, depth.astype(np.float32, copy=False), mask, kelvin, coverage)

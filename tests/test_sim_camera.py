@@ -153,7 +153,8 @@ def test_night_is_dark_and_noisy_with_the_sidelights_on_the_correct_sides() -> N
     assert night.image.mean() < 0.25 * day.image.mean()
     sky = (slice(5, 40), slice(20, 300))  # sensor noise on the smooth sky
     assert night.image[sky].astype(float).std(axis=1).mean() > 2.0
-    assert day.image[sky].astype(float).std(axis=1).mean() < 1.0
+    # daylight keeps the CMOS noise floor (camera_effects.NOISE_FLOOR_DN, 1.5 DN) and no more
+    assert 1.0 < day.image[sky].astype(float).std(axis=1).mean() < 2.2
     # coming head-on: its port (red) light is on our right, starboard (green) on our left
     red, green = blob_x(night.image, "red"), blob_x(night.image, "green")
     assert red is not None
