@@ -28,6 +28,22 @@ sensors:
     mount: {x: 0.0, y: 0.0, z: -0.5}   # the autopilot's reference point (its IMU)
 
 fusion: {strategy: lidar, master: lidar_bow}
+# Mid-level fusion (paper 000, M-ACF) with a stereo pair: add the cameras to `sensors:`
+# (each with its calibration) and replace the line above with:
+#   sensors:
+#     eo_bow:     {driver: camera, url: "http://10.0.0.20/mjpg/video.mjpg", fps: 10,
+#                  calibration: /etc/edge/eo_bow.yaml, mount: {x: 2.2, z: -3.2}}
+#     stereo_bow: {driver: camera, device: /dev/video0, width: 1280, height: 480,
+#                  side_by_side: true, calibration: /etc/edge/stereo_bow.yaml,
+#                  timestamps: trigger, trigger: {rate_hz: 10, latency_ms: 30},
+#                  mount: {x: 2.2, y: -0.375, z: -3.4}}   # the left eye
+# fusion:
+#   strategy: mid            # mid -> late without a fresh stereo pair -> lidar -> camera only
+#   master: lidar_bow
+#   options:
+#     cameras: [eo_bow]      # the 2D detector's cameras
+#     stereo: stereo_bow     # OpenCV stereo YAML (K1 D1 K2 D2 R T) or two ROS camera_info
+#     detector: {plugin: onnx}   # the shipped model unless model: is given
 
 outputs:
   - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
