@@ -138,14 +138,20 @@ def jitter_directions(d: np.ndarray, divergence_deg: float,
     if divergence_deg <= 0 or len(d) == 0:
         return d
     half = math.radians(divergence_deg) / 2.0
-    helper = np.where(np.abs(d[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(d, u)
-    rad = half * np.sqrt(gen.random(len(d)))
-    phi = gen.uniform(0.0, 2.0 * math.pi, len(d))
-    out = d + (rad * np.cos(phi))[:, None] * u + (rad * np.sin(phi))[:, None] * v
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    h = np.maximum(np.hypot(dx, dy), 1e-9)  # these sensors never look straight down
+    draw = gen.random((2, len(d)))
+    rad = half * np.sqrt(draw[0])
+    phi = draw[1] * (2.0 * math.pi)
+    a, b = rad * np.cos(phi) / h, rad * np.sin(phi)
+    # u = (dy, -dx, 0) / h and v = d x u = (dz dx / h, dz dy / h, -h): orthonormal to d, so
+    # d + a u + b v has length sqrt(1 + rad**2)
+    bh = b / h
+    out = np.empty_like(d)
+    out[:, 0] = dx + a * dy + bh * dz * dx
+    out[:, 1] = dy - a * dx + bh * dz * dy
+    out[:, 2] = dz - b * h
+    out /= np.sqrt(1.0 + rad * rad)[:, None]
     return out
 
 
