@@ -147,7 +147,8 @@ def test_builtin_harbour_scenario() -> None:
     assert [(s.sim, s.target) for s in specs] == [("hesai_xt32", "127.0.0.1:2368"),
                                                   ("nmea_gnss", "127.0.0.1:10111"),
                                                   ("camera", None),
-                                                  ("mavlink_autopilot", "127.0.0.1:14550")]
+                                                  ("mavlink_autopilot", "127.0.0.1:14550"),
+                                                  ("camera", None)]  # stereo_bow
     assert specs[2].options.listen == "127.0.0.1:18080"  # type: ignore[attr-defined]
     assert specs[0].mount.x == 2.0
     assert specs[0].mount.z == -2.5
