@@ -93,6 +93,9 @@ def test_errors_are_taken_to_the_footprint_and_a_wrong_class_counts():
     assert out["bearing_p95_deg"] == pytest.approx(
         math.degrees(math.atan2(8.0, 90.0) - math.atan2(6.0, 90.0)), abs=1e-9)
     assert out["class_accuracy"] == 0.0
+    assert out["matched_lidar"] == len(TIMES)
+    assert out["position_p95_pct_lidar"] == pytest.approx(200 / 90)
+    assert out["position_p95_pct_fused"] is None
     assert out["recall_100"] == pytest.approx(1 / 2)  # the ship found, the boat not
 
 

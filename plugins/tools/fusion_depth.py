@@ -1,12 +1,16 @@
 """Paper 000's depth table: per-object depth RMSE of LiDAR alone, stereo alone and M-ACF fused,
 by range bin.
 
-Each object is a target the stereo left eye sees (its box from the renderer's mask, so the
-table measures depth, not the detector), its true depth the median optical-axis depth of its
-visible pixels. The estimates are ``edge.perception.macf.object_depths`` on the tick's
-rectified pair and its LiDAR points after the LiDAR path's own filters (range, hull, water,
-spray), the way the ``mid`` strategy sees them. Without that function (the mid strategy's
-module not there) the table stays empty and says why.
+Each object is a target the stereo left eye sees, not hidden by a nearer one (its box from
+the renderer's mask, so the table measures depth, not the detector); its true depth is the
+renderer's depth map over its pixels through the same robust estimator
+(``fusion_scenes.seen_objects``). The simulated pair is ideal (no distortion, parallel eyes),
+so rectification is the identity and the rendered boxes are the rectified image's (checked).
+The estimates are ``edge.perception.macf.object_depths`` on the tick's rectified pair and
+its LiDAR points after the LiDAR path's own filters (range, hull, water, spray), the way the
+``mid`` strategy sees them. Each source's RMSE is over the objects it gave a depth for
+(``<source>_coverage`` says what share). Without that function the table stays empty and
+says why.
 """
 
 from __future__ import annotations
@@ -73,6 +77,13 @@ class DepthTable:
         self.rig = sensor.options.camera_rig(fs.STEREO, sensor.mount)  # type: ignore[attr-defined]
         self.matcher = StereoMatcher(profile, focal_px=self.rig.focal_px,
                                      baseline_m=self.rig.baseline_m)
+        lens = fs.STEREO_LENS
+        if not (np.allclose(self.rig.rectify_r, np.eye(3), atol=1e-9)
+                and np.isclose(self.rig.focal_px, lens["fx"])):
+            self.note = ("no depth table: the rectified stereo image is not the rendered one, "
+                         "so the renderer's boxes do not fit it")
+            self._macf = None
+            return
         self.note = (f"objects in the stereo left view (truth boxes), SGBM '{profile}' with "
                      "the LR check, LiDAR after the LiDAR path's filters; RMSE of the "
                      "optical-axis depth")

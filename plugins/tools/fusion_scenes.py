@@ -381,17 +381,32 @@ def _camera_frames(sim: Any, decoder: Any, t_ns: int) -> tuple[dict[str, ImageFr
     return {f.sensor: f for f in out if isinstance(f, ImageFrame)}, views
 
 
-def seen_objects(view: Any, n_targets: int, min_pixels: int = 30) -> tuple[SeenObject, ...]:
-    """Every target with at least ``min_pixels`` visible pixels in a rendered view."""
+def seen_objects(view: Any, n_targets: int, min_pixels: int = 30,
+                 max_hidden: float = 0.1) -> tuple[SeenObject, ...]:
+    """Every target with at least ``min_pixels`` visible pixels in a rendered view whose box
+    another, nearer target covers less than ``max_hidden`` of (an object behind another is
+    the nearer one's depth to any sensor). Its true depth is the renderer's depth map over
+    its own pixels through the estimator the strategies use on theirs
+    (``edge.perception.macf.robust_depth``: the nearest dense mode, so the near face of a
+    long oblique quay, not its middle), the median where that is not there."""
     from plugins.tools.detector_dataset import mask_boxes
 
+    try:
+        from edge.perception.macf import robust_depth as estimate
+    except ImportError:
+        estimate = None
     boxes, pixels = mask_boxes(view.mask, n_targets)
     out = []
     for i in np.flatnonzero(pixels >= min_pixels):
-        z = view.depth[view.mask == i]
-        z = z[np.isfinite(z)]
-        if z.size:
-            out.append(SeenObject(int(i), tuple(float(v) for v in boxes[i]),  # type: ignore[arg-type]
-                                  float(np.median(z)), int(pixels[i])))
+        x0, y0, x1, y1 = (int(v) for v in boxes[i])
+        m, z = view.mask[y0:y1, x0:x1], view.depth[y0:y1, x0:x1]
+        own = (m == i) & np.isfinite(z)
+        if not own.any():
+            continue
+        depth = float(estimate(z[own]) if estimate is not None else np.median(z[own]))
+        hidden = np.count_nonzero((m >= 0) & (m != i) & (z < depth))
+        if not np.isfinite(depth) or hidden > max_hidden * np.count_nonzero(own):
+            continue
+        out.append(SeenObject(int(i), (float(x0), float(y0), float(x1), float(y1)), depth,
+                              int(pixels[i])))
     return tuple(out)
-

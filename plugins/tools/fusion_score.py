@@ -31,6 +31,7 @@ import numpy as np
 from plugins.tools.fusion_scenes import TickTruth
 
 RANGE_BINS_M: tuple[float, ...] = (50.0, 100.0, 200.0)
+SOURCES: tuple[str, ...] = ("lidar", "fused", "camera")
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,11 @@ class Samples:
             tick_ms_p50=_pct(np.array(self.tick_ms), 50),
             tick_ms_p99=_pct(np.array(self.tick_ms), 99),
             ticks=len(self.tick_ms), duration_s=round(self.duration_s, 3))
+        src = np.array(self.error_source, dtype=object)
+        for name in SOURCES:  # the goal "p95 within 1 % of range" is for fused targets
+            mine = src == name if src.size == pct.size else np.zeros(pct.size, bool)
+            out[f"matched_{name}"] = int(mine.sum())
+            out[f"position_p95_pct_{name}"] = _pct(pct[mine], 95)
         return out
 
     def errors_by_range(self) -> tuple[np.ndarray, np.ndarray]:
