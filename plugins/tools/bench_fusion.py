@@ -38,6 +38,7 @@ from edge.equip import equip
 from edge.errors import EdgeError, UnknownNameError
 from edge.messages import Bundle, TargetReport
 from edge.pipeline import Pipeline
+from edge.scheduler import PROFILES
 from edge.strategy import StageClock
 from plugins.tools import fusion_scenes as fs
 from plugins.tools.fusion_depth import DEPTH_BINS_M, DepthTable
@@ -50,6 +51,7 @@ KEYS: tuple[str, ...] = ("recall_50", "recall_100", "recall_200", "precision",
                          "position_p95_m", "position_p95_pct", "bearing_p95_deg",
                          "class_accuracy", "tick_ms_p50", "tick_ms_p99")
 DETECTOR = {"plugin": "onnx"}
+BUDGET = PROFILES["generic_x86"]  # the profile the bench config runs under
 
 
 def strategy_options(name: str) -> dict[str, Any]:
@@ -249,7 +251,9 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
     strategies: dict[str, Any] = {}
     for (name, case), res in results.items():
         summ: dict[str, Any] = dict(res.samples.summary())
+        ms = np.array(res.samples.tick_ms)
         summ.update(errors=res.errors, levels=dict(res.samples.levels),
+                    ticks_over_budget=int(np.count_nonzero(ms > BUDGET.budget_ms)),
                     stages_ms_p50={k: round(float(np.median(v)), 3)
                                    for k, v in sorted(res.stages.items())})
         strategies.setdefault(name, {})[case] = summ
@@ -263,7 +267,8 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
         "depth_bins_m": list(DEPTH_BINS_M),
         "scenarios": [{"name": s.name, "targets": len(s.world.targets), "ticks": len(s.ticks),
                        **s.counters} for s in scenes],
-        "timing": core_note, "navigation": "truth (the harness measures fusion, not navigation)",
+        "timing": core_note,
+        "budget_ms": BUDGET.budget_ms, "budget_profile": BUDGET.name, "navigation": "truth (the harness measures fusion, not navigation)",
         "gate": "3 m or 5 % of range from the footprint", "quick": quick, "seed": seed,
         "wall_s": round(wall_s, 1),
     }
@@ -289,9 +294,15 @@ def format_table(report: dict[str, Any]) -> str:
             lines.append(f"{name:<9}skipped: {cases['skipped']}")
             continue
         for case, row in cases.items():
+            if not row.get("ticks"):
+                lines.append(f"{name:<9}{case:<11}no ticks: the strategy needs the sensor "
+                             "that is dead here (the daemon would not tick it)")
+                continue
             lines.append(f"{name:<9}{case:<11}" + "".join(f"{_fmt(row.get(c)):>10}"
-                                                          for c in cols))
-    lines.append(f"ms per tick: {report['timing']}; navigation from the truth")
+                                                          for c in cols)
+                         + (f"  ({row['errors']} ticks failed)" if row.get("errors") else ""))
+    lines.append(f"ms per tick: {report['timing']}, against the {report['budget_profile']} "
+                 f"budget of {report['budget_ms']:g} ms; navigation from the truth")
     lines.append("depth RMSE (m) by range bin: " + (report["depth_rmse_note"] or ""))
     for src, bins in report["depth_rmse"].items():
         lines.append(f"  {src:<16}" + "  ".join(f"{b}: {_fmt(v)}" for b, v in bins.items()))
