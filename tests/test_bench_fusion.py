@@ -175,7 +175,7 @@ def test_each_case_kills_one_sensor(scene):
 
 
 def test_a_tiny_run_writes_every_key_for_every_registered_strategy(tmp_path, registry):
-    args = argparse.Namespace(quick=True, out=tmp_path, scenarios=1, frames_per_scenario=6,
+    args = argparse.Namespace(quick=True, out=tmp_path, scenarios=1, frames_per_scenario=5,
                               seed=2)
     assert bf.main(args) == 0
     report = json.loads((tmp_path / "fusion.json").read_text())
