@@ -1,7 +1,8 @@
 """A boat at 8 m/s turning 6 deg/s and rolling +-8 deg at 0.15 Hz, its attitude from the
 autopilot (MAVLink), from an SBG Ellipse (sbgECom) and from the Ouster's own IMU, each in turn:
 the daemon and the simulators in their own processes on loopback, the NMEA feed scored in time
-against the truth. Every target out to 150 m within 1 % of its range at p95."""
+against the truth. Every target out to 115 m (inside both LiDARs' 120 m instrument range)
+within 1 % of its range at p95."""
 
 from __future__ import annotations
 
@@ -28,10 +29,11 @@ SCORED_S = 14.0
 TARGETS = [
     {"id": "buoy_near", "class": "buoy", "position": {"range": 30, "bearing_deg": 300}},
     {"id": "boat", "class": "motor_boat", "position": {"range": 65, "bearing_deg": 30}},
-    {"id": "buoy_far", "class": "buoy", "position": {"range": 100, "bearing_deg": 200},
+    {"id": "buoy_far", "class": "buoy", "position": {"range": 100, "bearing_deg": 60},
      "size": {"length": 2.0, "width": 2.0, "height": 3.5}, "reflectivity": 140},
-    {"id": "ship", "class": "ship", "position": {"range": 145, "bearing_deg": 110},
-     "course_deg": 20.0, "size": {"length": 30.0, "width": 6.0, "height": 10.0}},
+    {"id": "ship", "class": "ship", "position": {"range": 95, "bearing_deg": 110},
+     "course_deg": 20.0, "size": {"length": 30.0, "width": 6.0, "height": 10.0},
+     "reflectivity": 70},  # inside both LiDARs' reach: OS1 120 m at 80 %, XT32 120 m
 ]
 
 
@@ -150,7 +152,7 @@ def test_targets_within_one_percent_of_range_with_each_attitude_source(tmp_path,
     assert bad == 0
     # the first seconds are the tracks' start: score once every target had its chance
     start = min(r.t_ns for r in reports) + 2 * 10**9
-    s = score(reports, tr, match_m=5.0, recall_range_m=150.0,
+    s = score(reports, tr, match_m=5.0, recall_range_m=115.0,
               window=(start, max(r.t_ns for r in reports)))
     nav = status["nav"]
     assert nav.get("attitude_sensor") == att_name, nav

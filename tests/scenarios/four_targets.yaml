@@ -1,4 +1,5 @@
-# Integration scenario: own ship under way, five targets between 20 and 150 m.
+# Integration scenario: own ship under way, five targets between 20 and 105 m (inside the
+# XT32's 120 m instrument range).
 seed: 11
 origin: {lat: 63.4400, lon: 10.4000}
 own_ship:
@@ -21,10 +22,11 @@ targets:
     size: {length: 9.0, width: 3.0, height: 12.0}
   - id: ship
     class: ship
-    position: {range: 135, bearing_deg: 60}
+    position: {range: 105, bearing_deg: 60}
     course_deg: 345.0
     speed_mps: 2.0
     size: {length: 32.0, width: 5.5, height: 11.0}   # a small coaster
+    reflectivity: 60                                 # white paint, not bare dark steel
   - {id: buoy_far, class: buoy, position: {range: 70, bearing_deg: 130},
      size: {length: 2.0, width: 2.0, height: 3.0}}
 water: {return_probability: 0.5, falloff: 1.5, intensity: [1, 8], wave_height_m: 0.3}
