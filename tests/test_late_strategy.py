@@ -143,7 +143,9 @@ def test_without_the_lidar_the_boxes_come_out_camera_only_at_about_the_range(sce
         assert d.sigma_m > 0.0
         i, err = nearest_truth(scene, d.position)
         rng = float(np.hypot(*scene["truth"][i, :2]))
-        assert err < 0.3 * rng
+        # from a camera 3.2 m above the sea, one pixel of box bottom is ~6 m of range at
+        # 100 m: the ship's box ends ~5 px short of its waterline
+        assert err < 0.35 * rng
         assert err < 2.0 * d.sigma_m + 3.0
         seen.add(i)
     assert seen == {0, 1, 2}
