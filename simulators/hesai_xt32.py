@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from edge.udp import parse_hostport
 from simulators import lidar_physics as phys
+from simulators import scan_pose
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
 from simulators.hesai_xt32_control import (
@@ -40,8 +41,8 @@ from simulators.hesai_xt32_control import (
     parse_listen,
     send_gps_packets,
 )
-from simulators.raycast import SPRAY, WATER, cast, water_returns
-from simulators.world import World, attitude_matrix
+from simulators.raycast import SPRAY, WATER, cast, spray_band, water_returns
+from simulators.world import World
 
 PACKET_SIZE = 1080
 NS = 1_000_000_000
@@ -223,6 +224,7 @@ class HesaiXt32Sim(SimDevice):
         self.divergence_deg = (self.product.divergence_deg if o.beam_divergence_deg is None
                                else o.beam_divergence_deg)
         self.render_ms: list[float] = []
+        self._rays, self._rays_for = np.zeros((0, 32, 3)), 0
 
     def _set_geometry(self, rpm: int, return_mode: str) -> None:
         self.rpm = rpm
@@ -279,30 +281,40 @@ class HesaiXt32Sim(SimDevice):
         xyz = (d[has] * dist[has][:, None]) @ self._rmount.T + self._tmount
         return xyz.astype(np.float32), refl[has], label[has]
 
+    def _body_rays(self) -> np.ndarray:
+        """(firings, 32, 3) unit rays of one revolution in the body frame (cached per spin
+        rate: the angles only change with the calibration, which is fixed)."""
+        if self._rays_for != self.firings:
+            az = (np.arange(self.firings) * self.step_cdeg) % 36000
+            alpha = np.radians(az[:, None] / 100.0 + self.azimuth_offset[None, :])
+            omega = np.radians(self.elevation)[None, :]
+            d_frd = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
+                                                 np.cos(omega) * np.sin(alpha),
+                                                 -np.sin(omega)), axis=-1)
+            self._rays, self._rays_for = d_frd @ self._rmount.T, self.firings
+        return self._rays
+
     def render_frame(self, rev: int) -> Xt32Frame:
         w0 = time.perf_counter()
         F, C = self.firings, 32
         k = np.arange(F)
         fire = self.rev_start_ns(rev) + k * FIRING_NS
         az_c = (k * self.step_cdeg) % 36000
-        alpha = np.radians(az_c[:, None] / 100.0 + self.azimuth_offset[None, :])
-        omega = np.radians(self.elevation)[None, :]
-        d_frd = np.stack(np.broadcast_arrays(np.cos(omega) * np.cos(alpha),
-                                             np.cos(omega) * np.sin(alpha),
-                                             -np.sin(omega)), axis=-1)
-        st = self.world.own_state(fire)
-        r_att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
+        st = scan_pose.own_states(self.world, fire)
+        r_att = scan_pose.attitudes(st)
         origins = st["ned"] + r_att @ self._tmount
-        d_ned = np.matmul(d_frd @ self._rmount.T, np.transpose(r_att, (0, 2, 1)))
+        d_ned = scan_pose.rotate(r_att, self._body_rays()).reshape(-1, 3)
         t_ref = int(fire[0])
-        dt = ((fire - t_ref)[:, None] + 6000 + 1512 * np.arange(C)[None, :]) / 1e9
+        dt = (((fire - t_ref)[:, None] + 6000 + 1512 * np.arange(C)[None, :]) / 1e9).ravel()
         scene = self.world.scene(t_ref)
         rng_ = np.random.default_rng((self.seed, rev, 0x32))
         wp = self.world.scenario.water
-        echo = water_returns(d_ned.reshape(-1, 3)[:, 2], wp.return_probability, wp.falloff, rng_)
-        beams = phys.jitter_directions(d_ned.reshape(-1, 3), self.divergence_deg, rng_)
-        hits = cast(np.repeat(origins, C, axis=0), beams, scene, dt.ravel(),
-                    max_range=self.opts.max_range_m, water_returns=echo)
+        echo = water_returns(d_ned[:, 2], wp.return_probability, wp.falloff, rng_)
+        o_rays = np.repeat(origins, C, axis=0)
+        beams, near = phys.beam_directions(o_rays, d_ned, scene, dt, self.divergence_deg, rng_,
+                                           echo)
+        hits = cast(o_rays, beams, scene, dt, max_range=self.opts.max_range_m,
+                    water_returns=echo, target_rays=near)
         rng, lab = hits.range.copy(), hits.label.copy()
         refl = phys.apply_to_hits(self.product, rng, lab, hits.cos_inc, self._refl, self._surf,
                                   self._alpha, rng_)
@@ -314,8 +326,7 @@ class HesaiXt32Sim(SimDevice):
         if self.opts.range_noise_m > 0:
             has = np.isfinite(rng)
             rng[has] += rng_.normal(0.0, self.opts.range_noise_m, int(has.sum()))
-        s_rng, s_refl = self._spray(np.repeat(origins[:, 2], C), d_ned.reshape(-1, 3)[:, 2],
-                                    rng, rng_)
+        s_rng, s_refl = self._spray(o_rays[:, 2], d_ned[:, 2], rng, rng_)
         has_p, has_s = np.isfinite(rng), np.isfinite(s_rng)
         only_s = has_s & ~has_p
         last_r, last_i = np.where(only_s, s_rng, rng), np.where(only_s, s_refl, refl)
@@ -352,15 +363,12 @@ class HesaiXt32Sim(SimDevice):
         s_rng, s_refl = np.full(surface.shape, np.inf), np.zeros(surface.shape)
         if not sp.points_per_frame:
             return s_rng, s_refl
-        with np.errstate(divide="ignore", invalid="ignore"):
-            horiz = np.sqrt(np.maximum(1.0 - d_down * d_down, 1e-12))
-            r_lo = np.maximum(0.5, (-o_down - sp.height_m) / d_down)
-            r_hi = np.minimum.reduce([-o_down / d_down, sp.radius_m / horiz, surface - 0.3])
-        cand = np.flatnonzero((d_down > 0.01) & (r_lo < r_hi))
+        cand, r_lo, r_hi = spray_band(o_down, d_down, surface, sp.height_m, sp.radius_m)
         if cand.size == 0:
             return s_rng, s_refl
-        pick = rng_.choice(cand, size=min(sp.points_per_frame, cand.size), replace=False)
-        s_rng[pick] = rng_.uniform(r_lo[pick], r_hi[pick])
+        j = rng_.choice(cand.size, size=min(sp.points_per_frame, cand.size), replace=False)
+        pick = cand[j]
+        s_rng[pick] = rng_.uniform(r_lo[j], r_hi[j])
         s_refl[pick] = rng_.uniform(sp.intensity[0], sp.intensity[1], pick.size)
         return s_rng, s_refl
 

@@ -61,6 +61,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtr, ndtri
 
+from simulators.raycast import Scene, may_meet_targets
+
 SIGMA_LN = 0.2
 KOSCHMIEDER = 3.912  # ln(1 / 0.02)
 WET_DIFFUSE = 0.3
@@ -153,6 +155,27 @@ def jitter_directions(d: np.ndarray, divergence_deg: float,
     out[:, 2] = dz - b * h
     out /= np.sqrt(1.0 + rad * rad)[:, None]
     return out
+
+
+def beam_directions(origins: np.ndarray, d: np.ndarray, scene: Scene, dt: np.ndarray,
+                    divergence_deg: float, gen: np.random.Generator,
+                    also: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The rays to cast and the indices of those that can meet a target (raycast.cast's
+    ``target_rays``). :func:`jitter_directions` turns only the rays whose footprint can
+    matter: those that a direction within the beam's cone could meet a target with
+    (raycast.may_meet_targets) and the rays ``also`` (bool: those that echo from the sea).
+    Any other ray returns nothing wherever in its cone it points (no target within reach,
+    the sea lost), so turning it would change nothing."""
+    if divergence_deg <= 0 or len(d) == 0:
+        return d, may_meet_targets(origins, d, scene, dt)
+    half = math.radians(divergence_deg) / 2.0
+    near = may_meet_targets(origins, d, scene, dt, half)
+    pick = np.zeros(len(d), bool) if also is None else np.array(also, bool)
+    pick[near] = True
+    sel = np.flatnonzero(pick)
+    out = d.copy()
+    out[sel] = jitter_directions(d[sel], divergence_deg, gen)
+    return out, near
 
 
 def target_returns(product: LidarProduct, range_m: np.ndarray, reflectivity: np.ndarray,

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from edge.udp import parse_hostport
 from simulators import lidar_physics as phys
+from simulators import scan_pose
 from simulators.clock import SimClock
 from simulators.device import SimDevice, SimDeviceSpec, UdpSender
 from simulators.ouster_http import (
@@ -43,7 +44,7 @@ from simulators.ouster_http import (
     load_model,
 )
 from simulators.ouster_packets import MAX_RANGE_MM, encode_imu, encode_lidar
-from simulators.raycast import SPRAY, WATER, cast, water_returns
+from simulators.raycast import SPRAY, WATER, cast, spray_band, water_returns
 from simulators.world import World, attitude_matrix
 
 G0 = 9.80665
@@ -244,19 +245,20 @@ class OusterSim(SimDevice):
         p, (w, _), period, h = s.params, s.mode, s.period_ns, self.model.h
         col_ns = s.anchor_ns + k * period + (np.arange(w, dtype=np.int64) * period) // w
         o_b, d_b = self.rays_body(w)
-        st = self.world.own_state(col_ns)
-        r_att = attitude_matrix(st["heading"], st["pitch"], st["roll"])
-        r_t = np.transpose(r_att, (0, 2, 1))
-        d_ned = np.matmul(d_b, r_t).reshape(-1, 3)
-        o_ned = (np.matmul(o_b, r_t) + st["ned"][:, None, :]).reshape(-1, 3)
+        st = scan_pose.own_states(self.world, col_ns)
+        r_att = scan_pose.attitudes(st)
+        d_ned = scan_pose.rotate(r_att, d_b).reshape(-1, 3)
+        o_ned = (scan_pose.rotate(r_att, o_b) + st["ned"][:, None, :]).reshape(-1, 3)
         t_ref = int(col_ns[0])
         dt = np.repeat((col_ns - t_ref) / 1e9, h)
         gen = np.random.default_rng((self.seed, s.gen, k, 0x0517))
         wp = self.world.scenario.water
         echo = water_returns(d_ned[:, 2], wp.return_probability, wp.falloff, gen)
-        beams = phys.jitter_directions(d_ned, self.divergence_deg, gen)
-        hits = cast(o_ned, beams, self.world.scene(t_ref), dt, max_range=self.opts.max_range_m,
-                    water_returns=echo)
+        scene = self.world.scene(t_ref)
+        beams, near = phys.beam_directions(o_ned, d_ned, scene, dt, self.divergence_deg, gen,
+                                           echo)
+        hits = cast(o_ned, beams, scene, dt, max_range=self.opts.max_range_m,
+                    water_returns=echo, target_rays=near)
         rng, lab, refl = self._returns(hits, o_ned[:, 2], d_ned[:, 2], gen, echo)
         max_m = min(self.opts.max_range_m, MAX_RANGE_MM[p["udp_profile_lidar"]] / 1000)
         ok = np.isfinite(rng) & (rng >= self.opts.min_range_m) & (rng <= max_m)
@@ -295,17 +297,14 @@ class OusterSim(SimDevice):
         sp = self.world.scenario.spray
         if not sp.points_per_frame:
             return rng, lab, refl
-        with np.errstate(divide="ignore", invalid="ignore"):
-            horiz = np.sqrt(np.maximum(1.0 - d_down * d_down, 1e-12))
-            r_lo = np.maximum(0.5, (-o_down - sp.height_m) / d_down)
-            r_hi = np.minimum.reduce([-o_down / d_down, sp.radius_m / horiz, rng - 0.3])
-        cand = np.flatnonzero((d_down > 0.01) & (r_lo < r_hi))
+        cand, r_lo, r_hi = spray_band(o_down, d_down, rng, sp.height_m, sp.radius_m)
         if cand.size:
-            pick = gen.choice(cand, size=min(sp.points_per_frame, cand.size), replace=False)
+            j = gen.choice(cand.size, size=min(sp.points_per_frame, cand.size), replace=False)
+            pick = cand[j]
             s_refl = gen.uniform(sp.intensity[0], sp.intensity[1], pick.size)
             wins = ~np.isfinite(rng[pick]) | (s_refl > refl[pick])
-            pick, s_refl = pick[wins], s_refl[wins]
-            rng[pick] = gen.uniform(r_lo[pick], r_hi[pick])
+            pick, s_refl, j = pick[wins], s_refl[wins], j[wins]
+            rng[pick] = gen.uniform(r_lo[j], r_hi[j])
             lab[pick], refl[pick] = SPRAY, s_refl
         return rng, lab, refl
 

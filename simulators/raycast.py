@@ -275,13 +275,25 @@ def ray_water(o: np.ndarray, d: np.ndarray, scene: Scene,
 class _Culler:
     """Which rays can meet a bounding sphere: a cheap test of each ray's horizontal bearing
     against the sphere's (widened by how far the origins and the target move), then the exact
-    sphere test on the few rays left."""
+    sphere test on the few rays left. The bearing test compares the cosine of the angle off
+    the sphere's bearing with dot products (no arctan2 per ray and target).
 
-    def __init__(self, o: np.ndarray, d: np.ndarray, dts: np.ndarray) -> None:
+    ``within`` (rad) keeps every ray that some direction within that angle of it could meet
+    the sphere with (a beam's cone): such a direction passes within ``t sin(within)`` of the
+    ray at distance ``t``, and its bearing differs by at most ``within / h`` (``h`` the
+    ray's horizontal part)."""
+
+    def __init__(self, o: np.ndarray, d: np.ndarray, dts: np.ndarray, within: float = 0.0
+                 ) -> None:
         self.o, self.d, self.dts = o, d, dts
-        self.bearing = np.arctan2(d[:, 1], d[:, 0])
-        self.o_ref = o[0, :2]
-        self.spread = float(np.sqrt(np.max(np.sum((o[:, :2] - self.o_ref) ** 2, axis=1))))
+        self.dn, self.de = d[:, 0].astype(np.float32), d[:, 1].astype(np.float32)
+        self.h = np.hypot(self.dn, self.de)
+        self.sin_within = math.sin(within) * 1.01
+        h_min = float(self.h.min()) if len(d) else 1.0
+        self.bearing_within = within * 1.01 / max(h_min, 1e-3) if within > 0 else 0.0
+        self.o_ref = o[0, :2] if len(o) else np.zeros(2)
+        # a bound on how far the origins are from the first (a box around them)
+        self.spread = (float(np.hypot(np.ptp(o[:, 0]), np.ptp(o[:, 1]))) if len(o) else 0.0)
         self.dt_max = float(np.max(np.abs(dts))) if len(dts) else 0.0
 
     def __call__(self, centre: np.ndarray, radius: float, vel: np.ndarray | None) -> np.ndarray:
@@ -289,19 +301,44 @@ class _Culler:
         wide = radius + self.spread + speed * self.dt_max
         ch = centre[:2] - self.o_ref
         dist = float(np.hypot(ch[0], ch[1]))
-        if dist > wide * 1.001:
-            half = np.arcsin(wide / dist)
-            off = np.abs(np.mod(self.bearing - np.arctan2(ch[1], ch[0]) + np.pi, 2 * np.pi)
-                         - np.pi)
-            idx = np.flatnonzero(off <= half)
+        half = (math.asin(wide / dist) if dist > wide * 1.001 else math.pi) + self.bearing_within
+        if half < math.pi / 2:
+            # cos(angle off the sphere's bearing) >= cos(half), in float32 with a margin
+            dot = self.dn * np.float32(ch[0] / dist)
+            dot += self.de * np.float32(ch[1] / dist)
+            idx = np.flatnonzero(dot >= self.h * np.float32(math.cos(half) - 1e-5))
         else:
             idx = np.arange(len(self.d))
         q = centre - self.o[idx]
         if vel is not None:
             q += self.dts[idx, None] * vel
         tq = np.einsum("ij,ij->i", q, self.d[idx])
-        miss2 = np.einsum("ij,ij->i", q, q) - tq * tq
-        return idx[(miss2 <= radius * radius) & (tq > -radius)]
+        qq = np.einsum("ij,ij->i", q, q)
+        miss2 = qq - tq * tq
+        if not self.sin_within:
+            return idx[(miss2 <= radius * radius) & (tq > -radius)]
+        slack = (np.sqrt(qq) + radius) * self.sin_within
+        r = radius + slack
+        return idx[(miss2 <= r * r) & (tq > -radius - slack)]
+
+
+def may_meet_targets(origins: npt.ArrayLike, dirs: npt.ArrayLike, scene: Scene,
+                     dt: npt.ArrayLike | None = None, within_rad: float = 0.0) -> np.ndarray:
+    """Indices of the rays that some ray within ``within_rad`` of them could meet a target
+    with (its bounding sphere): the only rays a beam's footprint can change, so the only
+    ones worth turning within their cone (lidar_physics.jitter_directions)."""
+    d = np.asarray(dirs, dtype=np.float64)
+    n = d.shape[0]
+    groups = scene.groups()
+    if not groups or n == 0:
+        return np.zeros(0, np.int64)
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), d.shape)
+    dts = np.zeros(n) if dt is None else np.broadcast_to(np.asarray(dt, np.float64), (n,))
+    cull = _Culler(o, d, dts, within_rad)
+    pick = np.zeros(n, bool)
+    for _, centre, radius, vel, _ in groups:
+        pick[cull(centre, float(radius), vel if np.any(vel) and dt is not None else None)] = True
+    return np.flatnonzero(pick)
 
 
 def water_returns(d_down: np.ndarray, return_probability: float, falloff: float,
@@ -310,17 +347,39 @@ def water_returns(d_down: np.ndarray, return_probability: float, falloff: float,
     sin(grazing) ** falloff``, the grazing angle being the ray's own dip (``d_down``, the down
     component of its unit direction). Drawn before casting so that only those rays need the
     exact crossing (``cast(..., water_returns=...)``)."""
-    p = return_probability * np.clip(d_down, 0.0, 1.0) ** falloff
-    return gen.random(d_down.shape[0]) < p
+    out = np.zeros(d_down.shape[0], bool)
+    down = np.flatnonzero(d_down > 0.0)
+    if return_probability <= 0 or down.size == 0:
+        return out
+    p = return_probability * np.minimum(d_down[down], 1.0) ** falloff
+    out[down] = gen.random(down.size) < p  # only the rays that can meet the sea draw
+    return out
+
+
+def spray_band(o_down: np.ndarray, d_down: np.ndarray, surface: np.ndarray, height_m: float,
+               radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rays that cross the spray band (within ``height_m`` above the sea and
+    ``radius_m`` of the sensor, at least 0.3 m before whatever they hit at ``surface``):
+    (ray indices, nearest and farthest range in the band), worked out for the downward rays
+    only."""
+    down = np.flatnonzero(d_down > 0.01)
+    dd, od = d_down[down], o_down[down]
+    horiz = np.sqrt(np.maximum(1.0 - dd * dd, 1e-12))
+    r_lo = np.maximum(0.5, (-od - height_m) / dd)
+    r_hi = np.minimum(np.minimum(-od / dd, radius_m / horiz), surface[down] - 0.3)
+    ok = np.flatnonzero(r_lo < r_hi)
+    return down[ok], r_lo[ok], r_hi[ok]
 
 
 def cast(origins: npt.ArrayLike, dirs: npt.ArrayLike, scene: Scene,
          dt: npt.ArrayLike | None = None, max_range: float = np.inf,
-         water_returns: np.ndarray | None = None) -> Hits:
+         water_returns: np.ndarray | None = None, target_rays: np.ndarray | None = None
+         ) -> Hits:
     """Nearest hit of every ray. ``dirs`` (N,3) unit vectors; ``origins`` (N,3) or (3,);
     ``dt`` (N,) seconds after ``scene.t_ref_ns`` at which each ray is cast; ``water_returns``
     (N,) bool: the rays that echo from the sea (see :func:`water_returns`), the only ones whose
-    sea crossing is solved exactly."""
+    sea crossing is solved exactly; ``target_rays``: indices of the only rays that can meet
+    a target (a cull already made, e.g. :func:`may_meet_targets`), None: any ray."""
     d = np.ascontiguousarray(dirs, dtype=np.float64)
     n = d.shape[0]
     o = np.ascontiguousarray(np.broadcast_to(np.asarray(origins, dtype=np.float64), d.shape))
@@ -335,10 +394,18 @@ def cast(origins: npt.ArrayLike, dirs: npt.ArrayLike, scene: Scene,
         best[w], label[w], cos_inc[w] = tw[w], WATER, d[w, 2]
     nb = len(scene.boxes)
     groups = scene.groups()
-    cull = _Culler(o, d, dts) if groups else None
+    if target_rays is not None:
+        sub = np.asarray(target_rays, np.int64)
+        cull = _Culler(o[sub], d[sub], dts[sub]) if groups and sub.size else None
+    else:
+        sub, cull = None, _Culler(o, d, dts) if groups else None
     for lab, centre, radius, vel, rows in groups:
+        if cull is None:
+            break
         v = vel if np.any(vel) and dt is not None else None
-        idx = cull(centre, float(radius), v)  # type: ignore[misc]
+        idx = cull(centre, float(radius), v)
+        if sub is not None:
+            idx = sub[idx]
         if idx.size == 0:
             continue
         os_, ds = o[idx], d[idx]

@@ -223,7 +223,9 @@ def test_lidar_points_land_on_static_and_bobbing_targets_under_sea_state_4() -> 
              "course_deg": 150},
             {"id": "b", "class": "buoy", "position": {"range": 18, "bearing_deg": 320}}]}
     mount = Mount(x=2.0, z=-2.5, yaw=5.0)
-    dev = make(world_kw, mount, range_noise_m=0.0)
+    # a point-sized beam: the footprint puts returns up to R * divergence / 2 off the
+    # nominal ray (3 cm at 35 m), which is not what this test measures
+    dev = make(world_kw, mount, range_noise_m=0.0, beam_divergence_deg=0.0)
     f = dev.render_frame(2)
     d = decode(f.packets, dev.elevation, dev.azimuth_offset)
     valid = d["raw"].reshape(-1, 32) > 0
