@@ -81,19 +81,24 @@ def glare_strength(off_view_deg: float) -> float:
 
 def apply_glare(img: np.ndarray, rays: np.ndarray, norm: np.ndarray, sun_ned: np.ndarray,
                 sky: np.ndarray, strength: float) -> None:
-    """Sun disc on the sky, bloom and veiling glare, in place on an (N, 3) float image;
-    ``rays`` (3, N) planar with lengths ``norm``."""
+    """Sun disc on the sky, bloom and veiling glare, in place on a (3, N) float image (B, G,
+    R planes); ``rays`` (3, N) planar with lengths ``norm``."""
     sn, se, sd = (np.float32(c) for c in sun_ned)
-    cos = (rays[0] * sn + rays[1] * se + rays[2] * sd) / norm
+    cos = rays[0] * sn
+    cos += rays[1] * se
+    cos += rays[2] * sd
+    cos /= norm
     g = 2.0 * (1.0 - cos)  # ~ angle squared (rad^2), cheap and monotonic
-    bloom = (1.2 * np.exp(g * np.float32(-1.0 / math.radians(1.5) ** 2))
-             + 0.5 / (1.0 + g * np.float32(1.0 / math.radians(5.0) ** 2)))
+    bloom = np.exp(g * np.float32(-1.0 / math.radians(1.5) ** 2))
+    bloom *= np.float32(1.2)
+    bloom += 0.5 / (1.0 + g * np.float32(1.0 / math.radians(5.0) ** 2))
     veil = np.float32(0.35 * strength)
-    img *= 1.0 - veil
-    img += veil * 235.0
-    img += bloom[:, None] * SUN_COLOUR
-    disc = sky & (g < SUN_RADIUS ** 2)
-    img[disc] = 255.0 * 4  # far over white, so a remap keeps it saturated
+    disc = np.flatnonzero(sky & (g < SUN_RADIUS ** 2))
+    for c in range(3):
+        plane = img[c]
+        plane *= 1.0 - veil
+        plane += bloom * SUN_COLOUR[c] + veil * np.float32(235.0)
+        plane[disc] = 255.0 * 4  # far over white, so a remap keeps it saturated
 
 
 @functools.lru_cache(maxsize=4)

@@ -190,18 +190,19 @@ def _roi_intrinsics(k: Intrinsics, x0: int, y0: int, x1: int, y1: int, s: int) -
 def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre: np.ndarray,
                   rot: np.ndarray, k: Intrinsics, sun: np.ndarray, fog_m: float | None,
                   sun_up: bool, glare: float) -> np.ndarray:
-    """``img`` (N, 3) with every small target's box replaced by its area-sampled render;
+    """``img`` (3, N) planes with every small target's box replaced by its area-sampled render;
     returns the (H, W) float32 share of each pixel that targets cover."""
     h, w = k.height, k.width
-    view = img.reshape(h, w, 3)
+    view = img.reshape(3, h, w)
     cover = (g.mask >= 0).astype(np.float32).reshape(h, w)
     for x0, y0, x1, y1, s in _target_rois(world.scene(t_ns), centre, rot, k):
         ks = _roi_intrinsics(k, x0, y0, x1, y1, s)
         gs = _geometry(world, t_ns, centre, rot, ks)
-        fine = _visual(gs, world, centre, sun, fog_m, sun_up, glare).reshape(ks.height,
-                                                                            ks.width, 3)
+        fine = _visual(gs, world, centre, sun, fog_m, sun_up, glare)
         size = (x1 - x0, y1 - y0)
-        view[y0:y1, x0:x1] = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
+        for c in range(3):
+            view[c, y0:y1, x0:x1] = cv2.resize(fine[c].reshape(ks.height, ks.width), size,
+                                               interpolation=cv2.INTER_AREA)
         hit = (gs.mask >= 0).astype(np.float32).reshape(ks.height, ks.width)
         cover[y0:y1, x0:x1] = cv2.resize(hit, size, interpolation=cv2.INTER_AREA)
     return cover
@@ -210,12 +211,12 @@ def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre
 def _centres_inside(poly: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Which pixel centres lie inside the convex polygon: the rasteriser's outline also takes
     pixels the edges merely touch, which would grow every face by up to a pixel."""
-    ok = np.ones(xs.shape, bool)
-    area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1)
-                         * poly[:, 1]))
+    nxt = np.concatenate([poly[1:], poly[:1]])
+    area2 = float(np.sum(poly[:, 0] * nxt[:, 1] - nxt[:, 0] * poly[:, 1]))
     sign = 1.0 if area2 >= 0 else -1.0
-    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        ok &= sign * ((b[0] - a[0]) * (ys - a[1]) - (b[1] - a[1]) * (xs - a[0])) >= -1e-9
+    ok = np.ones(xs.shape, bool)
+    for (ax, ay), (bx, by) in zip(poly.tolist(), nxt.tolist(), strict=True):
+        ok &= sign * ((bx - ax) * (ys - ay) - (by - ay) * (xs - ax)) >= -1e-9
     return ok
 
 
@@ -226,17 +227,27 @@ def _sun_cos(vec: np.ndarray, sun: np.ndarray) -> np.ndarray:
 
 def _visual(g: _Geometry, world: World, centre: np.ndarray, sun: np.ndarray,
             fog_m: float | None, sun_up: bool, glare: float) -> np.ndarray:
-    """(N, 3) float32 daylight BGR radiance on the 0..255 scale (may exceed 255)."""
-    elev = np.clip(-g.rays[2] / g.norm, 0.0, 1.0)
-    img = SKY_HORIZON + (SKY_TOP - SKY_HORIZON) * np.sqrt(elev)[:, None]
+    """(3, N) float32 daylight B, G, R planes of radiance on the 0..255 scale (may exceed
+    255). Planes, not (N, 3) pixels: numpy runs a channel's whole plane in one contiguous
+    loop, where an inner axis of three costs several times as much."""
+    n = g.depth.size
+    img = np.empty((3, n), np.float32)
+    s = np.sqrt(np.clip(-g.rays[2] / g.norm, 0.0, 1.0))
+    for c in range(3):
+        np.multiply(s, SKY_TOP[c] - SKY_HORIZON[c], out=img[c])
+        img[c] += SKY_HORIZON[c]
     if len(g.sea):
-        sea = SEA * (1.0 + 0.25 * g.wave[:, None])
+        shade = 1.0 + 0.25 * g.wave
+        hit, glint = np.zeros(0, np.int64), np.zeros(0, np.float32)
         if sun_up:  # glint: the reflected ray close to the sun; a wider, brighter path in glare
             cos = _sun_cos(g.refl, sun)
             hit = np.flatnonzero(cos > 0.9)
             power = 200.0 / (1.0 + glare)
-            sea[hit] += (cos[hit] ** power * (255.0 * (1.0 + 1.5 * glare)))[:, None]
-        img[g.sea] = sea
+            glint = cos[hit] ** power * np.float32(255.0 * (1.0 + 1.5 * glare))
+        for c in range(3):
+            sea = SEA[c] * shade
+            sea[hit] += glint
+            img[c, g.sea] = sea
     tgt = np.flatnonzero(g.mask >= 0)
     if len(tgt):
         label = g.mask[tgt]
@@ -247,11 +258,14 @@ def _visual(g: _Geometry, world: World, centre: np.ndarray, sun: np.ndarray,
         hit_d = np.float32(centre[2]) + g.depth[tgt] * g.rays[2, tgt]
         band = np.where(hit_d > -0.3, np.float32(0.55), np.float32(1.0))  # boot-top
         grain = 1.0 + 0.06 * np.sin(3.0 * hit_d)  # plating
-        img[tgt] = colour * (shade * band * grain)[:, None]
+        f = shade * band * grain
+        for c in range(3):
+            img[c, tgt] = colour[:, c] * f
     if fog_m is not None:
-        trans = np.exp(g.depth * g.norm * np.float32(-3.912 / fog_m))[:, None]
-        img = img * trans + FOG_GREY * (1.0 - trans)
-    return np.asarray(img, np.float32)
+        trans = np.exp(g.depth * g.norm * np.float32(-3.912 / fog_m))
+        for c in range(3):
+            img[c] = img[c] * trans + FOG_GREY[c] * (1.0 - trans)
+    return img
 
 
 def _local_points(world: World, t_ns: int, centre: np.ndarray, g: _Geometry,
@@ -334,7 +348,7 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         if strength > 0.0:
             sky = (g.mask < 0) & np.isinf(g.depth)
             fx.apply_glare(img, g.rays, g.norm, sun, sky, strength)
-        img = img.reshape(kc.height, kc.width, 3)
+        img = cv2.merge([p.reshape(shape2) for p in img])  # planes -> H x W x BGR
         if factor < 0.5:
             lights = visible_lights(world, t_ns, centre, rot, kc, g.depth.reshape(shape2),
                                     deck_lights)
