@@ -164,3 +164,9 @@ def test_class_names_are_one_spelling() -> None:
     name, prob = fuse_class("Motor boat", 0.8, 300, "motor_boat", 0.8, 40.0)
     assert name == "motor_boat"
     assert prob > 0.8
+
+
+def test_the_mode_of_a_box_whose_ranges_fill_one_or_two_bins() -> None:
+    # two histogram bins used to break the neighbour sum (np.convolve "same" gave 3 values)
+    assert nearest_dense_mode(np.array([50.0, 50.0, 50.6])).all()
+    assert nearest_dense_mode(np.array([50.0, 50.1, 50.2])).all()

@@ -63,7 +63,8 @@ def nearest_dense_mode(ranges: npt.ArrayLike, bin_m: float = MODE_BIN_M,
     s = _bin_coordinate(r[ok], bin_m, bin_share)
     b = np.floor(s - s.min()).astype(np.int64)
     counts = np.bincount(b)
-    smooth = np.convolve(counts, np.ones(3, np.int64), mode="same")
+    # each bin with its two neighbours (padded: "same" gives 3 values for 2 bins)
+    smooth = np.convolve(np.pad(counts, 1), np.ones(3, np.int64), mode="valid")
     need = max(float(min_points), min_share * len(b))
     dense = np.flatnonzero((smooth >= need) & (counts > 0))
     if not dense.size:
