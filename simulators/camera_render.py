@@ -89,67 +89,127 @@ class _Geometry:
     mask: np.ndarray  # (N,) int16
     face: np.ndarray  # (N,) int16 index into ``normals`` of the face hit, -1
     normals: np.ndarray  # (F, 3) float32 outward face normals (NED)
-    sea: np.ndarray  # flat indices of sea pixels
-    wave: np.ndarray  # (n_sea,) wave height term, -1..1
-    refl: np.ndarray  # (3, n_sea) unit reflected rays off the wavy surface
+    # The sea is worked out over one contiguous block of pixels, from the first that sees
+    # it to the last (below the horizon nearly all do): no gathers and scatters per pixel.
+    sea0: int  # flat index of the block's first pixel
+    sea_in: np.ndarray  # (n_block,) bool: the block's pixels that see the sea
+    wave: np.ndarray  # (n_block,) wave height term, -1..1 (meaningless off the sea)
+    refl: np.ndarray  # (3, n_block) unit reflected rays off the wavy surface
+    faces: list[tuple[np.ndarray, np.ndarray, float, int]]  # _front_faces of the view
 
 
-def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
-              k: Intrinsics) -> _Geometry:
-    h, w = k.height, k.width
-    rays = ned_rays(k, rot)
-    norm = pixel_grid(k)[2]
-    depth = np.full(h * w, np.inf, np.float32)
-    mask = np.full(h * w, -1, np.int16)
-    face_id = np.full(h * w, -1, np.int16)
-    cn, ce, cd = (float(c) for c in centre)
-    # the sea
-    sea = np.flatnonzero(rays[2] > 1e-6) if cd < 0 else np.zeros(0, np.int64)
-    rn, re, rd = rays[0, sea], rays[1, sea], rays[2, sea]
-    s = np.float32(-cd) / rd
-    depth[sea] = s
-    ts = float(world.seconds(t_ns))
-    n, e = cn + s * rn, ce + s * re
-    wave = 0.6 * np.sin(0.5 * n + 0.2 * e - 1.3 * ts) + 0.4 * np.sin(0.9 * e - 0.3 * n + ts)
-    inv = 1.0 / norm[sea]
-    refl = np.stack([rn * inv + 0.08 * wave, re * inv, -rd * inv])
-    refl /= np.sqrt(refl[0] ** 2 + refl[1] ** 2 + refl[2] ** 2)
-    # the targets
-    scene = world.scene(t_ns)
-    normals: list[np.ndarray] = []
+def _front_faces(scene: Scene, centre: np.ndarray, rot: np.ndarray, k: Intrinsics
+                 ) -> list[tuple[np.ndarray, np.ndarray, float, int]]:
+    """Every target face turned to the camera and wholly in front of it: (image polygon,
+    outward normal NED, ``normal . (corner - centre)`` (negative), target index)."""
+    out = []
     for c, half, yaw, label in target_boxes(scene):
         corners, rz = box_corners(c, half, yaw)
         uv, z = project(corners, centre, rot, k)  # k: an ideal pinhole here
         for face, nrm in zip(FACES, FACE_NORMALS @ rz.T, strict=True):
-            facing = nrm @ (corners[face[0]] - centre)
+            facing = float(nrm @ (corners[face[0]] - centre))
             if facing >= 0 or np.any(z[list(face)] < 0.05):
                 continue  # back face, or crossing the image plane (not clipped: dropped)
-            poly = uv[list(face)]
-            x0, y0 = np.floor(poly.min(axis=0)).astype(int)
-            x1, y1 = np.ceil(poly.max(axis=0)).astype(int)
-            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1 + 1, w), min(y1 + 1, h)
-            if x0 >= x1 or y0 >= y1:
-                continue
-            sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
-            pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
-            cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
-            ys, xs = np.nonzero(sub)
-            inside = _centres_inside(poly, xs + x0, ys + y0)
-            ys, xs = ys[inside], xs[inside]
-            idx = (ys + y0) * w + (xs + x0)
-            dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
-            with np.errstate(divide="ignore"):
-                sface = (facing / dot).astype(np.float32)
-            # a face seen edge-on: its rasterised outline has rays that miss the plane ahead
-            near = (sface > 0.05) & (sface < depth[idx])
-            idx = idx[near]
-            depth[idx] = sface[near]
-            mask[idx] = label
-            face_id[idx] = len(normals)
-            normals.append(nrm)
+            out.append((uv[list(face)], nrm, facing, label))
+    return out
+
+
+def _sea_and_sky(world: World, t_ns: int, centre: np.ndarray, rays: np.ndarray,
+                 norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray,
+                                            np.ndarray, np.ndarray]:
+    """(depth, mask, face id, sea block start, sea in block, wave term, reflected rays) of
+    rays that see only the sea (d = 0) and the sky."""
+    n_px = rays.shape[1]
+    depth = np.full(n_px, np.inf, np.float32)
+    mask = np.full(n_px, -1, np.int16)
+    face_id = np.full(n_px, -1, np.int16)
+    cn, ce, cd = (float(c) for c in centre)
+    down = rays[2] > 1e-6
+    sea0 = int(np.argmax(down)) if cd < 0 and down.any() else n_px
+    sea_in = down[sea0:]
+    rn, re, rd = rays[0, sea0:], rays[1, sea0:], np.maximum(rays[2, sea0:], np.float32(1e-6))
+    s = np.float32(-cd) / rd
+    np.copyto(depth[sea0:], s, where=sea_in)
+    ts = float(world.seconds(t_ns))
+    n, e = cn + s * rn, ce + s * re
+    wave = 0.6 * np.sin(0.5 * n + 0.2 * e - 1.3 * ts) + 0.4 * np.sin(0.9 * e - 0.3 * n + ts)
+    inv = 1.0 / norm[sea0:]
+    refl = np.stack([rn * inv + 0.08 * wave, re * inv, -rd * inv])
+    refl /= np.sqrt(refl[0] ** 2 + refl[1] ** 2 + refl[2] ** 2)
+    return depth, mask, face_id, sea0, sea_in, wave.astype(np.float32), refl
+
+
+def _z_buffer(idx: np.ndarray, rays: np.ndarray, nrm: np.ndarray, facing: float,
+              depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Of the rays ``idx`` inside a face's polygon, those it is nearest for, and its depth."""
+    dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
+    with np.errstate(divide="ignore"):
+        sface = (facing / dot).astype(np.float32)
+    # a face seen edge-on: its rasterised outline has rays that miss the plane ahead
+    near = (sface > 0.05) & (sface < depth[idx])
+    return idx[near], sface[near]
+
+
+def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
+              k: Intrinsics) -> _Geometry:
+    """Every pixel of the (ideal) view ``k``."""
+    h, w = k.height, k.width
+    rays = ned_rays(k, rot)
+    norm = pixel_grid(k)[2]
+    depth, mask, face_id, sea0, sea_in, wave, refl = _sea_and_sky(world, t_ns, centre, rays,
+                                                                  norm)
+    normals: list[np.ndarray] = []
+    faces = _front_faces(world.scene(t_ns), centre, rot, k)
+    for poly, nrm, facing, label in faces:
+        x0, y0 = np.floor(poly.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(poly.max(axis=0)).astype(int)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1 + 1, w), min(y1 + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
+        cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
+        ys, xs = np.nonzero(sub)
+        inside = _centres_inside(poly, xs + x0, ys + y0)
+        idx, sface = _z_buffer((ys[inside] + y0) * w + (xs[inside] + x0), rays, nrm, facing,
+                               depth)
+        depth[idx] = sface
+        mask[idx] = label
+        face_id[idx] = len(normals)
+        normals.append(nrm)
     return _Geometry(rays, norm, depth, mask, face_id,
-                     np.array(normals, np.float32).reshape(-1, 3), sea,
-                     wave.astype(np.float32), refl)
+                     np.array(normals, np.float32).reshape(-1, 3), sea0, sea_in, wave, refl,
+                     faces)
+
+
+def _geometry_at(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
+                 k: Intrinsics, u: np.ndarray, v: np.ndarray,
+                 faces: list[tuple[np.ndarray, np.ndarray, float, int]]) -> _Geometry:
+    """The same geometry for rays through arbitrary image points ``u``, ``v`` (pixel
+    coordinates of the ideal view ``k``; pixel centres are whole numbers); ``faces`` the
+    view's :func:`_front_faces`."""
+    x = ((u - k.cx) / k.fx).astype(np.float32)
+    y = ((v - k.cy) / k.fy).astype(np.float32)
+    r = np.asarray(rot, np.float32)
+    rays = np.stack([r[i, 0] + r[i, 1] * x + r[i, 2] * y for i in range(3)])
+    norm = np.sqrt(1.0 + x * x + y * y)
+    depth, mask, face_id, sea0, sea_in, wave, refl = _sea_and_sky(world, t_ns, centre, rays,
+                                                                  norm)
+    normals: list[np.ndarray] = []
+    for poly, nrm, facing, label in faces:
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        cand = np.flatnonzero((u >= lo[0]) & (u <= hi[0]) & (v >= lo[1]) & (v <= hi[1]))
+        if cand.size == 0:
+            continue
+        cand = cand[_centres_inside(poly, u[cand], v[cand])]
+        idx, sface = _z_buffer(cand, rays, nrm, facing, depth)
+        depth[idx] = sface
+        mask[idx] = label
+        face_id[idx] = len(normals)
+        normals.append(nrm)
+    return _Geometry(rays, norm, depth, mask, face_id,
+                     np.array(normals, np.float32).reshape(-1, 3), sea0, sea_in, wave, refl,
+                     faces)
 
 
 # Small targets are area-sampled: their box in the image is rendered again at SUPERSAMPLE x
@@ -181,31 +241,52 @@ def _target_rois(scene: Scene, centre: np.ndarray, rot: np.ndarray, k: Intrinsic
     return out
 
 
-def _roi_intrinsics(k: Intrinsics, x0: int, y0: int, x1: int, y1: int, s: int) -> Intrinsics:
-    """The pinhole whose pixels tile pixels [x0, x1) x [y0, y1) of ``k`` s x s each."""
-    return Intrinsics(k.fx * s, k.fy * s, (k.cx - x0 + 0.5) * s - 0.5,
-                      (k.cy - y0 + 0.5) * s - 0.5, (x1 - x0) * s, (y1 - y0) * s)
+def _edge_pixels(g: _Geometry, k: Intrinsics, centre_down: float, x0: int, y0: int, x1: int,
+                 y1: int) -> np.ndarray:
+    """Flat indices of the pixels in [x0, x1) x [y0, y1) that a target's edge may cross:
+    those an outline of a face drawn passes through, or where the face seen changes from a
+    neighbour's (solids meeting, a hull's boot-top), and their 8 neighbours. Every other pixel sees one face,
+    or sea or sky, over its whole area."""
+    w = k.width
+    sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    for poly, *_ in g.faces:
+        pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
+        cv2.polylines(sub, [pts], True, 1, lineType=cv2.LINE_8, shift=4)
+    face = g.face.reshape(k.height, w)[y0:y1, x0:x1].astype(np.int32) * 2
+    # the boot-top's line across a hull shades like an edge
+    with np.errstate(invalid="ignore"):  # the sky: inf depth along a level ray
+        face += (g.depth.reshape(k.height, w)[y0:y1, x0:x1] * g.rays[2].reshape(k.height, w)[
+            y0:y1, x0:x1] + np.float32(centre_down) > -0.3) & (face >= 0)
+    sub[:, 1:] |= face[:, 1:] != face[:, :-1]
+    sub[1:, :] |= face[1:, :] != face[:-1, :]
+    sub = cv2.dilate(sub, np.ones((3, 3), np.uint8))
+    ys, xs = np.nonzero(sub)
+    return (ys + y0) * w + (xs + x0)
 
 
 def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre: np.ndarray,
                   rot: np.ndarray, k: Intrinsics, sun: np.ndarray, fog_m: float | None,
                   sun_up: bool, glare: float) -> np.ndarray:
-    """``img`` (3, N) planes with every small target's box replaced by its area-sampled render;
-    returns the (H, W) float32 share of each pixel that targets cover."""
+    """``img`` (3, N) planes with every pixel on a small target's edge replaced by the mean
+    of ``s`` x ``s`` samples over its area (the rest of the pixel sees one surface, and its
+    centre stands for it); returns the (H, W) float32 share of each pixel that targets
+    cover."""
     h, w = k.height, k.width
-    view = img.reshape(3, h, w)
-    cover = (g.mask >= 0).astype(np.float32).reshape(h, w)
+    cover = (g.mask >= 0).astype(np.float32)
     for x0, y0, x1, y1, s in _target_rois(world.scene(t_ns), centre, rot, k):
-        ks = _roi_intrinsics(k, x0, y0, x1, y1, s)
-        gs = _geometry(world, t_ns, centre, rot, ks)
+        idx = _edge_pixels(g, k, float(centre[2]), x0, y0, x1, y1)
+        if idx.size == 0:
+            continue
+        off = (np.arange(s) + 0.5) / s - 0.5  # sample centres within a pixel
+        u = (idx % w)[:, None, None] + off[None, None, :]
+        v = (idx // w)[:, None, None] + off[None, :, None]
+        gs = _geometry_at(world, t_ns, centre, rot, k,
+                          np.broadcast_to(u, (idx.size, s, s)).ravel(),
+                          np.broadcast_to(v, (idx.size, s, s)).ravel(), g.faces)
         fine = _visual(gs, world, centre, sun, fog_m, sun_up, glare)
-        size = (x1 - x0, y1 - y0)
-        for c in range(3):
-            view[c, y0:y1, x0:x1] = cv2.resize(fine[c].reshape(ks.height, ks.width), size,
-                                               interpolation=cv2.INTER_AREA)
-        hit = (gs.mask >= 0).astype(np.float32).reshape(ks.height, ks.width)
-        cover[y0:y1, x0:x1] = cv2.resize(hit, size, interpolation=cv2.INTER_AREA)
-    return cover
+        img[:, idx] = fine.reshape(3, idx.size, s * s).mean(axis=2)
+        cover[idx] = (gs.mask >= 0).reshape(idx.size, s * s).mean(axis=1)
+    return cover.reshape(h, w)
 
 
 def _centres_inside(poly: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -236,18 +317,18 @@ def _visual(g: _Geometry, world: World, centre: np.ndarray, sun: np.ndarray,
     for c in range(3):
         np.multiply(s, SKY_TOP[c] - SKY_HORIZON[c], out=img[c])
         img[c] += SKY_HORIZON[c]
-    if len(g.sea):
+    if g.sea_in.size:
         shade = 1.0 + 0.25 * g.wave
         hit, glint = np.zeros(0, np.int64), np.zeros(0, np.float32)
         if sun_up:  # glint: the reflected ray close to the sun; a wider, brighter path in glare
             cos = _sun_cos(g.refl, sun)
-            hit = np.flatnonzero(cos > 0.9)
+            hit = np.flatnonzero((cos > 0.9) & g.sea_in)
             power = 200.0 / (1.0 + glare)
             glint = cos[hit] ** power * np.float32(255.0 * (1.0 + 1.5 * glare))
         for c in range(3):
             sea = SEA[c] * shade
             sea[hit] += glint
-            img[c, g.sea] = sea
+            np.copyto(img[c, g.sea0:], sea, where=g.sea_in)
     tgt = np.flatnonzero(g.mask >= 0)
     if len(tgt):
         label = g.mask[tgt]
@@ -284,8 +365,8 @@ def _local_points(world: World, t_ns: int, centre: np.ndarray, g: _Geometry,
 def _thermal(g: _Geometry, world: World, t_ns: int, centre: np.ndarray, sun: np.ndarray,
              fog_m: float | None, p: th.ThermalParams) -> np.ndarray:
     kelvin = th.sky_kelvin(-g.rays[2] / g.norm, p)
-    if len(g.sea):
-        kelvin[g.sea] = th.water_kelvin(g.wave, -g.refl[2], p)
+    if g.sea_in.size:
+        np.copyto(kelvin[g.sea0:], th.water_kelvin(g.wave, -g.refl[2], p), where=g.sea_in)
     tgt = np.flatnonzero(g.mask >= 0)
     if len(tgt):
         classes = [t.cls for t in world.targets]
