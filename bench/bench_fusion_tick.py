@@ -1,0 +1,149 @@
+"""ms per tick of the `lidar`, `late` and `mid` strategies on the same frames, stage by stage,
+on one core, against the `generic_x86` frame budget.
+
+One seeded harbour scenario is rendered once (the simulated XT32's packets through the
+`hesai_xt32` decoder, the bow camera's and the stereo pair's MJPEG parts through the `camera`
+decoder, 640x480 per eye: `plugins.tools.fusion_scenes`), then every strategy runs the same
+ticks through the pipeline (strategy + geolocation + tracker) pinned to one core with OpenCV
+and onnxruntime on one thread each. Every camera image is new at every tick (10 Hz cameras:
+the detector's per-image cache saves nothing here; with the demo's 5 Hz bow camera it runs
+every other tick).
+
+"Sustains 10 Hz": the ticks replayed through the scheduler's rule (one tick at a time, latest
+frame wins) with the measured costs and a frame every 100 ms: a frame that arrives while a
+tick runs waits; a second one replaces it and the first is dropped. The daemon's event loop
+(packet decoding) shares the machine, which is why the budget is 90 of the 100 ms.
+
+    .venv/bin/python bench/bench_fusion_tick.py [--ticks 40] [--seed 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import REPO, cpu_model  # noqa: E402
+from edge.scheduler import PROFILES  # noqa: E402
+from edge.strategy import StageClock  # noqa: E402
+
+STRATEGIES = ("lidar", "late", "mid")
+PERIOD_S = 0.1  # the 10 Hz master LiDAR
+OUT = REPO / "bench" / "out" / "fusion_tick.json"
+
+
+def dropped_at_rate(costs_s: list[float], period_s: float = PERIOD_S) -> int:
+    """Frames dropped when ticks of these costs serve a frame every ``period_s``, by the
+    scheduler's rule: one tick at a time, one frame may wait, a newer one replaces it."""
+    free_at, dropped, pending = 0.0, 0, None  # pending: the waiting frame's tick cost
+    for i, cost in enumerate(costs_s):
+        arrival = i * period_s
+        while pending is not None and free_at <= arrival:
+            free_at, pending = free_at + pending, None
+        if free_at <= arrival:
+            free_at = arrival + cost
+        else:
+            dropped += pending is not None
+            pending = cost
+    return dropped
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ticks", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args()
+
+    import plugins.tools.fusion_scenes as fs
+    from edge.plugins import build_registry
+    from plugins.tools.bench_fusion import Contender, case_bundle, one_core
+
+    registry = build_registry()
+    rng = np.random.default_rng(args.seed)
+    scenario = fs.random_scenario(rng, "harbour", "clear", seed=args.seed)
+    scenario["name"] = f"harbour_clear_seed{args.seed}"
+    with tempfile.TemporaryDirectory() as tmp:
+        cal = fs.write_calibrations(Path(tmp))
+        print(f"rendering {args.ticks} ticks of {scenario.get('name', 'harbour')} "
+              f"({len(scenario['targets'])} targets) ...", flush=True)
+        scene = fs.render(scenario, args.ticks, cal, registry,
+                          progress=lambda m: print(m, flush=True))
+        contenders = {}
+        for name in STRATEGIES:
+            try:
+                contenders[name] = Contender(name, registry, cal)
+            except Exception as err:  # noqa: BLE001 - an unregistered strategy is a line
+                print(f"{name}: skipped ({err})")
+        stages: dict[str, dict[str, list[float]]] = {}
+        totals: dict[str, list[float]] = {}
+        levels: dict[str, dict[str, int]] = {}
+        with one_core() as note:
+            for name, c in contenders.items():
+                pipe = c.pipeline()
+                streams = tuple(pipe.strategy.tick_streams)
+                # one untimed tick: models, tables and the allocator warm
+                first = next(b for t in scene.ticks
+                             if (b := case_bundle(scene, t, "all", streams)) is not None)
+                pipe.run_tick(first, 0, StageClock())
+                pipe = c.pipeline()
+                st: dict[str, list[float]] = {}
+                tot: list[float] = []
+                lv: dict[str, int] = {}
+                for tick in scene.ticks:
+                    bundle = case_bundle(scene, tick, "all", streams)
+                    if bundle is None:
+                        continue
+                    clock = StageClock()
+                    t0 = time.perf_counter()
+                    report = pipe.run_tick(bundle, 0, clock)
+                    tot.append(time.perf_counter() - t0)
+                    lv[report.level] = lv.get(report.level, 0) + 1
+                    for k, v in clock.costs.items():
+                        st.setdefault(k, []).append(v)
+                stages[name], totals[name], levels[name] = st, tot, lv
+                print(f"{name}: {len(tot)} ticks, levels {lv}", flush=True)
+    budget_ms = PROFILES["generic_x86"].budget_ms
+    names = list(totals)
+    order: list[str] = []
+    for n in names:
+        order += [k for k in stages[n] if k not in order]
+    print(f"\nms per tick, median over {args.ticks} ticks, {note}; {cpu_model()}")
+    print(f"{'stage':<16}" + "".join(f"{n:>10}" for n in names))
+    for k in order:
+        row = [np.median(stages[n][k]) * 1e3 if k in stages[n] else float("nan") for n in names]
+        print(f"{k:<16}" + "".join(f"{v:>10.1f}" if v == v else f"{'-':>10}" for v in row))
+    rows = {}
+    for n in names:
+        t = np.asarray(totals[n]) * 1e3
+        rows[n] = {"ticks": len(t), "p50_ms": float(np.median(t)),
+                   "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
+                   "over_budget": int((t > budget_ms).sum()),
+                   "dropped_at_10hz": dropped_at_rate(list(t / 1e3)),
+                   "levels": levels[n],
+                   "stages_ms": {k: float(np.median(v) * 1e3) for k, v in stages[n].items()}}
+    base = rows.get("lidar", {}).get("p50_ms")
+    for label, key in (("total p50", "p50_ms"), ("total p99", "p99_ms"), ("total max", "max_ms")):
+        print(f"{label:<16}" + "".join(f"{rows[n][key]:>10.1f}" for n in names))
+    print(f"{'x lidar (p50)':<16}" + "".join(
+        f"{rows[n]['p50_ms'] / base:>10.2f}" if base else f"{'-':>10}" for n in names))
+    print(f"{'over ' + format(budget_ms, 'g') + ' ms':<16}" + "".join(
+        f"{rows[n]['over_budget']:>10d}" for n in names))
+    print(f"{'dropped @10 Hz':<16}" + "".join(f"{rows[n]['dropped_at_10hz']:>10d}"
+                                              for n in names))
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps({"machine": cpu_model(), "note": note, "budget_ms": budget_ms,
+                               "ticks": args.ticks, "seed": args.seed, "strategies": rows},
+                              indent=1))
+    print(f"\nwrote {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
