@@ -196,8 +196,11 @@ def _geometry_at(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
     depth, mask, face_id, sea0, sea_in, wave, refl = _sea_and_sky(world, t_ns, centre, rays,
                                                                   norm)
     normals: list[np.ndarray] = []
+    u_lo, u_hi, v_lo, v_hi = float(u.min()), float(u.max()), float(v.min()), float(v.max())
     for poly, nrm, facing, label in faces:
         lo, hi = poly.min(axis=0), poly.max(axis=0)
+        if lo[0] > u_hi or hi[0] < u_lo or lo[1] > v_hi or hi[1] < v_lo:
+            continue
         cand = np.flatnonzero((u >= lo[0]) & (u <= hi[0]) & (v >= lo[1]) & (v <= hi[1]))
         if cand.size == 0:
             continue
@@ -219,15 +222,14 @@ def _geometry_at(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
 SMALL_PX, MEDIUM_PX = 48, 160
 
 
-def _target_rois(scene: Scene, centre: np.ndarray, rot: np.ndarray, k: Intrinsics
+def _target_rois(faces: list[tuple[np.ndarray, np.ndarray, float, int]], k: Intrinsics
                  ) -> list[tuple[int, int, int, int, int]]:
-    """(x0, y0, x1, y1, factor) of every target's image box that is worth area sampling."""
+    """(x0, y0, x1, y1, factor) of every target's image box that is worth area sampling,
+    from the view's front faces (a box's outline is the outline of its faces turned to the
+    camera)."""
     by_label: dict[int, list[np.ndarray]] = {}
-    for c, half, yaw, label in target_boxes(scene):
-        corners, _ = box_corners(c, half, yaw)
-        uv, z = project(corners, centre, rot, k)
-        if np.all(z > 0.05):
-            by_label.setdefault(label, []).append(uv)
+    for poly, _, _, label in faces:
+        by_label.setdefault(label, []).append(poly)
     out = []
     for uvs in by_label.values():
         uv = np.concatenate(uvs)
@@ -273,7 +275,7 @@ def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre
     cover."""
     h, w = k.height, k.width
     cover = (g.mask >= 0).astype(np.float32)
-    for x0, y0, x1, y1, s in _target_rois(world.scene(t_ns), centre, rot, k):
+    for x0, y0, x1, y1, s in _target_rois(g.faces, k):
         idx = _edge_pixels(g, k, float(centre[2]), x0, y0, x1, y1)
         if idx.size == 0:
             continue
