@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 
+import cv2
 import numpy as np
 
 from simulators.camera_lens import Intrinsics, pixel_grid
@@ -94,11 +95,10 @@ def apply_glare(img: np.ndarray, rays: np.ndarray, norm: np.ndarray, sun_ned: np
     bloom += 0.5 / (1.0 + g * np.float32(1.0 / math.radians(5.0) ** 2))
     veil = np.float32(0.35 * strength)
     disc = np.flatnonzero(sky & (g < SUN_RADIUS ** 2))
-    for c in range(3):
-        plane = img[c]
-        plane *= 1.0 - veil
-        plane += bloom * SUN_COLOUR[c] + veil * np.float32(235.0)
-        plane[disc] = 255.0 * 4  # far over white, so a remap keeps it saturated
+    for c in range(3):  # img (1 - veil) + bloom * sun + veil * 235, one pass a plane
+        cv2.addWeighted(img[c], float(1.0 - veil), bloom, float(SUN_COLOUR[c]),
+                        float(veil * 235.0), dst=img[c])
+        img[c, disc] = 255.0 * 4  # far over white, so a remap keeps it saturated
 
 
 @functools.lru_cache(maxsize=4)
@@ -116,4 +116,9 @@ def add_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> None:
         return
     n = img.size
     off = int(rng.integers(0, 2 * n))
-    img += (_noise_bank(n)[off:off + n] * np.float32(sigma)).reshape(img.shape)
+    window = _noise_bank(n)[off:off + n]
+    if img.dtype == np.float32 and img.flags.c_contiguous:
+        flat = img.reshape(-1)
+        cv2.scaleAdd(window, float(sigma), flat, dst=flat)  # one pass, no temporary
+    else:
+        img += (window * np.float32(sigma)).reshape(img.shape)

@@ -150,6 +150,9 @@ def _z_buffer(idx: np.ndarray, rays: np.ndarray, nrm: np.ndarray, facing: float,
     return idx[near], sface[near]
 
 
+_KERNEL3 = np.ones((3, 3), np.uint8)
+
+
 def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
               k: Intrinsics) -> _Geometry:
     """Every pixel of the (ideal) view ``k``."""
@@ -169,10 +172,15 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
         pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
         cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
+        # The rasteriser also takes pixels the edges merely touch, all within a pixel's
+        # half-diagonal of the outline: a pixel whose 8 neighbours it took is inside, so only
+        # the ring left by an erosion needs the exact test of its centre.
+        ring = sub - cv2.erode(sub, _KERNEL3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        ry, rx = np.nonzero(ring)
+        out = ~_centres_inside(poly, rx + x0, ry + y0)
+        sub[ry[out], rx[out]] = 0
         ys, xs = np.nonzero(sub)
-        inside = _centres_inside(poly, xs + x0, ys + y0)
-        idx, sface = _z_buffer((ys[inside] + y0) * w + (xs[inside] + x0), rays, nrm, facing,
-                               depth)
+        idx, sface = _z_buffer((ys + y0) * w + (xs + x0), rays, nrm, facing, depth)
         depth[idx] = sface
         mask[idx] = label
         face_id[idx] = len(normals)
@@ -261,7 +269,7 @@ def _edge_pixels(g: _Geometry, k: Intrinsics, centre_down: float, x0: int, y0: i
             y0:y1, x0:x1] + np.float32(centre_down) > -0.3) & (face >= 0)
     sub[:, 1:] |= face[:, 1:] != face[:, :-1]
     sub[1:, :] |= face[1:, :] != face[:-1, :]
-    sub = cv2.dilate(sub, np.ones((3, 3), np.uint8))
+    sub = cv2.dilate(sub, _KERNEL3)
     ys, xs = np.nonzero(sub)
     return (ys + y0) * w + (xs + x0)
 
