@@ -118,14 +118,16 @@ class NearestTracker:
 
         # A detection near an existing track (or one started this frame) is a fragment of
         # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target:
-        # "near" is within fragment_m of the obstacle's hull, so half its length counts.
+        # "near" is within fragment_m of the obstacle's hull, so half its length counts, and
+        # a camera-only detection's range error too (3 sigma: its range comes from where the
+        # box meets the sea, tens of metres uncertain far out).
         occupied = [*pred_ne]
         reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
         for i, det in enumerate(detections):
             if i in matched_det:
                 continue
             if occupied and np.any(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)
-                                   < np.array(reach)):
+                                   < np.array(reach) + 3.0 * det.sigma_m):
                 continue
             occupied.append(det_ne[i])
             reach.append(self.cfg.fragment_m + det.length_m / 2)

@@ -115,3 +115,32 @@ def test_a_partial_sighting_of_a_long_ship_moves_its_track_little():
     full, partial = run(30.0), run(6.0)
     assert full > 0.5  # half the residual, bounded at 1.5 m (Huber)
     assert partial == pytest.approx(full * 6.0 / 30.0, rel=0.05)
+
+
+def cam_det(n, e, sigma_m):
+    d = det(n, e)
+    return GeoDetection(d.lat_deg, d.lon_deg, 0, "motor_boat", 6.0, 0.8, source="camera",
+                        sigma_m=sigma_m)
+
+
+def test_a_camera_only_detection_joins_the_track_its_range_error_allows():
+    """A camera-only range is metres uncertain: 18 m off a LiDAR track with sigma 8 m it is
+    that obstacle (gate widened to 3 sigma), not a new target; the track says what saw it."""
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(3):
+        out = tr.update(k * 100_000_000, OWN, [det(80, 0)])
+    assert [t.source for t in out] == ["lidar"]
+    number = out[0].number
+    for k in range(3, 8):  # the LiDAR loses it: the camera's box carries the track
+        out = tr.update(k * 100_000_000, OWN, [cam_det(98, 0, 8.0)])
+    assert [(t.number, t.source) for t in out] == [(number, "camera")]
+    # a camera-only detection beside a track (not matched: another took it) is a fragment
+    tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(6):
+        out = tr2.update(k * 100_000_000, OWN, [det(80, 0), cam_det(100, 4, 10.0)])
+    assert len(out) == 1
+    # with a LiDAR-grade sigma the same offset is a second target
+    tr3 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(6):
+        out = tr3.update(k * 100_000_000, OWN, [det(80, 0), cam_det(100, 4, 0.0)])
+    assert len(out) == 2
