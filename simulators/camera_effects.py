@@ -80,17 +80,17 @@ def glare_strength(off_view_deg: float) -> float:
     return math.exp(-off_view_deg / 8.0)
 
 
-def apply_glare(img: np.ndarray, rays: np.ndarray, norm: np.ndarray, sun_ned: np.ndarray,
+def apply_glare(img: np.ndarray, k: Intrinsics, rot: np.ndarray, sun_ned: np.ndarray,
                 sky: np.ndarray, strength: float) -> None:
     """Sun disc on the sky, bloom and veiling glare, in place on a (3, N) float image (B, G,
-    R planes); ``rays`` (3, N) planar with lengths ``norm``."""
-    sn, se, sd = (np.float32(c) for c in sun_ned)
-    cos = rays[0] * sn
-    cos += rays[1] * se
-    cos += rays[2] * sd
+    R planes) of the ideal view ``k`` with orientation ``rot`` (camera FRD -> NED)."""
+    u, v, norm = pixel_grid(k)
+    s = rot.T @ sun_ned  # the sun in the camera frame: ray (1, u, v) . s, separable
+    cos = (np.float32(s[0]) + np.float32(s[1]) * u)[None, :] + (np.float32(s[2]) * v)[:, None]
+    cos = cos.reshape(-1)
     cos /= norm
     g = 2.0 * (1.0 - cos)  # ~ angle squared (rad^2), cheap and monotonic
-    bloom = np.exp(g * np.float32(-1.0 / math.radians(1.5) ** 2))
+    bloom = cv2.exp(g * np.float32(-1.0 / math.radians(1.5) ** 2)).reshape(-1)
     bloom *= np.float32(1.2)
     bloom += 0.5 / (1.0 + g * np.float32(1.0 / math.radians(5.0) ** 2))
     veil = np.float32(0.35 * strength)

@@ -78,15 +78,26 @@ def pixel_grid(k: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return u, v, norm
 
 
+_LAST_RAYS: list[tuple[Intrinsics, bytes, np.ndarray]] = []
+
+
 def ned_rays(k: Intrinsics, rot: np.ndarray) -> np.ndarray:
     """(3, H*W) float32 planar N, E, D components of every pixel's ray, scaled to unit
-    z-depth: ``rot @ (1, u', v')`` without a matrix product over all pixels."""
-    u, v, _ = pixel_grid(k)
+    z-depth: ``rot @ (1, u', v')`` without a matrix product over all pixels. Read-only; the
+    last few are kept, so a stereo pair's second eye (the same lens and orientation) reuses
+    the first eye's."""
     r = np.asarray(rot, np.float32)
+    key = r.tobytes()
+    for kk, rk, rays in _LAST_RAYS:
+        if kk == k and rk == key:
+            return rays
+    u, v, _ = pixel_grid(k)
     out = np.empty((3, k.height, k.width), np.float32)
     for i in range(3):
         np.add(r[i, 0] + r[i, 1] * u[None, :], r[i, 2] * v[:, None], out=out[i])
-    return out.reshape(3, -1)
+    out.flags.writeable = False
+    _LAST_RAYS[:] = [(k, key, out.reshape(3, -1)), *_LAST_RAYS[:3]]
+    return _LAST_RAYS[0][2]
 
 
 @dataclass(frozen=True, eq=False)

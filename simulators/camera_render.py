@@ -323,10 +323,13 @@ def _visual(g: _Geometry, world: World, centre: np.ndarray, sun: np.ndarray,
     loop, where an inner axis of three costs several times as much."""
     n = g.depth.size
     img = np.empty((3, n), np.float32)
-    s = np.sqrt(np.clip(-g.rays[2] / g.norm, 0.0, 1.0))
+    # the sky, up to the last pixel that does not see the sea (all after it do)
+    off_sea = ~g.sea_in
+    sky_end = g.sea0 + (off_sea.size - int(np.argmax(off_sea[::-1])) if off_sea.any() else 0)
+    s = np.sqrt(np.clip(-g.rays[2, :sky_end] / g.norm[:sky_end], 0.0, 1.0))
     for c in range(3):
-        np.multiply(s, SKY_TOP[c] - SKY_HORIZON[c], out=img[c])
-        img[c] += SKY_HORIZON[c]
+        np.multiply(s, SKY_TOP[c] - SKY_HORIZON[c], out=img[c, :sky_end])
+        img[c, :sky_end] += SKY_HORIZON[c]
     if g.sea_in.size:
         shade = 1.0 + 0.25 * g.wave
         hit, glint = np.zeros(0, np.int64), np.zeros(0, np.float32)
@@ -438,7 +441,7 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
             img *= np.float32(fx.exposure(factor))
         if strength > 0.0:
             sky = (g.mask < 0) & np.isinf(g.depth)
-            fx.apply_glare(img, g.rays, g.norm, sun, sky, strength)
+            fx.apply_glare(img, kc, rot, sun, sky, strength)
         img = cv2.merge([p.reshape(shape2) for p in img])  # planes -> H x W x BGR
         if factor < 0.5:
             lights = visible_lights(world, t_ns, centre, rot, kc, g.depth.reshape(shape2),
@@ -463,7 +466,7 @@ def render_view(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     if mode == "visual":
         fx.add_noise(field, fx.noise_sigma(fx.light_factor(light)), rng)
-        image = np.clip(field, 0, 255).astype(np.uint8)
+        image = np.clip(field, 0, 255, out=field).astype(np.uint8)
     else:
         assert kelvin is not None
         p = thermal or th.ThermalParams()
