@@ -234,7 +234,9 @@ class Scheduler:
         self._master_timeout = master_timeout_s
         self._last_master: float | None = None
         self._started = monotonic()
-        self.ran_level: str | None = None  # the level the latest tick ran
+        self.ran_level: str | None = None  # the level the ticks run (held dwell_ticks)
+        self._level_candidate: str | None = None
+        self._level_run = 0
         self._tol_ns = int(sync_tolerance_s * 1e9)
         self.alpha = ewma_alpha
         self._own_executor = executor is None
@@ -349,16 +351,21 @@ class Scheduler:
                       extras=self._extras() if self._extras is not None else {})
 
     def _nearest_images(self, t: int) -> dict[str, ImageFrame]:
-        """Each stream's image nearest ``t``, if within the sync tolerance. The two sides of
-        a stereo camera (``<cam>/left``, ``<cam>/right``) are taken as one pair: the right
-        image is the one with the chosen left image's frame id, or neither is taken."""
+        """Each stream's image nearest ``t``, if within the sync tolerance or, for a camera
+        slower than that, within its own frame interval (a 5 Hz camera's freshest image can be
+        200 ms from a 10 Hz LiDAR's frame; the strategies project at the image's own time).
+        The two sides of a stereo camera (``<cam>/left``, ``<cam>/right``) are taken as one
+        pair: the right image is the one with the chosen left image's frame id, or neither."""
         out: dict[str, ImageFrame] = {}
         for stream, ring in self._images.items():
             base, sep, side = stream.rpartition("/")
             if sep and side == "right" and f"{base}/left" in self._images:
                 continue  # chosen with its left image below
             best = min(ring, key=lambda f: abs(f.t_ns - t))
-            if abs(best.t_ns - t) > self._tol_ns:
+            tol = self._tol_ns
+            if len(ring) >= 2:
+                tol = max(tol, int(1.1 * (ring[-1].t_ns - ring[-2].t_ns)))
+            if abs(best.t_ns - t) > tol:
                 continue
             if sep and side == "left":
                 partner = next((f for f in self._images.get(f"{base}/right", ())
@@ -417,10 +424,21 @@ class Scheduler:
             _LOG.exception("on_report failed")
 
     def _note_level(self, ran: str, missing: Sequence[str]) -> None:
-        """Count and log a change of the level run, once per change."""
+        """Count and log a change of the level run, once per change: a level counts as
+        changed once it has run ``dwell_ticks`` ticks in a row, so a camera image missing
+        from one bundle is not a change (``level_flickers`` counts each run of ticks at
+        another level than the one held, whether it came to hold or not)."""
+        if self.ran_level is not None and ran != self.ran_level:
+            self.counters["level_flickers"] += ran != self._level_candidate
+        if ran == self._level_candidate:
+            self._level_run += 1
+        else:
+            self._level_candidate, self._level_run = ran, 1
         old = self.ran_level
+        if old == ran or (old is not None and self._level_run < self._dwell):
+            return
         self.ran_level = ran
-        if old is None or old == ran:
+        if old is None:
             return
         self.counters["level_changes"] += 1
         why = f"missing: {', '.join(missing)}" if missing else "every sensor present"
@@ -461,6 +479,7 @@ class Scheduler:
             "ran": self.ran_level,  # the level the latest tick ran (sensors allowing)
             "levels": list(self.levels),
             "level_changes": self.counters["level_changes"],
+            "level_flickers": self.counters["level_flickers"],
             "camera_ticks": self.counters["camera_ticks"],
             "frames": self.counters["frames"],
             "ticks": self.counters["ticks"],

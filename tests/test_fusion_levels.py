@@ -138,26 +138,31 @@ def test_camera_images_drive_ticks_while_the_lidar_is_silent(caplog: Any) -> Non
     pipe, mono = Recorder(), Mono()
     reports: asyncio.Queue[TargetReport] = asyncio.Queue()
     sched = Scheduler(pipe, 0.1, reports.put_nowait, master="lidar", tick_streams=("cam",),
-                      cameras=("cam",), master_timeout_s=0.5, monotonic=mono)
+                      cameras=("cam",), master_timeout_s=0.5, monotonic=mono, dwell_ticks=3)
 
     async def main() -> list[str]:
         task = asyncio.create_task(sched.run())
         levels = []
         t = T0
-        for _ in range(3):  # LiDAR and camera together: LiDAR frames drive the ticks
-            sched.on_image(image("cam", t))
-            sched.on_master_frame(cloud("lidar", t))
-            levels.append((await asyncio.wait_for(reports.get(), 5)).level)
-            t += 100 * MS
-            mono.now += 0.1
+
+        async def both(n: int) -> None:
+            nonlocal t
+            for _ in range(n):  # LiDAR and camera together: LiDAR frames drive the ticks
+                sched.on_master_frame(cloud("lidar", t))
+                sched.on_image(image("cam", t))  # in the bundle: the tick starts later
+                levels.append((await asyncio.wait_for(reports.get(), 5)).level)
+                t += 100 * MS
+                mono.now += 0.1
+
+        await both(3)
         mono.now += 1.0  # the LiDAR dies: after the timeout each camera image is a tick
         for _ in range(4):
             sched.on_image(image("cam", t))
             levels.append((await asyncio.wait_for(reports.get(), 5)).level)
             t += 200 * MS
             mono.now += 0.2
-        sched.on_master_frame(cloud("lidar", t))  # back
-        levels.append((await asyncio.wait_for(reports.get(), 5)).level)
+        await both(1)  # one LiDAR frame with no image in its bundle: a flicker, not a change
+        await both(3)
         sched.on_image(image("cam", t + 50 * MS))  # a camera image no longer starts a tick
         await asyncio.sleep(0.05)
         assert reports.empty()
@@ -165,16 +170,45 @@ def test_camera_images_drive_ticks_while_the_lidar_is_silent(caplog: Any) -> Non
         return levels
 
     levels = asyncio.run(main())
-    assert levels == ["late"] * 3 + ["camera"] * 4 + ["lidar"]  # no image near the last frame
+    assert levels == ["late"] * 3 + ["camera"] * 4 + ["late"] * 4
     camera_bundles = pipe.bundles[3:7]
     assert all(b.clouds == {} and "lidar" in b.missing for b in camera_bundles)
     snap = sched.snapshot()
     assert snap["camera_ticks"] == 4
     assert snap["level_changes"] == 2
-    assert snap["ran"] == "lidar"
+    assert snap["ran"] == "late"
     changes = [r.getMessage() for r in caplog.records if r.getMessage().startswith("level ")]
     assert changes == ["level late -> camera (missing: lidar)",
-                       "level camera -> lidar (missing: cam)"]
+                       "level camera -> late (every sensor present)"]
+
+
+def test_a_one_tick_gap_is_a_flicker_not_a_level_change(caplog: Any) -> None:
+    caplog.set_level(logging.INFO, logger="edge.scheduler")
+    pipe, mono = Recorder(), Mono()
+    reports: asyncio.Queue[TargetReport] = asyncio.Queue()
+    sched = Scheduler(pipe, 0.1, reports.put_nowait, master="lidar", cameras=("cam",),
+                      monotonic=mono, dwell_ticks=3)
+
+    async def main() -> list[str]:
+        task = asyncio.create_task(sched.run())
+        out = []
+        t = T0
+        for k in range(12):  # the camera's image misses every fourth bundle (far too old)
+            if k % 4 != 3:
+                sched.on_image(image("cam", t))
+            sched.on_master_frame(cloud("lidar", t + (400 * MS if k % 4 == 3 else 0)))
+            out.append((await asyncio.wait_for(reports.get(), 5)).level)
+            t += 100 * MS
+        task.cancel()
+        return out
+
+    levels = asyncio.run(main())
+    assert levels.count("lidar") == 3
+    snap = sched.snapshot()
+    assert snap["level_changes"] == 0
+    assert snap["level_flickers"] == 3
+    assert snap["ran"] == "late"
+    assert not [r for r in caplog.records if r.getMessage().startswith("level ")]
 
 
 def test_a_camera_image_never_starts_a_tick_while_the_lidar_runs() -> None:
