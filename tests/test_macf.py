@@ -247,3 +247,37 @@ def test_object_position_on_rendered_data_prefers_the_box_fit(scene) -> None:
     assert errs["box"][2] < 0.03, errs
     assert errs["box"][1] < 0.08, errs
     assert np.mean(errs["box"]) < np.mean(errs["centroid"]) < np.mean(errs["extremity"])
+
+
+def test_object_cloud_thins_the_pixels_and_keeps_the_position(scene) -> None:
+    """Algorithm 1 and the box fit on the pixels' 0.2 m voxel centroids, weighted by their
+    pixels: the same centroid and PC1 extremity, a box fit as close to the truth, from a
+    fraction of the points."""
+    rig = _rig()
+    left, right = scene["left"], scene["right"]
+    view = macf.lidar_view(scene["xyz"], None, scene["t_ns"], rig, scene["t_ns"], None)
+    matcher = StereoMatcher("jetson_fast")
+    for i, box in enumerate(_truth_boxes(left)):
+        win, inner = macf.object_crop(box, 0.1, W, H), macf.box_window(box, W, H)
+        ld = macf.lidar_depth(view, win)
+        sd = macf.stereo_depth(left.image, right.image, win, matcher, rig.focal_px,
+                               rig.baseline_m)
+        pts = macf.object_points(macf.fuse_depth(ld.depth, sd.depth, ld.confidence,
+                                                 sd.confidence), win, inner, rig)
+        cloud = macf.object_cloud(pts)
+        assert cloud.n_pixels == len(pts)
+        assert int(cloud.weights.sum()) == len(pts)
+        assert len(cloud.xyz) < 0.6 * len(pts), TARGETS[i]["id"]
+        truth = scene["centres"][i]
+        for how in ("centroid", "extremity"):
+            a = macf.object_fit(pts, how)
+            b = macf.object_fit(cloud.xyz, how, cloud.weights)
+            assert a is not None and b is not None
+            assert np.linalg.norm(a.position - b.position) < macf.VOXEL_M, (how, i)
+        a = macf.object_fit(pts, "box")
+        b = macf.object_fit(cloud.xyz, "box", cloud.weights)
+        assert a is not None and b is not None
+        err_all = float(np.hypot(*(a.position[:2] - truth[:2])))
+        err_thin = float(np.hypot(*(b.position[:2] - truth[:2])))
+        assert err_thin < err_all + macf.VOXEL_M, (TARGETS[i]["id"], err_all, err_thin)
+        assert b.shape.n_points == len(pts)

@@ -27,11 +27,13 @@ silent:
   the one that exists elsewhere.
 - **3D** (:func:`backproject`): Eq. 12, ``X = Z (u - cx) / fx``, ``Y = Z (v - cy) / fy``, then
   the rig's pose into the body frame.
-- **Object** (:func:`object_points`, :func:`object_position`): the pixels of the nearest
+- **Object** (:func:`object_points`, :func:`object_fit`): the pixels of the nearest
   dense mode of the fused depths inside the box (:func:`nearest_mode`: water in front and the
   quay behind a boat are other modes), then Algorithm 1 (``clustering.pca_kmeans``): the
   position is the mean of the K-Means centroids (weighted by their points: the object's mean)
-  or the PC1 extremity nearest the vessel.
+  or the PC1 extremity nearest the vessel. Algorithm 1 runs on the object's pixels thinned
+  to the paper's 0.2 m voxels, weighted by their pixels (:func:`object_cloud`): the same
+  position, without a K-Means over every pixel of a near hull.
 
 Depths here are optical-axis (z) depths in metres, NaN where a map has none.
 """
@@ -50,7 +52,7 @@ from edge.perception.camera_model import CameraModel
 from edge.perception.camera_rig import CameraRig
 from edge.perception.clustering import PcaKMeans, pca_kmeans
 from edge.perception.detection2d import Box2D
-from edge.perception.obstacles import measure_cluster
+from edge.perception.obstacles import ClusterShape, measure_cluster
 from edge.perception.projection import FRD_TO_OPTICAL, project_points_at
 from edge.perception.sor import sor_mask
 from edge.perception.stereo import StereoMatcher, lr_inconsistent
@@ -356,26 +358,65 @@ def object_points(fused: np.ndarray, window: Window, box: Window, rig: CameraRig
     return pts
 
 
-def object_position(points: np.ndarray, position: Position = "box"
-                    ) -> tuple[np.ndarray, PcaKMeans] | None:
-    """Algorithm 1 on the object's points, and the object's position: ``centroid`` (the mean
-    of the K-Means centroids weighted by their points), ``extremity`` (the PC1 end nearest
-    the vessel) or ``box`` (the centre of the box the LiDAR path fits,
+@dataclass(frozen=True)
+class ObjectCloud:
+    """An object's back-projected pixels thinned to voxel centroids."""
+
+    xyz: np.ndarray  # (M, 3) float64 body points: centroids of the occupied voxels
+    weights: np.ndarray  # (M,) int64 pixels per voxel
+    n_pixels: int  # pixels before thinning
+
+
+def object_cloud(points: npt.ArrayLike, voxel_m: float = VOXEL_M) -> ObjectCloud:
+    """The object's points on the paper's ``voxel_m`` grid, each voxel weighted by its
+    pixels. A dense crop back-projects to one point per pixel (tens of thousands for a near
+    hull) packed far closer than the grid: Algorithm 1 and the box fit on the weighted
+    centroids give the same position within a voxel at a small fraction of the cost."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    vox = voxel_downsample(p, np.zeros(len(p), np.float32), voxel_m)
+    return ObjectCloud(np.asarray(vox.xyz, np.float64), vox.count, len(p))
+
+
+@dataclass(frozen=True)
+class ObjectFit:
+    """Where Algorithm 1 and the box fit put one object."""
+
+    position: np.ndarray  # (3,) the position asked for
+    pca: PcaKMeans
+    shape: ClusterShape  # the box fit (extent, heading, nearest point)
+
+
+def object_fit(points: np.ndarray, position: Position = "box",
+               weights: np.ndarray | None = None) -> ObjectFit | None:
+    """Algorithm 1 and the box fit on the object's points, and the object's position:
+    ``centroid`` (the mean of the K-Means centroids weighted by their points), ``extremity``
+    (the PC1 end nearest the vessel) or ``box`` (the centre of the box the LiDAR path fits,
     ``obstacles.measure_cluster``: a camera sees only the near faces, whose centroid lies
-    short of the hull's centre). None with too few points for PCA.
+    short of the hull's centre). ``weights``: what each point stands for (the pixels of an
+    :func:`object_cloud` voxel). None with too few points for PCA.
 
     Measured on rendered stereo + XT32 scenes against the simulator's target centres:
     ``box`` is the closest, ``extremity`` the furthest (it is an end of the hull by design:
     the point that matters for collision avoidance, not the centre)."""
     if len(points) < 3:
         return None
-    r = pca_kmeans(points)
+    r = pca_kmeans(points, weights)
+    shape = measure_cluster(points, weights)
     if position == "extremity":
-        return np.asarray(r.extremity, np.float64), r
+        return ObjectFit(np.asarray(r.extremity, np.float64), r, shape)
     if position == "box":
-        return np.asarray(measure_cluster(points).centre, np.float64), r
-    mass = np.bincount(r.labels, minlength=len(r.centroids)).astype(np.float64)
-    return (mass @ r.centroids) / mass.sum(), r
+        return ObjectFit(np.asarray(shape.centre, np.float64), r, shape)
+    w = np.ones(len(points)) if weights is None else np.asarray(weights, np.float64)
+    mass = np.bincount(r.labels, weights=w, minlength=len(r.centroids))
+    return ObjectFit((mass @ r.centroids) / mass.sum(), r, shape)
+
+
+def object_position(points: np.ndarray, position: Position = "box",
+                    weights: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, PcaKMeans] | None:
+    """:func:`object_fit`'s position and Algorithm 1's result."""
+    fit = object_fit(points, position, weights)
+    return None if fit is None else (fit.position, fit.pca)
 
 
 # --- per-object depths for the accuracy harness -------------------------------------------------

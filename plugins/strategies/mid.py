@@ -28,7 +28,6 @@ from edge.perception import macf
 from edge.perception.camera_rig import CameraRig
 from edge.perception.detection2d import Box2D
 from edge.perception.late_fusion import fuse_class, nearest_dense_mode
-from edge.perception.obstacles import measure_cluster
 from edge.perception.projection import Projection, box_point_indices, project_points_at
 from edge.perception.stereo import PROFILES, StereoMatcher
 from edge.strategy import Level, StageClock
@@ -134,13 +133,18 @@ class MidStrategy(LateStrategy):
                 fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
                 pts = macf.object_points(fused, win, inner, rig)
             with clock.stage("cluster"):
-                found = macf.object_position(pts, self.options.position)
+                cloud = macf.object_cloud(pts)
+                if len(cloud.xyz) < 3:  # a speck: too few voxels for PCA, its pixels
+                    cloud = macf.ObjectCloud(pts, np.ones(len(pts), np.int64), len(pts))
+                found = macf.object_fit(cloud.xyz, self.options.position, cloud.weights)
             if found is None:
                 none.append((rig, box))
                 continue
             mine = self._claim(frame, proj, box, used)
             used |= mine
-            out.append(self._detection(bundle, frame, rig, box, pts, found, ld, sd, mine))
+            with clock.stage("measure_fused"):
+                out.append(self._detection(bundle, frame, rig, box, cloud, found, ld, sd,
+                                           mine))
         return out, used, none
 
     def _view(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, image_t_ns: int
@@ -179,13 +183,13 @@ class MidStrategy(LateStrategy):
                 if c >= self.options.min_cluster_share * len(sel) and int(i) not in used}
 
     def _detection(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, box: Box2D,
-                   pts: np.ndarray, found: tuple[np.ndarray, Any], ld: macf.LidarDepth,
-                   sd: macf.StereoDepth, mine: set[int]) -> Detection:
-        position, pk = found
-        shape = measure_cluster(pts)
+                   cloud: macf.ObjectCloud, found: macf.ObjectFit,
+                   ld: macf.LidarDepth, sd: macf.StereoDepth, mine: set[int]) -> Detection:
+        position, pk, shape = found.position, found.pca, found.shape
         rng = float(np.hypot(position[0], position[1]))
         alpha = macf.fusion_weight(ld.confidence, sd.confidence)
-        z = float(np.median(np.linalg.norm(pts - np.asarray(rig.pose[1]), axis=1)))
+        z = _weighted_median(np.linalg.norm(cloud.xyz - np.asarray(rig.pose[1]), axis=1),
+                             cloud.weights)
         sigma = float(macf.stereo_sigma_m(z, rig.focal_px, rig.baseline_m,
                                           self.options.stereo_sigma_px))
         if ld.n_filtered:  # Eq. 8 gives the stereo's error the weight 1 - alpha
@@ -201,10 +205,16 @@ class MidStrategy(LateStrategy):
         return Detection(t_ns=bundle.t_ns, sensor=sensor, position=position,
                          centroid=np.asarray(pk.mean, np.float64),
                          nearest=np.asarray(shape.nearest, np.float64), extent=shape.extent,
-                         n_points=len(pts), class_name=name, class_prob=prob,
+                         n_points=cloud.n_pixels, class_name=name, class_prob=prob,
                          orientation_rad=shape.heading_rad,
                          extremity=np.asarray(pk.extremity, np.float64), source="fused",
                          sigma_m=sigma, camera=rig.name)
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 @hookimpl
