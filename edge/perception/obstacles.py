@@ -23,6 +23,8 @@ BEAM_RATIO = 0.15
 MIN_PRIOR_LENGTH_M = 3.0
 _ANGLES = np.radians(np.arange(0.0, 90.0, 1.0))
 _DIRS = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)])  # (2, K) candidate long axes
+_DIRS32 = _DIRS.astype(np.float32)
+_PERPS32 = np.stack([-_DIRS[1], _DIRS[0]]).astype(np.float32)  # (2, K) across each axis
 
 
 def l_shape_heading(xy: np.ndarray, d0: float = 0.05) -> float:
@@ -34,12 +36,24 @@ def l_shape_heading(xy: np.ndarray, d0: float = 0.05) -> float:
     minimum-area rectangle would do for a complete outline, but a LiDAR sees an L (two faces)
     and the smallest rectangle around an L is often tilted off the hull.
     """
-    c1 = xy @ _DIRS  # (N, K) along the axis
-    c2 = xy @ np.stack([-_DIRS[1], _DIRS[0]])  # (N, K) across it
-    d1 = np.minimum(c1.max(axis=0) - c1, c1 - c1.min(axis=0))
-    d2 = np.minimum(c2.max(axis=0) - c2, c2 - c2.min(axis=0))
-    score = (1.0 / np.maximum(np.minimum(d1, d2), d0)).sum(axis=0)
+    p = np.asarray(xy, np.float32)  # float32 and in place: this runs on every cluster
+    c1 = p @ _DIRS32  # (N, K) along the axis
+    c2 = p @ _PERPS32  # (N, K) across it
+    d1 = _edge_distance(c1)
+    np.minimum(d1, _edge_distance(c2), out=d1)
+    np.maximum(d1, np.float32(d0), out=d1)
+    score = np.reciprocal(d1, out=d1).sum(axis=0, dtype=np.float64)
     return float(_ANGLES[int(np.argmax(score))])
+
+
+def _edge_distance(c: np.ndarray) -> np.ndarray:
+    """Per column, each coordinate's distance to the nearer end of its range (``c`` is
+    overwritten)."""
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    below = c - lo
+    np.subtract(hi, c, out=c)
+    np.minimum(below, c, out=below)
+    return below
 
 
 def measure_cluster(xyz: np.ndarray, weights: np.ndarray | None = None) -> ClusterShape:
