@@ -442,8 +442,8 @@ class Scheduler:
             return
         self.counters["level_changes"] += 1
         why = f"missing: {', '.join(missing)}" if missing else "every sensor present"
-        worse = ran in self.levels and old in self.levels and \
-            self.levels.index(ran) > self.levels.index(old)
+        worse = old in self.levels and (ran not in self.levels or
+                                         self.levels.index(ran) > self.levels.index(old))
         (_LOG.warning if worse else _LOG.info)("level %s -> %s (%s)", old, ran, why)
 
     def _observe(self, stages: Mapping[str, float], total: float) -> None:

@@ -38,6 +38,9 @@ class Level:
 
     name: str
     needs: frozenset[str] = frozenset()
+    # a rung the frame budget may step down to; False for a fallback only the sensors
+    # force (camera-only detections when the LiDAR is dead are not a cheaper LiDAR tick)
+    budget: bool = True
 
 
 class Strategy(ABC):
@@ -62,9 +65,14 @@ class Strategy(ABC):
         self.tick_streams: tuple[str, ...] = ()
 
     def set_levels(self, levels: Iterable[Level]) -> None:
-        """Declare the levels (best first); ``quality_levels`` follows their names."""
+        """Declare the levels (best first); ``quality_levels``, the rungs the budget steps
+        through, are the leading levels with ``budget`` set (the fallbacks come last)."""
         self.levels = tuple(levels)
-        self.quality_levels = tuple(lv.name for lv in self.levels)
+        n = next((i for i, lv in enumerate(self.levels) if not lv.budget), len(self.levels))
+        if any(lv.budget for lv in self.levels[n:]):
+            raise ValueError("levels the budget may choose (budget=True) must come before "
+                             "the sensor-only fallbacks")
+        self.quality_levels = tuple(lv.name for lv in self.levels[:n])
 
     def present(self, bundle: Bundle) -> set[str]:
         """The sensors with usable data in this bundle: every LiDAR frame, every camera with
@@ -84,7 +92,8 @@ class Strategy(ABC):
         """The best level at index ``cap`` or below (cheaper) whose sensors are all present;
         the last level when none fits (it then works with whatever the bundle has)."""
         have = self.present(bundle)
-        for i in range(max(0, cap), len(self.levels)):
+        cap = min(max(0, cap), max(len(self.quality_levels) - 1, 0))
+        for i in range(cap, len(self.levels)):
             lv = self.levels[i]
             if lv.name not in self.unavailable and lv.needs <= have:
                 return i

@@ -57,7 +57,7 @@ class FourLevels(Strategy):
         super().__init__(spec)
         self.set_levels([Level("mid", frozenset({"lidar", "stereo"})),
                          Level("late", frozenset({"lidar", "cam"})),
-                         Level("lidar", frozenset({"lidar"})), Level("camera")])
+                         Level("lidar", frozenset({"lidar"})), Level("camera", budget=False)])
         self.tick_streams = ("cam",)
         self.ran: list[str] = []
 
@@ -99,6 +99,13 @@ def test_the_best_level_the_present_sensors_allow_runs() -> None:
     assert st.levels[st.select_level(bundle((), ("cam",)))].name == "camera"
     st.unavailable["mid"] = "detector failed to load"
     assert st.levels[st.select_level(both)].name == "late"
+    # the budget steps through mid, late, lidar; camera-only is for a dead LiDAR, never a
+    # cheaper tick of a live one
+    assert st.quality_levels == ("mid", "late", "lidar")
+    assert st.levels[st.select_level(both, cap=5)].name == "lidar"
+    assert st.levels[st.select_level(bundle((), ("cam",)), cap=2)].name == "camera"
+    with pytest.raises(ValueError, match="budget"):
+        st.set_levels([Level("camera", budget=False), Level("lidar")])
 
 
 def test_the_pipeline_reports_the_level_it_ran() -> None:

@@ -19,6 +19,7 @@ a master tick (a camera-driven tick has ``clouds == {}``).
 from __future__ import annotations
 
 import logging
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -59,6 +60,8 @@ _LOG = logging.getLogger(__name__)
 CONTAINED_SLACK_M = 5.0
 CONTAINED_SLACK_SHARE = 0.1
 LIDAR_NEED = "lidar"  # the master LiDAR's frame, in the levels' needs (see the module doc)
+# started detections of one tick: camera name -> (its job, the clock it is timed on)
+Detections = dict[str, tuple["Future[list[Box2D]]", StageClock]]
 
 
 class LateOptions(LidarStrategyOptions):
@@ -79,6 +82,10 @@ class LateOptions(LidarStrategyOptions):
     min_box_points: int = Field(3, ge=1, description="LiDAR points a box needs to be fused")
     min_cluster_share: float = Field(
         0.25, gt=0.0, le=1.0, description="a cluster joins a box holding this share of its mode")
+    threads: int = Field(
+        2, ge=1, le=8, description="threads one tick uses: the 2D detector runs on the others "
+                                   "while this one does the LiDAR stage (and mid's stereo); "
+                                   "1 runs everything in turn (a one-core budget study)")
 
     def own_cameras(self) -> list[str]:
         """Cameras a subclass's options name besides ``cameras`` (a stereo pair)."""
@@ -151,7 +158,7 @@ class LateStrategy(LidarStrategy):
         first = able[0] if able else (self.rigs[0].name if self.rigs else None)
         lidar = self.lidar_need
         self.set_levels([Level("late", frozenset({lidar, first} if first else {lidar})),
-                         Level("lidar", frozenset({lidar})), Level("camera")])
+                         Level("lidar", frozenset({lidar})), Level("camera", budget=False)])
         self.tick_streams = tuple(r.image_stream for r in self.rigs)
         if not any(self._detector_key(r) in spec.detectors for r in self.rigs):
             self.unavailable["late"] = "; ".join(spec.problems.values()) or \
@@ -160,6 +167,7 @@ class LateStrategy(LidarStrategy):
         self._last_refused: dict[str, tuple[str, int, int]] = {}
         self.detector_failures: dict[str, int] = {}
         self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
+        self._pool: ThreadPoolExecutor | None = None
 
     @staticmethod
     def _detector_key(rig: CameraRig) -> str:
@@ -260,6 +268,43 @@ class LateStrategy(LidarStrategy):
                 found = []
         self._box_cache[stream] = (ident, found)
         return found
+
+    def start_boxes(self, bundle: Bundle, rigs: list[CameraRig]) -> Detections:
+        """Start :meth:`boxes` of each rig on the tick's thread pool (onnxruntime releases
+        the GIL, so the detector runs beside the LiDAR stage); nothing with ``threads=1``.
+        Every started job must be collected with :meth:`collect_boxes` or
+        :meth:`finish_boxes` before the tick returns."""
+        if self.options.threads < 2 or not rigs:
+            return {}
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.options.threads - 1,
+                                            thread_name_prefix=f"{self.spec.name}-detect")
+        jobs: Detections = {}
+        for rig in rigs:
+            clk = StageClock()
+            jobs[rig.name] = (self._pool.submit(self.boxes, bundle, rig, clk), clk)
+        return jobs
+
+    def collect_boxes(self, bundle: Bundle, rig: CameraRig, clock: StageClock,
+                      jobs: Detections) -> list[Box2D]:
+        """The rig's boxes: its started job's (``detect`` as timed in its thread,
+        ``detect_wait`` the time this tick waited for it), else detected here."""
+        job = jobs.pop(rig.name, None)
+        if job is None:
+            return self.boxes(bundle, rig, clock)
+        future, clk = job
+        with clock.stage("detect_wait"):
+            found = future.result()
+        for name, cost in clk.costs.items():
+            clock.costs[name] = clock.costs.get(name, 0.0) + cost
+        return found
+
+    @staticmethod
+    def finish_boxes(jobs: Detections) -> None:
+        """Wait for jobs no one collected (a tick that ended early), so none outlives it."""
+        for future, _ in jobs.values():
+            future.result()
+        jobs.clear()
 
     @staticmethod
     def _detector_input(frame: ImageFrame) -> np.ndarray:
@@ -402,14 +447,22 @@ class LateStrategy(LidarStrategy):
                 with clock.stage("camera_only"):
                     out += self.camera_only(bundle, rig, boxes)
             return out
-        frame = self.lidar_frame(bundle, clock)
         if level != "late":
-            return list(frame.detections)
+            return list(self.lidar_frame(bundle, clock).detections)
+        jobs = self.start_boxes(bundle, rigs)
+        try:
+            return self._late(bundle, rigs, clock, jobs)
+        finally:
+            self.finish_boxes(jobs)
+
+    def _late(self, bundle: Bundle, rigs: list[CameraRig], clock: StageClock,
+              jobs: Detections) -> list[Detection]:
+        frame = self.lidar_frame(bundle, clock)
         fused: list[Detection] = []
         used: set[int] = set()
         alone: list[Detection] = []
         for rig in rigs:
-            boxes = self.boxes(bundle, rig, clock)
+            boxes = self.collect_boxes(bundle, rig, clock, jobs)
             got, claimed, unsupported = self.fuse_boxes(bundle, frame, rig, boxes, clock, used)
             fused += got
             used |= claimed
