@@ -272,11 +272,13 @@ def test_object_cloud_thins_the_pixels_and_keeps_the_position(scene) -> None:
         for how in ("centroid", "extremity"):
             a = macf.object_fit(pts, how)
             b = macf.object_fit(cloud.xyz, how, cloud.weights)
-            assert a is not None and b is not None
+            assert a is not None
+            assert b is not None
             assert np.linalg.norm(a.position - b.position) < macf.VOXEL_M, (how, i)
         a = macf.object_fit(pts, "box")
         b = macf.object_fit(cloud.xyz, "box", cloud.weights)
-        assert a is not None and b is not None
+        assert a is not None
+        assert b is not None
         err_all = float(np.hypot(*(a.position[:2] - truth[:2])))
         err_thin = float(np.hypot(*(b.position[:2] - truth[:2])))
         assert err_thin < err_all + macf.VOXEL_M, (TARGETS[i]["id"], err_all, err_thin)

@@ -16,7 +16,7 @@ from edge.plugins import build_registry
 from edge.strategy import StageClock
 from plugins.detectors.onnx_detector import make_detector
 from plugins.strategies.mid import MidOptions, MidStrategy
-from tests.test_macf import LIDAR_MOUNT, TARGETS, _rig, render_scene
+from tests.test_macf import CAM_MOUNT, LIDAR_MOUNT, TARGETS, _rig, render_scene
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +136,57 @@ def test_check_config_rejects_stereo_pointed_at_a_mono_camera(tmp_path: Any) -> 
         validate_config(data, build_registry())
     paths = {p.path: p.expected for p in err.value.problems}
     assert "mono camera" in paths["fusion.options.stereo"]
+
+
+def _with_mono(scene: dict, threads: int) -> tuple[MidStrategy, Bundle]:
+    """A mid strategy with a mono detection camera beside the pair (the left eye's view,
+    its own stream), and a bundle holding all three images."""
+    from edge.perception.camera_rig import mono_rig
+
+    pair = _rig()
+    mono = mono_rig("eo_bow", CAM_MOUNT, pair.model)
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", cameras=["eo_bow"],
+                                          classify=False, threads=threads),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": pair, "eo_bow": mono},
+                        detectors={"detector": make_detector({})})
+    bundle = _bundle(scene)
+    bundle.images["eo_bow"] = ImageFrame("eo_bow", bundle.t_ns, scene["left"].image, "bgr8",
+                                         frame_id=1)
+    return MidStrategy(spec), bundle
+
+
+def test_mid_level_detects_the_stereo_left_image_only(scene: dict) -> None:
+    strategy, bundle = _with_mono(scene, threads=1)
+    q = strategy.select_level(bundle)
+    assert strategy.levels[q].name == "mid"
+    dets = strategy.process(bundle, q, StageClock())
+    assert set(strategy._box_cache) == {"stereo_bow/left"}
+    assert {d.camera for d in dets} == {"stereo_bow"}
+    # without the pair the mono camera serves the late level
+    del bundle.images["stereo_bow/right"]
+    q = strategy.select_level(bundle)
+    assert strategy.levels[q].name == "late"
+    dets = strategy.process(bundle, q, StageClock())
+    assert "eo_bow" in strategy._box_cache
+    assert "eo_bow" in {d.camera for d in dets}
+
+
+def test_threads_run_the_detector_beside_the_lidar_with_the_same_result(scene: dict) -> None:
+    serial, bundle = _with_mono(scene, threads=1)
+    pooled, _ = _with_mono(scene, threads=2)
+    for name in ("mid", "late"):
+        if name == "late":
+            del bundle.images["stereo_bow/right"]
+        got = {}
+        for s in (serial, pooled):
+            q = s.select_level(bundle)
+            assert s.levels[q].name == name
+            clock = StageClock()
+            got[s.options.threads] = sorted(tuple(np.round(d.position, 3))
+                                            for d in s.process(bundle, q, clock))
+            # the detector timed in its own thread; the tick's wait for it beside it
+            assert "detect" in clock.costs
+            assert ("detect_wait" in clock.costs) == (s.options.threads > 1), clock.costs
+        assert got[1], name
+        assert got[1] == got[2], name

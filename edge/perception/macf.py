@@ -224,6 +224,51 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, window: Window, matcher: S
         return StereoDepth(np.full(shape, np.nan, np.float32), np.zeros(shape, np.float32),
                            np.zeros(shape, bool), 0.0)
     band = stereo_band(window, matcher, w, h)
+    dl, bad = _match_band(left, right, band, matcher)
+    return _crop_depth(dl, bad, band, window, focal_px, baseline_m)
+
+
+def stereo_depths(left: np.ndarray, right: np.ndarray, windows: list[Window],
+                  matcher: StereoMatcher, focal_px: float, baseline_m: float
+                  ) -> list[StereoDepth]:
+    """:func:`stereo_depth` of several crops of one pair, SGBM run once per group of crops
+    whose bands share rows (the boxes of one scene sit along the horizon, so their bands
+    overlap and one SGBM over the group's rows costs less than one per crop); a crop's
+    result is its part of its group's band."""
+    h, w = left.shape[:2]
+    out: list[StereoDepth | None] = [None] * len(windows)
+    live = [i for i, win in enumerate(windows) if not win.empty]
+    for i in set(range(len(windows))) - set(live):
+        out[i] = stereo_depth(left, right, windows[i], matcher, focal_px, baseline_m)
+    bands = {i: stereo_band(windows[i], matcher, w, h) for i in live}
+    for group in _row_groups(bands):
+        x0 = min(bands[i].x0 for i in group)
+        x1 = max(bands[i].x1 for i in group)
+        band = Window(x0, min(bands[i].y0 for i in group), x1,
+                      max(bands[i].y1 for i in group))
+        dl, bad = _match_band(left, right, band, matcher)
+        for i in group:
+            out[i] = _crop_depth(dl, bad, band, windows[i], focal_px, baseline_m)
+    return [d for d in out if d is not None]
+
+
+def _row_groups(bands: dict[int, Window]) -> list[list[int]]:
+    """The bands' indices grouped where their row ranges overlap (transitively)."""
+    groups: list[list[int]] = []
+    end = -1
+    for i in sorted(bands, key=lambda j: bands[j].y0):
+        if groups and bands[i].y0 < end:
+            groups[-1].append(i)
+            end = max(end, bands[i].y1)
+        else:
+            groups.append([i])
+            end = bands[i].y1
+    return groups
+
+
+def _match_band(left: np.ndarray, right: np.ndarray, band: Window, matcher: StereoMatcher
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Left disparity of a band and its left-right inconsistent pixels."""
     lb, rb = left[band.slices], right[band.slices]
     dl = matcher.disparity_left(lb, rb)
     if matcher.params.lr_check:
@@ -231,6 +276,12 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, window: Window, matcher: S
                               matcher.params.lr_tolerance_px)
     else:
         bad = ~(dl > 0)
+    return dl, bad
+
+
+def _crop_depth(dl: np.ndarray, bad: np.ndarray, band: Window, window: Window,
+                focal_px: float, baseline_m: float) -> StereoDepth:
+    """``D_S`` and ``C_S`` of a crop from its band's disparity and inconsistency."""
     rows = slice(window.y0 - band.y0, window.y1 - band.y0)
     cols = slice(window.x0 - band.x0, window.x1 - band.x0)
     d, inc = dl[rows, cols], bad[rows, cols]

@@ -6,8 +6,15 @@ pixel with ``alpha = C_L / (C_L + C_S)``, back-projected and run through PCA-K-M
 (``edge.perception.macf``). Such a detection is ``source="fused"``; with no LiDAR point in
 its crop its depth is the stereo's alone and ``sigma_m`` is the stereo error model's,
 ``Z^2 sigma_d / (f B)``. LiDAR clusters no box claims keep the LiDAR-only path; boxes with no
-depth at all become camera-only detections (the late strategy's). Mono detection cameras
-(``cameras``) are fused late beside it.
+depth at all become camera-only detections (the late strategy's).
+
+At level ``mid`` the visual detector runs on the stereo left image only: the mono detection
+cameras (``cameras``) serve the ``late`` level, when the stereo pair is missing (their
+boxes beside the stereo ones would cost a second detection per tick for views the stereo
+pair already covers). A thermal camera's hot spots are still fused late beside it. The
+detector runs on the tick's thread pool (``threads``) while this thread does the LiDAR stage
+and the stereo matching (``detect`` is timed in its thread, ``detect_wait`` is what the
+tick waited for it).
 
 Levels, best first: ``mid`` (the master LiDAR and the stereo pair), then the late strategy's
 ``late``, ``lidar`` and ``camera``. With ``cameras`` empty the stereo left eye is the late
@@ -31,14 +38,24 @@ from edge.perception.late_fusion import fuse_class, nearest_dense_mode
 from edge.perception.projection import Projection, box_point_indices, project_points_at
 from edge.perception.stereo import PROFILES, StereoMatcher
 from edge.strategy import Level, StageClock
-from plugins.strategies.late import LIDAR_NEED, LateOptions, LateStrategy, LidarFrame
+from plugins.strategies.late import (
+    LIDAR_NEED,
+    Detections,
+    LateOptions,
+    LateStrategy,
+    LidarFrame,
+)
 
 
 class MidOptions(LateOptions):
     CAMERA_FIELDS: ClassVar[dict[str, str]] = {**LateOptions.CAMERA_FIELDS,
                                                "stereo": "stereo"}
 
-    stereo: str = Field(description="the stereo pair whose left image is detected and fused")
+    cameras: list[str] = Field(default_factory=list,
+                               description="mono detection cameras for the late level (when "
+                                           "the stereo pair is missing), the first one best")
+    stereo: str = Field(description="the stereo pair whose left image is detected and fused "
+                                    "(at level mid the only visual image detected)")
     crop_margin: float = Field(macf.DEFAULT_MARGIN, ge=0.0, le=1.0,
                                description="crop growth, a share of the box on each side")
     sgbm: str = Field("jetson_fast", description="SGBM profile (edge/perception/stereo.py)")
@@ -86,15 +103,24 @@ class MidStrategy(LateStrategy):
         rig = self.stereo
         if level != "mid" or rig is None or rig.name not in self.present(bundle):
             return super().process(bundle, max(quality, 1), clock)
+        have = self.present(bundle)
+        thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
+        jobs = self.start_boxes(bundle, [rig, *thermal])
+        try:
+            return self._mid(bundle, rig, thermal, clock, jobs)
+        finally:
+            self.finish_boxes(jobs)
+
+    def _mid(self, bundle: Bundle, rig: CameraRig, thermal: list[CameraRig],
+             clock: StageClock, jobs: Detections) -> list[Detection]:
         frame = self.lidar_frame(bundle, clock)
-        boxes = self.boxes(bundle, rig, clock)
+        boxes = self.collect_boxes(bundle, rig, clock, jobs)
         fused, used, unsupported = self.fuse_stereo(bundle, frame, rig, boxes, clock)
         alone: list[Detection] = []
-        for other in self.rigs:  # mono cameras: late fusion beside it
-            if other.name == rig.name or other.name not in self.present(bundle):
-                continue
-            got, claimed, rest = self.fuse_boxes(bundle, frame, other,
-                                                 self.boxes(bundle, other, clock), clock, used)
+        for other in thermal:  # hot spots: late fusion beside it
+            got, claimed, rest = self.fuse_boxes(
+                bundle, frame, other, self.collect_boxes(bundle, other, clock, jobs), clock,
+                used)
             fused += got
             used |= claimed
             unsupported += [(other, b) for b in rest]
@@ -121,14 +147,15 @@ class MidStrategy(LateStrategy):
         with clock.stage("lidar_depth"):
             view = self._view(bundle, frame, rig, left.t_ns)
             proj = self._points_in(bundle, frame, rig, left.t_ns) if not frame.empty else None
-        for box in sorted(boxes, key=lambda b: -b.score):
-            win, inner = macf.object_crop(box, self.options.crop_margin, w, h), \
-                macf.box_window(box, w, h)
+        boxes = sorted(boxes, key=lambda b: -b.score)
+        wins = [macf.object_crop(b, self.options.crop_margin, w, h) for b in boxes]
+        with clock.stage("stereo"):
+            sds = macf.stereo_depths(left.image, right.image, wins, self.matcher,
+                                     rig.focal_px, rig.baseline_m)
+        for box, win, sd in zip(boxes, wins, sds, strict=True):
+            inner = macf.box_window(box, w, h)
             with clock.stage("lidar_depth"):
                 ld = macf.lidar_depth(view, win)
-            with clock.stage("stereo"):
-                sd = macf.stereo_depth(left.image, right.image, win, self.matcher,
-                                       rig.focal_px, rig.baseline_m)
             with clock.stage("fuse"):
                 fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
                 pts = macf.object_points(fused, win, inner, rig)
