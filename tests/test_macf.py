@@ -62,8 +62,9 @@ def test_confidences_alpha_and_fused_depth_follow_the_paper() -> None:
 
 
 def test_lidar_depth_counts_raw_returns_and_kept_voxels() -> None:
-    """C_L = N_filtered / N_raw: 200 returns on a 1 m^2 patch at 30 m thin to 25 voxels of
-    0.2 m; one spray return far off the patch is removed by SOR."""
+    """C_L = N_filtered / N_raw (paper 000, Eq. 10): 200 returns on a 1 m^2 patch at 30 m
+    thin to 25 voxels of 0.2 m, plus one of a spray return far off the patch, which SOR
+    removes: 25 of the 26 voxels kept, however many returns each voxel holds."""
     rig = _rig(Mount())
     rng = np.random.default_rng(1)
     patch = np.column_stack([np.full(200, 30.0), rng.uniform(0.0, 1.0, 200),
@@ -75,8 +76,9 @@ def test_lidar_depth_counts_raw_returns_and_kept_voxels() -> None:
     win = macf.Window(0, 0, W, H)
     ld = macf.lidar_depth(view, win)
     assert ld.n_raw == 201
+    assert ld.n_voxels == 26
     assert ld.n_filtered == 25
-    assert ld.confidence == pytest.approx(25 / 201)
+    assert ld.confidence == pytest.approx(25 / 26)
     assert np.nanmin(ld.depth) == pytest.approx(30.0, abs=1e-3)
     assert np.count_nonzero(np.isfinite(ld.depth)) == 25
 

@@ -16,8 +16,8 @@ silent:
   its statistics are global to the cloud it sees, and over a whole frame a sparse boat at
   100 m looks like an outlier beside near hulls (see ``edge.perception.sor``). The surviving
   voxels projected into the crop are the sparse map ``D_L`` (optical-axis depth, the nearest
-  per pixel) and ``C_L = N_filtered / N_raw`` (Eq. 10): voxels kept over raw returns whose
-  pixel falls in the crop.
+  per pixel) and ``C_L = N_filtered / N_raw`` (Eq. 10): the SOR inliers over the voxels in
+  the crop before SOR, the share of the crop's points the preprocessing keeps.
 - **Stereo depth** (:func:`stereo_depth`): SGBM with the left-right check on a band of rows
   spanning the crop, and columns widened by the disparity search range (both views need it),
   so the cost scales with the boxes, not with the image. ``D_S = f B / d``;
@@ -157,10 +157,11 @@ class LidarDepth:
     """The sparse LiDAR depth of one crop and its confidence."""
 
     depth: np.ndarray  # (h, w) float32 metres, NaN where no point
-    confidence: float  # C_L = n_filtered / n_raw (0 with no raw return)
+    confidence: float  # C_L = n_filtered / n_voxels (0 with no voxel in the crop)
     n_raw: int  # raw returns in the crop
     n_filtered: int  # voxels left in the crop after SOR
     xyz: np.ndarray  # (n_filtered, 3) float32 body points of those voxels
+    n_voxels: int = 0  # voxels in the crop before SOR (the paper's N_raw)
 
 
 def _in_window(uv: np.ndarray, w: Window) -> np.ndarray:
@@ -171,10 +172,15 @@ def _in_window(uv: np.ndarray, w: Window) -> np.ndarray:
 def lidar_depth(view: LidarView, window: Window, std_ratio: float = SOR_STD_RATIO,
                 neighbours: int = SOR_NEIGHBOURS) -> LidarDepth:
     """``D_L`` and ``C_L`` of one crop: SOR on the crop's voxels, the survivors' depth at
-    their pixels (the nearest where two share one)."""
+    their pixels (the nearest where two share one). ``C_L`` is the share of the crop's
+    voxels SOR keeps (paper 000, Eq. 10: ``N_raw`` counts the points after the voxel grid,
+    ``N_filtered`` the SOR inliers among them); it is not voxels over raw returns, which
+    falls with the returns per voxel (small close in, where a voxel holds dozens) and so
+    says how dense the cloud is, not how clean."""
     depth = np.full((max(window.height, 0), max(window.width, 0)), np.nan, np.float32)
     n_raw = int(np.count_nonzero(_in_window(view.raw_uv, window))) if not window.empty else 0
     idx = np.flatnonzero(_in_window(view.uv, window)) if not window.empty else np.zeros(0, int)
+    n_vox = int(idx.size)
     if idx.size:
         idx = idx[sor_mask(view.xyz[idx], neighbours, std_ratio)]
     if idx.size:
@@ -184,8 +190,8 @@ def lidar_depth(view: LidarView, window: Window, std_ratio: float = SOR_STD_RATI
         lin = v * window.width + u
         order = np.lexsort((-d, lin))  # per pixel the nearest written last: it wins
         depth.ravel()[lin[order]] = d[order]
-    conf = idx.size / n_raw if n_raw else 0.0
-    return LidarDepth(depth, float(min(conf, 1.0)), n_raw, int(idx.size), view.xyz[idx])
+    conf = idx.size / n_vox if n_vox else 0.0
+    return LidarDepth(depth, float(conf), n_raw, int(idx.size), view.xyz[idx], n_vox)
 
 
 # --- stereo depth in a crop ---------------------------------------------------------------------

@@ -177,7 +177,7 @@ class MidStrategy(LateStrategy):
     def _view(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, image_t_ns: int
               ) -> macf.LidarView:
         """The frame's obstacle points in the stereo image (at its time when poses allow).
-        ``N_raw`` counts the points the LiDAR path's water, hull and spray filters leave."""
+        Its points are the ones the LiDAR path's water, hull and spray filters leave."""
         poses = bundle.poses if self.options.motion_compensation else None
         try:
             return macf.lidar_view(frame.points, None, frame.t_ns, rig, image_t_ns, poses)
