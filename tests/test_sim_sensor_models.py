@@ -3,6 +3,7 @@ rendered with the daylight noise floor whose depth error grows with range square
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from edge.perception.stereo import StereoMatcher
@@ -69,3 +70,25 @@ def test_stereo_depth_error_on_rendered_pairs_grows_with_range_squared() -> None
     assert 1.5 <= slope <= 2.5, (slope, rms)
     sigma_d = rms * K.fx * baseline / z ** 2  # sigma_Z = Z^2 sigma_d / (f B)
     assert 0.05 < float(np.median(sigma_d)) < 2.0, sigma_d
+
+
+def test_a_small_targets_edges_are_area_sampled_and_nothing_around_it_changes() -> None:
+    """Area sampling touches only the pixels a target's edge crosses: their coverage is what
+    a render at twice the resolution gives, and the sea and sky beyond them are the very
+    pixels of the same view without the target (no box of averaged sea around it)."""
+    boat = [{"id": "s", "class": "sailing_boat", "course_deg": 45.0,
+             "position": {"north": 70.0, "east": 0.0}}]
+    view = render_view(world(boat), T0, CAM, LEVEL, K, seed=(1, 2))
+    empty = render_view(world([]), T0, CAM, LEVEL, K, seed=(1, 2))
+    assert view.coverage is not None
+    ys, xs = np.nonzero(view.coverage > 0)
+    assert 48 < max(np.ptp(ys), np.ptp(xs)) <= 160  # area-sampled at 2 x 2
+    k2 = Intrinsics(2 * K.fx, 2 * K.fy, (K.cx + 0.5) * 2 - 0.5, (K.cy + 0.5) * 2 - 0.5,
+                    2 * K.width, 2 * K.height)
+    fine = render_view(world(boat), T0, CAM, LEVEL, k2).mask >= 0
+    truth = fine.reshape(K.height, 2, K.width, 2).mean(axis=(1, 3))
+    assert np.abs(view.coverage - truth).max() < 1e-6
+    assert ((truth > 0) & (truth < 1)).sum() > 50  # plenty of mixed pixels were found
+    near = cv2.dilate((truth > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    diff = np.abs(view.image.astype(int) - empty.image.astype(int)).max(axis=2)
+    assert diff[~near].max() <= 2, int((diff[~near] > 2).sum())
