@@ -285,3 +285,30 @@ def test_object_cloud_thins_the_pixels_and_keeps_the_position(scene) -> None:
         err_thin = float(np.hypot(*(b.position[:2] - truth[:2])))
         assert err_thin < err_all + macf.VOXEL_M, (TARGETS[i]["id"], err_all, err_thin)
         assert b.shape.n_points == len(pts)
+
+
+def test_crops_sharing_rows_are_matched_in_one_band_with_the_same_depths(scene) -> None:
+    """stereo_depths runs SGBM once over the crops whose bands overlap in rows: each crop's
+    depth and C_S as its own band gives them."""
+    rig = _rig()
+    left, right = scene["left"].image, scene["right"].image
+    matcher = StereoMatcher("jetson_fast")
+    wins = [macf.object_crop(b, 0.1, W, H) for b in _truth_boxes(scene["left"])]
+    wins.append(macf.Window(10, 10, 10, 40))  # an empty crop keeps its place
+    together = macf.stereo_depths(left, right, wins, matcher, rig.focal_px, rig.baseline_m)
+    assert len(together) == len(wins)
+    assert together[-1].confidence == 0.0
+    for win, got in zip(wins[:-1], together[:-1], strict=True):
+        alone = macf.stereo_depth(left, right, win, matcher, rig.focal_px, rig.baseline_m)
+        assert got.depth.shape == alone.depth.shape
+        assert got.confidence == pytest.approx(alone.confidence, abs=0.03)
+        both = np.isfinite(got.depth) & np.isfinite(alone.depth)
+        assert both.mean() > 0.5 * np.isfinite(alone.depth).mean()
+        # SGBM's path costs see more of the image in the wider band: a pixel's disparity
+        # can move by a fraction of a pixel, the object's depth does not
+        assert np.mean(np.abs(got.disparity[both] - alone.disparity[both]) <= 1.0) > 0.9
+    for i, (win, got) in enumerate(zip(wins[:-1], together[:-1], strict=True)):
+        inner = macf.box_window(_truth_boxes(scene["left"])[i], W, H)
+        truth = float(np.median(scene["left"].depth[scene["left"].mask == i]))
+        depth = macf.robust_depth(macf._inner(got.depth, win, inner))
+        assert abs(depth - truth) < 0.04 * truth, (TARGETS[i]["id"], depth, truth)
