@@ -7,7 +7,9 @@ the cluster(s) those points belong to give the position, with the same box fit t
 path uses; the class is the LiDAR classifier's and the detector's fused
 (:func:`edge.perception.late_fusion.fuse_class`). Clusters no box claims stay LiDAR
 detections; boxes no LiDAR point supports become camera-only detections placed where the
-box's bottom edge meets the sea.
+box's bottom edge meets the sea. The 2D detector runs on the tick's thread pool (option
+``threads``; onnxruntime releases the GIL) while the tick's own thread does the LiDAR stage:
+``detect`` is timed in the detector's thread, ``detect_wait`` is what the tick waited for it.
 
 Levels, best first: ``late`` needs the master LiDAR's frame and an image of the first
 detection camera; ``lidar`` the master's frame; ``camera`` nothing (camera-only from
