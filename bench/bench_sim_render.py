@@ -5,8 +5,9 @@ and the packets, as the device does each revolution), the Ouster OS1-64 1024x10,
 camera (640x480: render and JPEG, as the device does each frame) and the side-by-side
 stereo pair (two 640x480 views and one 1280x480 JPEG). Every tree named runs in its own
 child process (its own ``simulators`` and ``edge`` first on ``sys.path``), pinned to one
-core with one OpenMP/OpenCV thread; the table gives the median ms per frame of each and
-the ratio of the first tree to this one.
+core with one OpenMP/OpenCV thread, in rounds that take every tree in turn; the table
+gives the median ms per frame of each (wall and CPU: CPU time is what a busy box inflates
+least) and the ratio of the first tree to this one.
 
 The usual "before" is the code before the honest sensor models (0c6f31b~1)::
 
@@ -32,7 +33,7 @@ CASES = ("xt32", "ouster", "camera_mono", "camera_stereo")
 T0 = 1_750_000_000 * 1_000_000_000
 
 
-def _child(tree: Path, frames: int) -> dict[str, dict[str, float]]:
+def _child(tree: Path, frames: int) -> dict[str, dict[str, list[float]]]:
     """Time every case with the code of ``tree`` (runs in a fresh interpreter)."""
     sys.path.insert(0, str(REPO))
     from bench.common import pin_one_core  # before ``tree`` shadows the packages
@@ -70,12 +71,11 @@ def _child(tree: Path, frames: int) -> dict[str, dict[str, float]]:
             fn(k)
             wall.append(time.perf_counter() - w0)
             cpu.append(time.process_time() - c0)
-        out[case] = {"wall_ms": 1e3 * statistics.median(wall),
-                     "cpu_ms": 1e3 * statistics.median(cpu)}
+        out[case] = {"wall_ms": [1e3 * x for x in wall], "cpu_ms": [1e3 * x for x in cpu]}
     return out
 
 
-def measure(tree: Path, frames: int) -> dict[str, dict[str, float]]:
+def measure(tree: Path, frames: int) -> dict[str, dict[str, list[float]]]:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     res = subprocess.run([sys.executable, __file__, "--child", str(tree), "--frames",
                           str(frames)], env=env, capture_output=True, text=True, check=False)
@@ -88,7 +88,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", type=Path, action="append", default=[],
                     help="an older checkout to time first (repeatable), e.g. a worktree")
-    ap.add_argument("--frames", type=int, default=15, help="frames timed per case")
+    ap.add_argument("--frames", type=int, default=8, help="frames timed per case and round")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds, each timing every tree in turn (a box whose load changes "
+                         "then weighs on every tree alike)")
     ap.add_argument("--child", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
@@ -98,10 +101,18 @@ def main() -> int:
     from bench.common import cpu_model
 
     trees = [*(p.resolve() for p in args.before), REPO]
-    results = {str(t): measure(t, args.frames) for t in trees}
+    runs: dict[str, dict[str, dict[str, list[float]]]] = {
+        str(t): {c: {"wall_ms": [], "cpu_ms": []} for c in CASES} for t in trees}
+    for _ in range(args.rounds):
+        for t in trees:
+            for case, times in measure(t, args.frames).items():
+                for key, values in times.items():
+                    runs[str(t)][case][key] += values
+    results = {t: {c: {k: statistics.median(v) for k, v in r.items()} for c, r in per.items()}
+               for t, per in runs.items()}
     names = [t.name if t != REPO else "this tree" for t in trees]
-    print(f"cpu: {cpu_model()}; one core, median of {args.frames} frames, ms per frame "
-          f"(wall / CPU)")
+    print(f"cpu: {cpu_model()}; one core, median of {args.rounds} x {args.frames} frames, "
+          f"ms per frame (wall / CPU)")
     print(f"{'case':14s}" + "".join(f"{n[:20]:>22s}" for n in names)
           + ("   first/this (CPU)" if len(trees) > 1 else ""))
     for case in CASES:
@@ -114,7 +125,8 @@ def main() -> int:
     dest = REPO / "bench" / "out" / "sim_render.json"
     dest.parent.mkdir(exist_ok=True)
     dest.write_text(json.dumps({"cpu": cpu_model(), "frames": args.frames,
-                                "ms_per_frame": results}, indent=2) + "\n")
+                                "rounds": args.rounds, "ms_per_frame": results},
+                               indent=2) + "\n")
     print(f"wrote {dest}")
     return 0
 
