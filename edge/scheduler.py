@@ -83,15 +83,21 @@ def choose_quality(ewma_costs: Mapping[str, float], budget_s: float, levels: Seq
 
     First version: ``ewma_costs["total"]`` is the smoothed cost measured at ``current``. Over
     the budget: one level down (cheaper). Under ``headroom`` of the budget: one level back
-    up. In between: stay. Together with the scheduler's dwell (several ticks at a level before
-    it is judged again) the gap between ``headroom`` and 1 is the hysteresis.
+    up, unless ``ewma_costs["above"]`` (what the better level would cost now: its cost when
+    it last ran, scaled by how much this level's cost changed since) is over the budget. In
+    between: stay. Together
+    with the scheduler's dwell (several ticks at a level before it is judged again) the gap
+    between ``headroom`` and 1 is the hysteresis.
     """
     total = ewma_costs.get("total")
     if total is None or not levels:
         return current
     if total > budget_s and current < len(levels) - 1:
         return current + 1
-    if total < headroom * budget_s and current > 0:
+    # the better level's cost as the scheduler expects it now (see Scheduler._adapt): no use
+    # going back up to a level that would be over the budget again (it would flap)
+    above = ewma_costs.get("above")
+    if total < headroom * budget_s and current > 0 and (above is None or above <= budget_s):
         return current - 1
     return current
 
@@ -255,6 +261,10 @@ class Scheduler:
         self.ewma: dict[str, float] = {}  # per stage and "total", over all ticks (seconds)
         self._level_ewma: float | None = None  # total cost at the current level only
         self._at_level = 0
+        # level left for a cheaper one -> [its cost then, the cheaper level's first cost]:
+        # the load may change, so the better level's cost now is guessed as its cost then
+        # times how the cheaper level's cost moved since (a load gone shows in both)
+        self._left: dict[int, list[float | None]] = {}
         self._errors_in_row = 0
         self.counters: Counter[str] = Counter()
         self.recent: deque[TickRecord] = deque(maxlen=ring)
@@ -459,12 +469,20 @@ class Scheduler:
         if self._at_level < self._dwell or self._level_ewma is None:
             return
         costs = {**self.ewma, "total": self._level_ewma}
+        above = self._left.get(self.quality - 1)
+        if above is not None:
+            if above[1] is None:
+                above[1] = self._level_ewma  # this level's cost when it began
+            if above[0] is not None and above[1]:
+                costs["above"] = above[0] * self._level_ewma / above[1]
         new = self._policy(costs, self.budget_s, self.levels, self.quality)
         new = min(max(int(new), 0), len(self.levels) - 1)
         if new != self.quality:
             _LOG.info("quality %s -> %s (cost %.1f ms, budget %.1f ms)",
                       self.levels[self.quality], self.levels[new], self._level_ewma * 1e3,
                       self.budget_s * 1e3)
+            if new > self.quality:
+                self._left[self.quality] = [self._level_ewma, None]
             self.quality = new
             self.counters["quality_changes"] += 1
             self._level_ewma = None

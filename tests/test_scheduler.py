@@ -398,3 +398,11 @@ def test_worker_thread_runs_in_order_and_cancels_on_shutdown():
     assert order == []
     with pytest.raises(RuntimeError):
         w.submit(order.append, 4)
+
+
+def test_quality_does_not_flap_back_to_a_level_that_stays_over_budget():
+    # full costs 250 ms, half 40 ms (under the 60 % headroom): without memory it would step
+    # back up every dwell and miss the deadline each time; it stays at half
+    qs = run_ticks({0: 0.25, 1: 0.04, 2: 0.02}.__getitem__, [40], ewma_alpha=0.5,
+                   dwell_ticks=5)
+    assert qs == [0] * 5 + [1] * 35
