@@ -312,3 +312,67 @@ def test_crops_sharing_rows_are_matched_in_one_band_with_the_same_depths(scene) 
         truth = float(np.median(scene["left"].depth[scene["left"].mask == i]))
         depth = macf.robust_depth(macf._inner(got.depth, win, inner))
         assert abs(depth - truth) < 0.04 * truth, (TARGETS[i]["id"], depth, truth)
+
+
+# --- what keeps mid's fused objects where the LiDAR measured them -------------------------------
+def test_fused_depth_keeps_the_lidar_where_the_stereo_saw_another_surface() -> None:
+    """A block-matched edge of a nearer boat (30 m) over LiDAR pixels of a ship at 95 m:
+    Eq. 8 would put 62.5 m there, where nothing is; past ``max_gap`` the LiDAR's stays."""
+    d_l = np.float32([[95.0, 95.0, np.nan]])
+    d_s = np.float32([[30.0, 96.0, 30.0]])
+    plain = macf.fuse_depth(d_l, d_s, 0.5, 0.5)
+    assert plain[0, 0] == pytest.approx(62.5)  # the paper's blend, unguarded
+    f = macf.fuse_depth(d_l, d_s, 0.5, 0.5, max_gap=3.0)
+    assert f[0, 0] == pytest.approx(95.0)  # disagreeing: the LiDAR's
+    assert f[0, 1] == pytest.approx(95.5)  # agreeing: Eq. 8
+    assert f[0, 2] == pytest.approx(30.0)  # stereo alone where there is no LiDAR
+
+
+def test_object_points_within_the_lidar_span_ignore_a_denser_nearer_surface() -> None:
+    """Most of a box's fused pixels are a nearer boat's stereo depths (20 m); the LiDAR put
+    the object at 60 m with a few pixels. The fused map's own nearest mode is the near boat;
+    within the LiDAR's span the object is the LiDAR's."""
+    rig = _rig()
+    win = macf.Window(300, 200, 340, 240)
+    crop = np.full((40, 40), 20.0, np.float32)
+    d_l = np.full((40, 40), np.nan, np.float32)
+    d_l[10:30:4, 10:30:4] = 60.0  # 25 LiDAR pixels
+    crop[np.isfinite(d_l)] = 60.0
+    span = macf.depth_span(d_l, win, win)
+    assert span == (60.0, 60.0)
+    free = macf.object_points(crop, win, win, rig)
+    anchored = macf.object_points(crop, win, win, rig, (55.0, 65.0))
+    near = np.asarray(rig.pose[1])
+    assert np.median(np.linalg.norm(free - near, axis=1)) < 25.0  # the nearer boat
+    assert len(anchored) == 25
+    assert np.linalg.norm(anchored - near, axis=1) == pytest.approx(60.0, rel=0.01)
+    assert macf.depth_span(np.full((4, 4), np.nan, np.float32), macf.Window(0, 0, 4, 4),
+                           macf.Window(0, 0, 4, 4)) is None
+
+
+def test_an_object_past_the_disparity_floor_has_no_stereo_depth(scene) -> None:
+    """The error model ``sigma_Z / Z = sigma_d / d`` gives the floor; an object past it (the
+    100 m ship: 5.6 px on this 0.75 m x 750 px pair, under a 7 px floor) has no stereo depth
+    at all, not the pixels that scatter over the floor; nearer ones keep theirs, and C_S
+    (Eq. 11: left-right inconsistent pixels) does not change."""
+    assert macf.disparity_floor(0.25, 0.05) == pytest.approx(5.0)
+    with pytest.raises(ValueError, match="max_rel_error"):
+        macf.disparity_floor(0.25, 0.0)
+    left, right = scene["left"], scene["right"]
+    boxes = _truth_boxes(left)
+    wins = [macf.object_crop(b, 0.1, W, H) for b in boxes]
+    sds = macf.stereo_depths(left.image, right.image, wins, StereoMatcher("jetson_fast"),
+                             FX, B)
+    max_m = FX * B / macf.disparity_floor(0.25, 0.25 / 7.0)  # 80 m
+    for i, (sd, win) in enumerate(zip(sds, wins, strict=True)):
+        box = macf.box_window(boxes[i], W, H)
+        cut = macf.stereo_within(sd, win, box, max_m)
+        assert cut.confidence == sd.confidence
+        before = macf.robust_depth(macf._inner(sd.depth, win, box))
+        if TARGETS[i]["id"] == "far":
+            assert before > 85.0  # it had one
+            per_pixel = np.where(sd.depth <= max_m, sd.depth, np.nan)
+            assert np.isfinite(macf.robust_depth(macf._inner(per_pixel, win, box)))
+            assert not np.isfinite(cut.depth).any()
+        else:
+            assert cut is sd

@@ -12,6 +12,7 @@ import pytest
 from edge.config import PerceptionConfig, StrategySpec, VesselConfig, validate_config
 from edge.errors import ConfigError
 from edge.messages import Bundle, ImageFrame, PointCloud
+from edge.perception.detection2d import Box2D
 from edge.plugins import build_registry
 from edge.strategy import StageClock
 from plugins.detectors.onnx_detector import make_detector
@@ -190,3 +191,50 @@ def test_threads_run_the_detector_beside_the_lidar_with_the_same_result(scene: d
             assert ("detect_wait" in clock.costs) == (s.options.threads > 1), clock.costs
         assert got[1], name
         assert got[1] == got[2], name
+
+
+def test_a_second_box_on_an_object_another_box_claimed_adds_nothing(
+        scene: dict, strategy: MidStrategy) -> None:
+    """Two boxes on the 60 m boat (the detector's box and a looser, weaker one): the first
+    claims its LiDAR cluster, the second is a duplicate and reports nothing (as late fusion
+    drops it), neither beside it nor as a camera-only target."""
+    from tests.test_macf import _truth_boxes
+
+    bundle = _bundle(scene)
+    frame = strategy.lidar_frame(bundle, StageClock())
+    x0, y0, x1, y1 = _truth_boxes(scene["left"])[1]
+    tight = Box2D(x0, y0, x1, y1, 0.9, 0, "motor_boat")
+    loose = Box2D(x0 - 4, y0 - 3, x1 + 4, y1 + 3, 0.5, 0, "motor_boat")
+    dets, used, none = strategy.fuse_stereo(bundle, frame, strategy.stereo, [tight, loose],
+                                            StageClock())
+    assert len(dets) == 1, dets
+    assert used
+    assert not none
+    centre = scene["centres"][1]
+    assert np.hypot(*(dets[0].position[:2] - centre[:2])) < 0.08 * 60.0
+
+
+FAR = [{"id": "far_ship", "class": "ship", "position": {"range": 150.0, "bearing_deg": 0},
+        "course_deg": 80.0, "size": {"length": 30.0, "width": 8.0, "height": 10.0}}]
+
+
+def test_past_the_stereo_floor_a_box_without_lidar_is_camera_only() -> None:
+    """A ship at 150 m on the 0.75 m x 750 px pair is 3.75 px of disparity, under the
+    5 px floor of a 5 % depth error at sigma_d 0.25 px: with no LiDAR point on it mid does
+    not report a stereo depth as a fused target; its box is a camera-only one."""
+    far = render_scene(FAR)
+    rig = _rig()
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": rig}, detectors={"detector": make_detector({})})
+    strategy = MidStrategy(spec)
+    bundle = _bundle(far)
+    empty = Bundle(bundle.t_ns, {"lidar_bow": _empty_cloud(bundle)}, None,
+                   images=bundle.images)
+    q = strategy.select_level(empty)
+    assert strategy.levels[q].name == "mid"
+    boxes = strategy.boxes(empty, rig, StageClock())
+    assert boxes, "the detector sees the ship"
+    dets = strategy.process(empty, q, StageClock())
+    assert dets, "the box still reports the ship, camera-only"
+    assert {d.source for d in dets} == {"camera"}, dets

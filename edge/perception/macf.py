@@ -304,6 +304,32 @@ def stereo_sigma_m(depth_m: float | np.ndarray, focal_px: float, baseline_m: flo
     return np.asarray(depth_m) ** 2 * sigma_d_px / (focal_px * baseline_m)
 
 
+def disparity_floor(sigma_d_px: float, max_rel_error: float) -> float:
+    """The smallest disparity (px) whose depth the error model puts within ``max_rel_error``
+    of itself (1 sigma): ``sigma_Z / Z = sigma_d / d``, so ``d >= sigma_d / max_rel_error``.
+
+    Below it a stereo depth is noise, and worse, biased: on the harness's 0.4 m x 700 px
+    pair matched at half resolution, targets at 105-140 m (true disparity 2-2.7 px) came
+    out at 2.0-2.4 px, 15-40 % far, at every tick."""
+    if max_rel_error <= 0:
+        raise ValueError("max_rel_error must be > 0")
+    return float(sigma_d_px / max_rel_error)
+
+
+def stereo_within(sd: StereoDepth, window: Window, box: Window, max_depth_m: float
+                  ) -> StereoDepth:
+    """The crop's stereo depth, or none at all when the object's (:func:`robust_depth` of
+    the box's pixels) lies past ``max_depth_m`` (its disparity under the floor,
+    :func:`disparity_floor`). The cut is per object, not per pixel: a hull's disparities
+    scatter about its true one, and a per-pixel floor keeps those just over it, a false mode
+    at the floor's depth. ``C_S`` is kept (Eq. 11 counts left-right inconsistent pixels)."""
+    z = robust_depth(_inner(sd.depth, window, box))
+    if not np.isfinite(z) or z <= max_depth_m:
+        return sd
+    return StereoDepth(np.full(sd.depth.shape, np.nan, np.float32), sd.disparity,
+                       sd.inconsistent, sd.confidence)
+
+
 # --- fusion -------------------------------------------------------------------------------------
 def fusion_weight(c_l: float, c_s: float) -> float:
     """Eq. 9, ``alpha = C_L / (C_L + C_S)``; 0.5 when neither has any confidence."""
@@ -311,14 +337,23 @@ def fusion_weight(c_l: float, c_s: float) -> float:
     return 0.5 if total <= 0 else float(c_l / total)
 
 
-def fuse_depth(d_l: np.ndarray, d_s: np.ndarray, c_l: float, c_s: float) -> np.ndarray:
+def fuse_depth(d_l: np.ndarray, d_s: np.ndarray, c_l: float, c_s: float,
+               max_gap: float | np.ndarray | None = None) -> np.ndarray:
     """Eq. 8 per pixel: ``alpha D_L + (1 - alpha) D_S`` where both maps have a depth, the one
-    that has it elsewhere, NaN where neither (a map marks "none" with NaN or 0)."""
+    that has it elsewhere, NaN where neither (a map marks "none" with NaN or 0).
+
+    ``max_gap`` (metres, a scalar or a map like ``d_l``): where both have a depth but differ
+    by more, they did not see the same surface (a block-matched edge of a nearer boat, a
+    mismatch) and the LiDAR's, measured at that pixel, is kept: a blend of a 30 m and a
+    95 m depth is a 70 m depth where nothing is."""
     a = fusion_weight(c_l, c_s)
     dl = np.asarray(d_l, np.float32)
     ds = np.asarray(d_s, np.float32)
     has_l, has_s = np.isfinite(dl) & (dl > 0), np.isfinite(ds) & (ds > 0)
     out = np.full(dl.shape, np.nan, np.float32)
+    if max_gap is not None:
+        with np.errstate(invalid="ignore"):
+            has_s &= ~(has_l & (np.abs(ds - dl) > max_gap))
     both = has_l & has_s
     out[both] = np.float32(a) * dl[both] + np.float32(1.0 - a) * ds[both]
     out[has_l & ~has_s] = dl[has_l & ~has_s]
@@ -405,11 +440,29 @@ def _inner(crop: np.ndarray, window: Window, inner: Window) -> np.ndarray:
     return out
 
 
-def object_points(fused: np.ndarray, window: Window, box: Window, rig: CameraRig
-                  ) -> np.ndarray:
+def depth_span(depth_crop: np.ndarray, window: Window, box: Window, min_pixels: int = 3
+               ) -> tuple[float, float] | None:
+    """The depth span ``(near, far)`` of the nearest dense mode of a map's pixels inside the
+    box (:func:`nearest_mode`), None with fewer than ``min_pixels`` of them: on ``D_L``, where
+    the LiDAR puts the object."""
+    z = _inner(depth_crop, window, box).ravel()
+    m = nearest_mode(z)
+    if np.count_nonzero(m) < min_pixels:
+        return None
+    return float(z[m].min()), float(z[m].max())
+
+
+def object_points(fused: np.ndarray, window: Window, box: Window, rig: CameraRig,
+                  span: tuple[float, float] | None = None) -> np.ndarray:
     """The object's body points (N, 3) from a fused crop: the pixels inside the box (not its
-    margin) in the nearest dense depth mode, back-projected."""
+    margin) in the nearest dense depth mode, back-projected. With ``span`` (the depths where
+    the LiDAR measured the object, :func:`depth_span` on ``D_L``, widened by the stereo's
+    error) only the pixels within it count: the stereo pixels of a nearer boat that overlaps
+    the box, or of the sea in front of it, are far more than a sparse LiDAR mode's pixels,
+    so the fused map's own nearest mode is theirs and the object is lost."""
     inside = _inner(fused, window, box)
+    if span is not None:
+        inside[~((inside >= span[0]) & (inside <= span[1]))] = np.nan
     mode = nearest_mode(inside.ravel()).reshape(inside.shape)
     pts, _ = backproject(np.where(mode, inside, np.nan), window, rig.model, rig.pose)
     return pts

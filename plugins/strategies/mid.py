@@ -46,6 +46,9 @@ from plugins.strategies.late import (
     LidarFrame,
 )
 
+# the object's depths reach this share of its LiDAR depth beyond the LiDAR mode's span
+SPAN_SHARE = 0.1
+
 
 class MidOptions(LateOptions):
     CAMERA_FIELDS: ClassVar[dict[str, str]] = {**LateOptions.CAMERA_FIELDS,
@@ -63,6 +66,12 @@ class MidOptions(LateOptions):
         "box", description="a fused object's position: the box fit of its points, the "
                            "PCA-K-Means centroid, or the PC1 extremity nearest the vessel")
     stereo_sigma_px: float = Field(0.25, gt=0.0, description="disparity noise, 1 sigma (px)")
+    stereo_max_error: float = Field(
+        0.05, gt=0.0, le=1.0,
+        description="the largest relative depth error (1 sigma, the error model's) a stereo "
+                    "depth may have to be used: an object whose disparity is below "
+                    "stereo_sigma_px / this has no stereo depth (0.4 m x 700 px: none past "
+                    "56 m)")
 
     def own_cameras(self) -> list[str]:
         return [self.stereo]
@@ -149,16 +158,27 @@ class MidStrategy(LateStrategy):
             proj = self._points_in(bundle, frame, rig, left.t_ns) if not frame.empty else None
         boxes = sorted(boxes, key=lambda b: -b.score)
         wins = [macf.object_crop(b, self.options.crop_margin, w, h) for b in boxes]
+        opts = self.options
+        floor = macf.disparity_floor(opts.stereo_sigma_px, opts.stereo_max_error)
+        stereo_max_m = rig.focal_px * rig.baseline_m / floor
         with clock.stage("stereo"):
             sds = macf.stereo_depths(left.image, right.image, wins, self.matcher,
                                      rig.focal_px, rig.baseline_m)
         for box, win, sd in zip(boxes, wins, sds, strict=True):
             inner = macf.box_window(box, w, h)
+            mine, taken = self._claim(frame, proj, box, used)
+            if taken:  # its LiDAR object is an earlier box's: a second box on it adds nothing
+                continue
+            sd = macf.stereo_within(sd, win, inner, stereo_max_m)
             with clock.stage("lidar_depth"):
                 ld = macf.lidar_depth(view, win)
+                span = self._lidar_span(ld, win, inner, rig)
             with clock.stage("fuse"):
-                fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
-                pts = macf.object_points(fused, win, inner, rig)
+                gap = 3.0 * macf.stereo_sigma_m(ld.depth, rig.focal_px, rig.baseline_m,
+                                                opts.stereo_sigma_px)
+                fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence,
+                                        np.maximum(gap, macf.VOXEL_M))
+                pts = macf.object_points(fused, win, inner, rig, span)
             with clock.stage("cluster"):
                 cloud = macf.object_cloud(pts)
                 if len(cloud.xyz) < 3:  # a speck: too few voxels for PCA, its pixels
@@ -167,7 +187,6 @@ class MidStrategy(LateStrategy):
             if found is None:
                 none.append((rig, box))
                 continue
-            mine = self._claim(frame, proj, box, used)
             used |= mine
             with clock.stage("measure_fused"):
                 out.append(self._detection(bundle, frame, rig, box, cloud, found, ld, sd,
@@ -196,18 +215,34 @@ class MidStrategy(LateStrategy):
             return project_points_at(frame.points, frame.t_ns, rig.model, rig.pose,
                                      image_t_ns, None)
 
-    def _claim(self, frame: LidarFrame, proj: Projection | None, box: Box2D, used: set[int]) -> set[int]:
-        """The clusters whose points are the box's nearest dense mode (as late fusion)."""
+    def _lidar_span(self, ld: macf.LidarDepth, win: macf.Window, inner: macf.Window,
+                    rig: CameraRig) -> tuple[float, float] | None:
+        """The depths the object may have when the LiDAR measured it in the box: its LiDAR
+        mode's span widened by twice the stereo error model there, and by a tenth of its
+        depth (the parts of a hull the LiDAR's rings missed: a deck, a cabin's far side)."""
+        span = macf.depth_span(ld.depth, win, inner, self.options.min_box_points)
+        if span is None:
+            return None
+        tol = max(2.0 * float(macf.stereo_sigma_m(span[1], rig.focal_px, rig.baseline_m,
+                                                  self.options.stereo_sigma_px)),
+                  SPAN_SHARE * span[1], macf.VOXEL_M)
+        return span[0] - tol, span[1] + tol
+
+    def _claim(self, frame: LidarFrame, proj: Projection | None, box: Box2D, used: set[int]
+               ) -> tuple[set[int], bool]:
+        """The clusters whose points are the box's nearest dense mode (as late fusion), and
+        whether that mode's clusters are all ``used`` already (the box is a duplicate)."""
         if proj is None:
-            return set()
+            return set(), False
         idx = box_point_indices(proj, (box.x0, box.y0, box.x1, box.y1))
         sel = idx[nearest_dense_mode(proj.depth[idx])] if len(idx) else idx
         if len(sel) < self.options.min_box_points:
-            return set()
+            return set(), False
         owner = frame.cluster_of(sel)
         ids, counts = np.unique(owner[owner >= 0], return_counts=True)
-        return {int(i) for i, c in zip(ids, counts, strict=True)
-                if c >= self.options.min_cluster_share * len(sel) and int(i) not in used}
+        mine = {int(i) for i, c in zip(ids, counts, strict=True)
+                if c >= self.options.min_cluster_share * len(sel)}
+        return mine - used, bool(mine) and mine <= used
 
     def _detection(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig, box: Box2D,
                    cloud: macf.ObjectCloud, found: macf.ObjectFit,
