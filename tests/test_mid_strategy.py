@@ -238,3 +238,25 @@ def test_past_the_stereo_floor_a_box_without_lidar_is_camera_only() -> None:
     dets = strategy.process(empty, q, StageClock())
     assert dets, "the box still reports the ship, camera-only"
     assert {d.source for d in dets} == {"camera"}, dets
+
+
+def test_a_box_on_part_of_a_hull_is_placed_with_the_lidar_object_it_claims(
+        scene: dict, strategy: MidStrategy) -> None:
+    """The detector boxed the left half of the 20 m ship at 100 m (a long hull is often
+    boxed in parts): its fused pixels are half the hull, the LiDAR cluster it claims is the
+    whole; the position is the whole object's (a half-hull's centre moves from tick to tick
+    with the box, and its track never confirms)."""
+    from tests.test_macf import _truth_boxes
+
+    bundle = _bundle(scene)
+    frame = strategy.lidar_frame(bundle, StageClock())
+    x0, y0, x1, y1 = _truth_boxes(scene["left"])[2]
+    half = Box2D(x0, y0, (x0 + x1) / 2, y1, 0.9, 0, "ship")
+    dets, used, _ = strategy.fuse_stereo(bundle, frame, strategy.stereo, [half], StageClock())
+    assert len(dets) == 1
+    assert used
+    whole = frame.detections[next(iter(used))]
+    centre = scene["centres"][2]
+    err = float(np.hypot(*(dets[0].position[:2] - centre[:2])))
+    assert err < np.hypot(*(whole.position[:2] - centre[:2])) + 1.0, (err, whole.position)
+    assert err < 2.0, dets[0].position

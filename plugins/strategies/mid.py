@@ -179,6 +179,8 @@ class MidStrategy(LateStrategy):
                 fused = macf.fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence,
                                         np.maximum(gap, macf.VOXEL_M))
                 pts = macf.object_points(fused, win, inner, rig, span)
+                if mine:  # the LiDAR's own measure of the object joins its fused pixels
+                    pts = np.concatenate([pts, *(frame.clusters[i].xyz for i in sorted(mine))])
             with clock.stage("cluster"):
                 cloud = macf.object_cloud(pts)
                 if len(cloud.xyz) < 3:  # a speck: too few voxels for PCA, its pixels
