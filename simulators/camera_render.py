@@ -170,15 +170,7 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         if x0 >= x1 or y0 >= y1:
             continue
         sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
-        pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
-        cv2.fillConvexPoly(sub, pts, 1, lineType=cv2.LINE_8, shift=4)
-        # The rasteriser also takes pixels the edges merely touch, all within a pixel's
-        # half-diagonal of the outline: a pixel whose 8 neighbours it took is inside, so only
-        # the ring left by an erosion needs the exact test of its centre.
-        ring = sub - cv2.erode(sub, _KERNEL3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        ry, rx = np.nonzero(ring)
-        out = ~_centres_inside(poly, rx + x0, ry + y0)
-        sub[ry[out], rx[out]] = 0
+        fill_face(sub, poly, x0, y0)
         ys, xs = np.nonzero(sub)
         idx, sface = _z_buffer((ys + y0) * w + (xs + x0), rays, nrm, facing, depth)
         depth[idx] = sface
@@ -297,6 +289,23 @@ def _area_sampled(img: np.ndarray, g: _Geometry, world: World, t_ns: int, centre
         img[:, idx] = fine.reshape(3, idx.size, s * s).mean(axis=2)
         cover[idx] = (gs.mask >= 0).reshape(idx.size, s * s).mean(axis=1)
     return cover.reshape(h, w)
+
+
+def fill_face(sub: np.ndarray, poly: np.ndarray, x0: int, y0: int) -> None:
+    """Set to 1 the pixels of ``sub`` (a window whose top-left pixel is ``x0``, ``y0``) whose
+    centres lie inside the convex image polygon ``poly``: what the renderer draws of a face.
+
+    The rasteriser also takes pixels the edges merely touch, all within a pixel's
+    half-diagonal of the outline: a pixel whose 8 neighbours it took is inside, so only the
+    ring left by an erosion needs the exact test of its centre."""
+    face = np.zeros_like(sub)
+    pts = np.round((poly - [x0, y0]) * 16).astype(np.int32)
+    cv2.fillConvexPoly(face, pts, 1, lineType=cv2.LINE_8, shift=4)
+    ring = face - cv2.erode(face, _KERNEL3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    ry, rx = np.nonzero(ring)
+    out = ~_centres_inside(poly, rx + x0, ry + y0)
+    face[ry[out], rx[out]] = 0
+    sub |= face
 
 
 def _centres_inside(poly: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:

@@ -73,11 +73,13 @@ def test_clustering_quick_runs_on_one_frame(tmp_path):
     res = {r["method"]: r for r in doc["results"]}
     assert set(res) == set(clustering.METHODS)
     grid = res["grid (default)"]
-    assert grid["objects"] == 6
-    assert grid["found"] >= 5
+    # six targets, five seen: the dark steel ship at 140 m is past the XT32's reach at 15 %
+    # reflectivity (simulators/lidar_physics.py)
+    assert grid["objects"] == 5
+    assert grid["found"] >= 4
     assert grid["ari"] > 0.9
     assert grid["rmse_m"] is not None
-    assert grid["matched"] >= 5
+    assert grid["matched"] >= 4
     assert (tmp_path / "clustering.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

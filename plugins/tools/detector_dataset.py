@@ -27,7 +27,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-import cv2
 import numpy as np
 
 from edge.perception.dataset import random_size
@@ -122,7 +121,7 @@ def silhouettes(world: Any, t_ns: int, centre: np.ndarray, rot: np.ndarray, k: A
     ``(n,)``, the image box of its corners ``(n, 4)`` (unclipped) and whether a corner lies
     behind the camera ``(n,)``."""
     from simulators.camera_lens import project
-    from simulators.camera_render import FACE_NORMALS, FACES, box_corners, target_boxes
+    from simulators.camera_render import FACE_NORMALS, FACES, box_corners, fill_face, target_boxes
 
     scene = world.scene(t_ns)
     n = len(world.targets)
@@ -158,8 +157,7 @@ def silhouettes(world: Any, t_ns: int, centre: np.ndarray, rot: np.ndarray, k: A
             continue
         sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
         for poly in polys:
-            cv2.fillConvexPoly(sub, np.round((poly - [x0, y0]) * 16).astype(np.int32), 1,
-                               lineType=cv2.LINE_8, shift=4)
+            fill_face(sub, poly, x0, y0)  # the pixels the renderer draws of each face
         area[label] = int(np.count_nonzero(sub))
     return area, np.concatenate([lo, hi], axis=1), behind
 
