@@ -26,6 +26,8 @@ PARTIAL_SHARE = 0.6  # a detection shorter than this share of its track saw only
 # visible centre along the face as the own ship passes; a velocity learned from that carried
 # its track off the quay at walking pace.
 STATIC_CLASSES = frozenset({"quay"})
+# A track a LiDAR-supported detection placed this recently is not moved by a camera-only one
+LIDAR_HOLD_S = 0.5
 
 
 @dataclass
@@ -105,9 +107,16 @@ class NearestTracker:
         matched_det: set[int] = set()
         if len(self._tracks) and len(detections):
             cost = np.linalg.norm(pred_ne[:, None, :] - det_ne[None, :, :], axis=2)
-            # a camera-only detection's range is metres uncertain: its gate widens with it
-            gate = np.maximum(self.cfg.gate_m, 3.0 * np.array([d.sigma_m for d in detections]))
+            # a camera-only detection's range is metres uncertain: its gate widens with it,
+            # up to a quarter of its range; and it never moves a track a LiDAR-supported
+            # detection placed moments ago (it is that obstacle's fragment, below)
+            slack = self._slack(detections, det_ne)
+            gate = np.maximum(self.cfg.gate_m, slack)
             cost = np.where(cost <= gate[None, :], cost, _BIG)
+            cam = np.array([d.source == "camera" for d in detections])
+            held = np.array([t.source != "camera" and (t_ns - t.t_ns) * _NS < LIDAR_HOLD_S
+                             for t in self._tracks])
+            cost[np.ix_(held, cam)] = _BIG
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] >= _BIG:
@@ -123,11 +132,12 @@ class NearestTracker:
         # box meets the sea, tens of metres uncertain far out).
         occupied = [*pred_ne]
         reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
+        slack = self._slack(detections, det_ne)
         for i, det in enumerate(detections):
             if i in matched_det:
                 continue
             if occupied and np.any(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)
-                                   < np.array(reach) + 3.0 * det.sigma_m):
+                                   < np.array(reach) + slack[i]):
                 continue
             occupied.append(det_ne[i])
             reach.append(self.cfg.fragment_m + det.length_m / 2)
@@ -155,6 +165,13 @@ class NearestTracker:
                 out.append(self._target(tr, own, status="T", t_ns=t_ns))
         self._tracks = alive
         return out
+
+    @staticmethod
+    def _slack(detections: list[GeoDetection], det_ne: np.ndarray) -> np.ndarray:
+        """Per detection, how far its range error may put it (3 sigma, at most a quarter of
+        its range): 0 for LiDAR-grade detections."""
+        sigma = np.array([d.sigma_m for d in detections], dtype=np.float64)
+        return np.minimum(3.0 * sigma, 0.25 * np.hypot(det_ne[:, 0], det_ne[:, 1]))
 
     def _correct(self, tr: _Track, t_ns: int, prev: np.ndarray, pred: np.ndarray,
                  ne: np.ndarray, det: GeoDetection, lat0: float, lon0: float) -> None:
