@@ -125,9 +125,21 @@ def test_demo_refuses_an_unknown_strategy_naming_the_known_ones(tmp_path):
 def test_demo_late_from_elsewhere_shows_the_level_and_feeds_targets(tmp_path):
     """`edge demo --strategy late` run outside the repository: the live table names the level
     of the latest report, and the plotter feed carries targets."""
+    import yaml
+
+    from edge.config import read_yaml
+    from simulators.demo import DEMO_CONFIG, ROOT, absolute_calibrations
+
     feed = tmp_path / "feed.nmea"
+    # the built-in configuration, with a budget a loaded 2-core box cannot step down from:
+    # the level here is the sensors' doing (the budget's is tests/test_scheduler.py's)
+    cfg = read_yaml(DEMO_CONFIG)
+    absolute_calibrations(cfg, ROOT)
+    cfg["fusion"]["budget_ms"] = 5000.0
+    (tmp_path / "edge.yaml").write_text(yaml.safe_dump(cfg))
     demo = subprocess.run([sys.executable, "-m", "edge.cli", "--log-level", "ERROR", "demo",
-                           "--strategy", "late", "--seconds", "6", "--feed", str(feed)],
+                           "--strategy", "late", "--seconds", "6", "--feed", str(feed),
+                           "--config", "edge.yaml"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=90)
     assert demo.returncode == 0, demo.stderr[-3000:]
     levels = [line.rsplit("level ", 1)[1] for line in demo.stdout.splitlines()
