@@ -45,15 +45,19 @@ class Boat:
     def __init__(self, tmp: Path, strategy: str) -> None:
         self.tmp = tmp
         self.stereo = strategy == "mid"
-        lidar, gps, gnss, nmea = (free_udp_port() for _ in range(4))
+        lidar, gps, gnss, nmea, mav = (free_udp_port() for _ in range(5))
         cam, st = free_udp_port(), free_udp_port()  # free numbers for the cameras' HTTP
         scen = read_yaml(DEMO_SCENARIO)
-        keep = {"lidar_bow", "gnss", "camera_bow"} | ({"stereo_bow"} if self.stereo else set())
+        # the autopilot's attitude levels the camera-only ranges (without it they are dropped
+        # past ~30 m: a degree of pitch is tens of metres at 100 m)
+        keep = {"lidar_bow", "gnss", "camera_bow", "autopilot"} | \
+            ({"stereo_bow"} if self.stereo else set())
         scen["devices"] = [d for d in scen["devices"] if d["name"] in keep]
         for d in scen["devices"]:
             d.update({"lidar_bow": {"target": f"127.0.0.1:{lidar}",
                                     "gps_target": f"127.0.0.1:{gps}"},
                       "gnss": {"target": f"127.0.0.1:{gnss}"},
+                      "autopilot": {"target": f"127.0.0.1:{mav}"},
                       "camera_bow": {"listen": f"127.0.0.1:{cam}"},
                       # 5 Hz, not 10: a 2-core box renders the pair and runs the daemon
                       "stereo_bow": {"listen": f"127.0.0.1:{st}", "fps": 5}}[d["name"]])
@@ -62,7 +66,7 @@ class Boat:
         registry = build_registry()
         cfg = with_strategy(cfg, strategy, registry.strategies.names())
         sensors = cfg["sensors"]
-        sensors.pop("autopilot")
+        sensors["autopilot"]["listen"] = f"127.0.0.1:{mav}"
         if not self.stereo:
             sensors.pop("stereo_bow")
         else:
@@ -259,7 +263,9 @@ def test_lidar_lost_leaves_camera_only_targets(boat):
     names = boat.ttm_names(t0)
     cam = [n for n in names if n.startswith("CAM")]
     assert cam, names
-    # every camera-only report near a real target (flat-sea range: within a fifth of it)
+    # every camera-only report near a real target: the flat-sea range from a camera 3.2 m up
+    # is within a fifth out to 100 m; beyond, a pixel of box bottom is 10+ m (the ship at
+    # 140 m): within half its range there
     truth = load_truth(boat.truth)
     reps = [r for r in boat.reports(t0) if r.name.startswith("CAM")]
     assert reps
@@ -267,7 +273,8 @@ def test_lidar_lost_leaves_camera_only_targets(boat):
     for r in reps:
         fits = [got for tid in truth.ids
                 if (got := footprint_distance(truth, tid, r.t_ns, r.lat, r.lon)) is not None]
-        near += any(d <= max(5.0, 0.2 * rng) for d, rng in fits)
+        near += any(d <= (max(5.0, 0.2 * rng) if rng <= 100.0 else 0.5 * rng)
+                    for d, rng in fits)
     assert near / len(reps) >= 0.8, (near, len(reps))
     boat.on_sim(boat.sim.start_device, "lidar_bow")
     boat.run_until(lambda st: Boat.level(st) == "late", timeout=25)

@@ -14,7 +14,7 @@ import pytest
 
 from edge.config import Mount, PerceptionConfig, StrategySpec, VesselConfig, validate_config
 from edge.errors import ConfigError
-from edge.messages import Bundle, ImageFrame, PointCloud
+from edge.messages import Bundle, ImageFrame, NavState, PointCloud
 from edge.perception.camera_model import CameraModel
 from edge.perception.camera_rig import mono_rig
 from edge.perception.detection2d import DEFAULT_DETECTOR_MODEL
@@ -134,7 +134,9 @@ def test_every_target_in_view_comes_out_fused_with_its_class_and_lidar_position(
 
 def test_without_the_lidar_the_boxes_come_out_camera_only_at_about_the_range(scene) -> None:
     s = strategy(scene)
-    level, dets = run(s, Bundle(scene["t"], {}, None, images={"eo": scene["image"]}))
+    # the own ship's roll and pitch measured (level here): camera-only ranges need them
+    nav = NavState(scene["t"], 63.44, 10.40, 0.0, 0.0, attitude_sensor="ins")
+    level, dets = run(s, Bundle(scene["t"], {}, nav, images={"eo": scene["image"]}))
     assert level == "camera"
     assert len(dets) == 3
     seen = set()

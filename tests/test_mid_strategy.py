@@ -11,7 +11,7 @@ import pytest
 
 from edge.config import PerceptionConfig, StrategySpec, VesselConfig, validate_config
 from edge.errors import ConfigError
-from edge.messages import Bundle, ImageFrame, PointCloud
+from edge.messages import Bundle, ImageFrame, NavState, PointCloud
 from edge.perception.detection2d import Box2D
 from edge.plugins import build_registry
 from edge.strategy import StageClock
@@ -224,12 +224,16 @@ def test_past_the_stereo_floor_a_box_without_lidar_is_camera_only() -> None:
     not report a stereo depth as a fused target; its box is a camera-only one."""
     far = render_scene(FAR)
     rig = _rig()
-    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False),
+    # camera-only ranges at 150 m from 3.4 m up are +-50 m even with the attitude measured:
+    # allowed here, where the point is what mid does past its stereo floor
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False,
+                                          camera_only_max_error=1.0),
                         PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
                         cameras={"stereo_bow": rig}, detectors={"detector": make_detector({})})
     strategy = MidStrategy(spec)
     bundle = _bundle(far)
-    empty = Bundle(bundle.t_ns, {"lidar_bow": _empty_cloud(bundle)}, None,
+    nav = NavState(bundle.t_ns, 63.44, 10.40, 0.0, 0.0, attitude_sensor="ins")
+    empty = Bundle(bundle.t_ns, {"lidar_bow": _empty_cloud(bundle)}, nav,
                    images=bundle.images)
     q = strategy.select_level(empty)
     assert strategy.levels[q].name == "mid"

@@ -21,6 +21,7 @@ a master tick (a camera-driven tick has ``clouds == {}``).
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -81,6 +82,10 @@ class LateOptions(LidarStrategyOptions):
     camera_only: bool = Field(True, description="report boxes without LiDAR support, placed "
                                                 "where their bottom edge meets the sea")
     camera_only_max_range_m: float = Field(CAMERA_MAX_RANGE_M, gt=0.0)
+    camera_only_max_error: float = Field(
+        0.3, gt=0.0, description="drop a camera-only detection whose range error (1 sigma) is "
+        "more than this share of its range: no target rather than one tens of metres off "
+        "(far out, or with roll and pitch assumed level)")
     min_box_points: int = Field(3, ge=1, description="LiDAR points a box needs to be fused")
     min_cluster_share: float = Field(
         0.25, gt=0.0, le=1.0, description="a cluster joins a box holding this share of its mode")
@@ -170,6 +175,12 @@ class LateStrategy(LidarStrategy):
         self.detector_failures: dict[str, int] = {}
         self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
         self._pool: ThreadPoolExecutor | None = None
+        self.counters: Counter[str] = Counter()
+
+    def status(self) -> dict[str, Any]:
+        """For the daemon's status (pipeline.strategy): what was refused or dropped."""
+        return {"images_refused": dict(self.refused),
+                "detector_failures": dict(self.detector_failures), **self.counters}
 
     @staticmethod
     def _detector_key(rig: CameraRig) -> str:
@@ -417,7 +428,8 @@ class LateStrategy(LidarStrategy):
                     ) -> list[Detection]:
         """Detections of boxes alone: bearing from the box, range from where its bottom edge
         meets the sea, ``sigma_m`` from that geometry; boxes that do not reach the sea (at
-        or above the horizon) or lie beyond ``camera_only_max_range_m`` are dropped."""
+        or above the horizon), lie beyond ``camera_only_max_range_m`` or whose range error is
+        over ``camera_only_max_error`` of their range are dropped."""
         out: list[Detection] = []
         for box in boxes:
             found = camera_only_position(box, rig, bundle.nav, self.spec.vessel.waterline_z,
@@ -427,6 +439,9 @@ class LateStrategy(LidarStrategy):
             p, sigma = found
             p = np.asarray(p, np.float64)
             dist = float(np.linalg.norm(p - np.asarray(rig.pose[1], np.float64)))
+            if sigma > self.options.camera_only_max_error * dist:
+                self.counters["camera_only_too_uncertain"] += 1
+                continue
             width = box.width / rig.model.fx * dist
             height = box.height / rig.model.fy * dist
             out.append(Detection(t_ns=bundle.t_ns, sensor=rig.name, position=p,
