@@ -1,5 +1,6 @@
 """ms per tick of the `lidar`, `late` and `mid` strategies on the same frames, stage by stage,
-on one core, against the `generic_x86` frame budget.
+on one core (serial, ``threads: 1``), against the `generic_x86` frame budget; then the tick
+on both cores with the 2D detector on its own thread (``threads: 2``, as the daemon runs it).
 
 One seeded harbour scenario is rendered once (the simulated XT32's packets through the
 `hesai_xt32` decoder, the bow camera's and the stereo pair's MJPEG parts through the `camera`
@@ -20,17 +21,20 @@ tick runs waits; a second one replaces it and the first is dropped. The daemon's
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import REPO, cpu_model  # noqa: E402
+from edge.pipeline import Pipeline  # noqa: E402
 from edge.scheduler import PROFILES  # noqa: E402
 from edge.strategy import StageClock  # noqa: E402
 
@@ -53,6 +57,50 @@ def dropped_at_rate(costs_s: list[float], period_s: float = PERIOD_S) -> int:
             dropped += pending is not None
             pending = cost
     return dropped
+
+
+def time_ticks(scene: Any, contenders: dict[str, Any], case_bundle: Any, threads: int
+               ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[float]],
+                          dict[str, dict[str, int]]]:
+    """Every contender over the scene's ticks: (stage costs, tick costs, levels run) by name,
+    the fusion strategies with ``threads`` threads per tick."""
+    stages: dict[str, dict[str, list[float]]] = {}
+    totals: dict[str, list[float]] = {}
+    levels: dict[str, dict[str, int]] = {}
+    for name, c in contenders.items():
+        spec = c.spec
+        if "threads" in type(spec.options).model_fields:
+            spec = dataclasses.replace(spec, options=spec.options.model_copy(
+                update={"threads": threads}))
+
+        def make(spec: Any = spec, c: Any = c) -> Pipeline:
+            return Pipeline(c.config, c.entry.factory(spec))
+
+        pipe = make()
+        streams = tuple(pipe.strategy.tick_streams)
+        # one untimed tick: models, tables and the allocator warm
+        first = next(b for t in scene.ticks
+                     if (b := case_bundle(scene, t, "all", streams)) is not None)
+        pipe.run_tick(first, 0, StageClock())
+        pipe = make()
+        st: dict[str, list[float]] = {}
+        tot: list[float] = []
+        lv: dict[str, int] = {}
+        for tick in scene.ticks:
+            bundle = case_bundle(scene, tick, "all", streams)
+            if bundle is None:
+                continue
+            clock = StageClock()
+            t0 = time.perf_counter()
+            report = pipe.run_tick(bundle, 0, clock)
+            tot.append(time.perf_counter() - t0)
+            lv[report.level] = lv.get(report.level, 0) + 1
+            for k, v in clock.costs.items():
+                st.setdefault(k, []).append(v)
+        stages[name], totals[name], levels[name] = st, tot, lv
+        print(f"{name} ({threads} thread{'s' if threads > 1 else ''}): {len(tot)} ticks, "
+              f"levels {lv}", flush=True)
+    return stages, totals, levels
 
 
 def main() -> int:
@@ -81,34 +129,11 @@ def main() -> int:
                 contenders[name] = Contender(name, registry, cal)
             except Exception as err:  # noqa: BLE001 - an unregistered strategy is a line
                 print(f"{name}: skipped ({err})")
-        stages: dict[str, dict[str, list[float]]] = {}
-        totals: dict[str, list[float]] = {}
-        levels: dict[str, dict[str, int]] = {}
-        with one_core() as note:
-            for name, c in contenders.items():
-                pipe = c.pipeline()
-                streams = tuple(pipe.strategy.tick_streams)
-                # one untimed tick: models, tables and the allocator warm
-                first = next(b for t in scene.ticks
-                             if (b := case_bundle(scene, t, "all", streams)) is not None)
-                pipe.run_tick(first, 0, StageClock())
-                pipe = c.pipeline()
-                st: dict[str, list[float]] = {}
-                tot: list[float] = []
-                lv: dict[str, int] = {}
-                for tick in scene.ticks:
-                    bundle = case_bundle(scene, tick, "all", streams)
-                    if bundle is None:
-                        continue
-                    clock = StageClock()
-                    t0 = time.perf_counter()
-                    report = pipe.run_tick(bundle, 0, clock)
-                    tot.append(time.perf_counter() - t0)
-                    lv[report.level] = lv.get(report.level, 0) + 1
-                    for k, v in clock.costs.items():
-                        st.setdefault(k, []).append(v)
-                stages[name], totals[name], levels[name] = st, tot, lv
-                print(f"{name}: {len(tot)} ticks, levels {lv}", flush=True)
+        with one_core() as note:  # serial: the stage costs add up to the tick
+            stages, totals, levels = time_ticks(scene, contenders, case_bundle, threads=1)
+        # both cores, the detector on its own thread beside the LiDAR stage (as the daemon
+        # runs it; there the event loop and, in the demo, the simulators share them too)
+        _, wall2, _ = time_ticks(scene, contenders, case_bundle, threads=2)
     budget_ms = PROFILES["generic_x86"].budget_ms
     names = list(totals)
     order: list[str] = []
@@ -137,10 +162,20 @@ def main() -> int:
         f"{rows[n]['over_budget']:>10d}" for n in names))
     print(f"{'dropped @10 Hz':<16}" + "".join(f"{rows[n]['dropped_at_10hz']:>10d}"
                                               for n in names))
+    two = {}
+    for n in names:
+        t = np.asarray(wall2[n]) * 1e3
+        two[n] = {"p50_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+                  "dropped_at_10hz": dropped_at_rate(list(t / 1e3))}
+    print("\nboth cores, threads: 2 (the detector beside the LiDAR stage)")
+    for label, key in (("total p50", "p50_ms"), ("total p99", "p99_ms")):
+        print(f"{label:<16}" + "".join(f"{two[n][key]:>10.1f}" for n in names))
+    print(f"{'dropped @10 Hz':<16}" + "".join(f"{two[n]['dropped_at_10hz']:>10d}"
+                                              for n in names))
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({"machine": cpu_model(), "note": note, "budget_ms": budget_ms,
-                               "ticks": args.ticks, "seed": args.seed, "strategies": rows},
-                              indent=1))
+                               "ticks": args.ticks, "seed": args.seed, "strategies": rows,
+                               "two_cores": two}, indent=1))
     print(f"\nwrote {OUT}")
     return 0
 
