@@ -107,8 +107,8 @@ class NearestTracker:
         matched_det: set[int] = set()
         if len(self._tracks) and len(detections):
             cost = np.linalg.norm(pred_ne[:, None, :] - det_ne[None, :, :], axis=2)
-            # a camera-only detection's range is metres uncertain: its gate widens with it,
-            # up to a quarter of its range; and it never moves a track a LiDAR-supported
+            # a camera-only detection's range is metres uncertain: its gate widens with it;
+            # and it never moves a track a LiDAR-supported
             # detection placed moments ago (it is that obstacle's fragment, below)
             slack = self._slack(detections, det_ne)
             gate = np.maximum(self.cfg.gate_m, slack)
@@ -168,10 +168,10 @@ class NearestTracker:
 
     @staticmethod
     def _slack(detections: list[GeoDetection], det_ne: np.ndarray) -> np.ndarray:
-        """Per detection, how far its range error may put it (3 sigma, at most a quarter of
-        its range): 0 for LiDAR-grade detections."""
-        sigma = np.array([d.sigma_m for d in detections], dtype=np.float64)
-        return np.minimum(3.0 * sigma, 0.25 * np.hypot(det_ne[:, 0], det_ne[:, 1]))
+        """Per detection, how far its range error may put it (3 sigma; the strategies drop
+        camera-only detections whose sigma is over 30 % of their range): 0 for LiDAR-grade
+        detections."""
+        return 3.0 * np.array([d.sigma_m for d in detections], dtype=np.float64)
 
     def _correct(self, tr: _Track, t_ns: int, prev: np.ndarray, pred: np.ndarray,
                  ne: np.ndarray, det: GeoDetection, lat0: float, lon0: float) -> None:

@@ -147,17 +147,17 @@ def test_a_camera_only_detection_joins_the_track_its_range_error_allows():
 
 
 def test_a_camera_only_detection_never_moves_a_track_the_lidar_holds():
-    """Far out a camera-only range is tens of metres uncertain (sigma 80 m at 250 m): its gate
-    is capped at a quarter of its range, and a track a LiDAR detection placed moments ago is
-    not pulled by it (it is that obstacle's fragment)."""
+    """Far out a camera-only range is tens of metres uncertain (sigma 80 m at 230 m): a track
+    a LiDAR detection placed moments ago is not pulled by it (it is that obstacle's
+    fragment)."""
     tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(4):
         out = tr.update(k * 100_000_000, OWN, [det(200, 0), cam_det(230, 0, 80.0)])
     assert len(out) == 1
     assert out[0].source == "lidar"
     assert math.isclose(out[0].range_m, 200.0, abs_tol=0.5)
-    # 80 m off at 200 m: beyond a quarter of its range from any track, a target of its own
+    # 80 m off with sigma 10 m: beyond its 3 sigma from any track, a target of its own
     tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(4):
-        out = tr2.update(k * 100_000_000, OWN, [det(120, 0), cam_det(200, 0, 80.0)])
+        out = tr2.update(k * 100_000_000, OWN, [det(120, 0), cam_det(200, 0, 10.0)])
     assert len(out) == 2
