@@ -111,7 +111,7 @@ def test_distorted_stereo_rectified_by_the_driver_from_a_calibration_file(tmp_pa
             url=sim.url, side_by_side=True, calibration=cal, stall_s=3.0)))
         st = asyncio.create_task(sim.run())
         try:
-            frames = await frames_from(drv, 2)
+            frames = await frames_from(drv, 5)
         finally:
             st.cancel()
             sim.close()
@@ -119,18 +119,14 @@ def test_distorted_stereo_rectified_by_the_driver_from_a_calibration_file(tmp_pa
 
     frames, sim, drv = asyncio.run(main())
     rect = drv.notes["rectification"]
-    left = next(f for f in reversed(frames) if f.sensor.endswith("/left"))
-    right = next(f for f in reversed(frames)
-                 if f.sensor.endswith("/right") and f.frame_id == left.frame_id)
-    truth = sim.render(left.t_ns)  # type: ignore[attr-defined]
     # ground truth carried into the rectified image the way the driver carries pixels (the
     # rectifying rotation is the identity for this pair, so z-depth is unchanged)
     m1 = drv.rectifier.stereo._rectify()["map1"]  # type: ignore[union-attr]
-    mask = cv2.remap(truth[0].mask.astype(np.float32), m1[0], m1[1], cv2.INTER_NEAREST,
-                     borderValue=-1)
-    depth = cv2.remap(truth[0].depth, m1[0], m1[1], cv2.INTER_NEAREST)
     matcher = StereoMatcher(SgbmParams(num_disparities=64, block_size=5),
                             focal_px=rect["focal_px"], baseline_m=rect["baseline_m"])
+    pairs = [(f, r) for f in frames if f.sensor.endswith("/left")
+             for r in frames if r.sensor.endswith("/right") and r.frame_id == f.frame_id]
+    assert len(pairs) >= 3
 
     def depth_error(res: object, mask: np.ndarray, depth: np.ndarray) -> float:
         inner = cv2.erode((mask == 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
@@ -138,7 +134,16 @@ def test_distorted_stereo_rectified_by_the_driver_from_a_calibration_file(tmp_pa
         assert ok.sum() > 0.3 * inner.sum()
         return float(np.median(res.depth[ok] / depth[ok])) - 1.0  # type: ignore[attr-defined]
 
-    rectified = depth_error(matcher.compute(left.image, right.image), mask, depth)
-    # within 5 % as the issue asks; in fact within 3 %: the images not rectified but taken
-    # with the rectified focal length would be off by 800 / 777 px and the lens' distortion
-    assert abs(rectified) < 0.03, rectified
+    errors = []
+    for left, right in pairs:
+        truth = sim.render(left.t_ns)  # type: ignore[attr-defined]
+        mask = cv2.remap(truth[0].mask.astype(np.float32), m1[0], m1[1], cv2.INTER_NEAREST,
+                         borderValue=-1)
+        depth = cv2.remap(truth[0].depth, m1[0], m1[1], cv2.INTER_NEAREST)
+        errors.append(depth_error(matcher.compute(left.image, right.image), mask, depth))
+    # the median over the pairs: the sensor noise of one pair (1.5 DN in daylight) moves a
+    # plain hull's depth by several %; within 5 % as the issue asks; in fact within 3 %: the
+    # images not rectified but taken with the rectified focal length would be off by
+    # 800 / 777 px and the lens' distortion
+    rectified = float(np.median(errors))
+    assert abs(rectified) < 0.03, errors
