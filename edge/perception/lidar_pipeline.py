@@ -96,19 +96,30 @@ def sea_level(xyz: np.ndarray, intensity: np.ndarray, cfg: LidarPerceptionConfig
 CREST_MARGIN_M = 0.2  # above the highest water returns measured: crests between the beams
 
 
+def obstacle_mask(xyz: np.ndarray, intensity: np.ndarray, cfg: LidarPerceptionConfig,
+                  vessel: VesselConfig, nav: NavState | None) -> np.ndarray:
+    """The points of one body-frame cloud an obstacle can be made of: in range, off the own
+    hull, not the sea (:func:`sea_level`), not spray."""
+    keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
+    if vessel.hull_box is not None:
+        keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
+    sea = sea_level(xyz, intensity, cfg, vessel, nav)
+    keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m, cfg.water_intensity_max,
+                        sea.below_m, sea.roll_rad, sea.pitch_rad, sea.crest_m)
+    keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
+    return np.asarray(keep, dtype=bool)
+
+
 def segment(
     xyz: np.ndarray, intensity: np.ndarray, cfg: LidarPerceptionConfig, vessel: VesselConfig,
     nav: NavState | None, clock: StageClock, voxel_scale: float = 1.0,
+    keep: np.ndarray | None = None,
 ) -> list[Cluster]:
-    """The obstacle clusters of one body-frame cloud, in label order."""
+    """The obstacle clusters of one body-frame cloud, in label order; ``keep`` is its
+    :func:`obstacle_mask` when the caller has it already."""
     with clock.stage("filter"):
-        keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
-        if vessel.hull_box is not None:
-            keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
-        sea = sea_level(xyz, intensity, cfg, vessel, nav)
-        keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m, cfg.water_intensity_max,
-                            sea.below_m, sea.roll_rad, sea.pitch_rad, sea.crest_m)
-        keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
+        if keep is None:
+            keep = obstacle_mask(xyz, intensity, cfg, vessel, nav)
         xyz, intensity = xyz[keep], intensity[keep]
     with clock.stage("voxel"):
         vox = voxel_downsample(xyz, intensity, cfg.voxel_m * voxel_scale)

@@ -37,7 +37,6 @@ from edge.messages import Bundle, Detection, ImageFrame
 from edge.perception.camera_rig import CameraRig
 from edge.perception.cluster import Cluster
 from edge.perception.detection2d import Box2D
-from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
 from edge.perception.late_fusion import (
     CAMERA_MAX_RANGE_M,
     camera_only_position,
@@ -45,7 +44,7 @@ from edge.perception.late_fusion import (
     fuse_class,
     nearest_dense_mode,
 )
-from edge.perception.lidar_pipeline import detections_from, sea_level, segment
+from edge.perception.lidar_pipeline import detections_from, obstacle_mask, segment
 from edge.perception.obstacles import measure_cluster
 from edge.perception.projection import (
     Projection,
@@ -234,15 +233,8 @@ class LateStrategy(LidarStrategy):
         xyz, intensity = self._to_body(bundle, clock)
         cfg, vessel = self.spec.perception.lidar, self.spec.vessel
         with clock.stage("obstacle_points"):
-            keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
-            if vessel.hull_box is not None:
-                keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
-            sea = sea_level(xyz, intensity, cfg, vessel, bundle.nav)
-            keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m,
-                                cfg.water_intensity_max, sea.below_m, sea.roll_rad,
-                                sea.pitch_rad, sea.crest_m)
-            keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
-        clusters = segment(xyz, intensity, cfg, vessel, bundle.nav, clock)
+            keep = obstacle_mask(xyz, intensity, cfg, vessel, bundle.nav)
+        clusters = segment(xyz, intensity, cfg, vessel, bundle.nav, clock, keep=keep)
         sensor = "+".join(sorted(bundle.clouds))
         with clock.stage("measure"):
             dets = detections_from(clusters, bundle.t_ns, sensor, self.classifier)

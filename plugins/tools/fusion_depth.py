@@ -34,18 +34,9 @@ def _bin_names() -> list[str]:
 
 def obstacle_mask(xyz: np.ndarray, intensity: np.ndarray, config: Config, nav: Any) -> np.ndarray:
     """The LiDAR path's filters: the points an obstacle can be made of."""
-    from edge.perception.filters import box_mask, range_mask, spray_mask, water_mask
-    from edge.perception.lidar_pipeline import sea_level
+    from edge.perception.lidar_pipeline import obstacle_mask as mask
 
-    cfg, vessel = config.strategy.perception.lidar, config.strategy.vessel
-    keep = range_mask(xyz, cfg.min_range_m, cfg.max_range_m)
-    if vessel.hull_box is not None:
-        keep &= ~box_mask(xyz, vessel.hull_box.min, vessel.hull_box.max)
-    sea = sea_level(xyz, intensity, cfg, vessel, nav)
-    keep &= ~water_mask(xyz, intensity, sea.level_z, sea.band_m, cfg.water_intensity_max,
-                        sea.below_m, sea.roll_rad, sea.pitch_rad, sea.crest_m)
-    keep &= ~spray_mask(xyz, intensity, cfg.spray_radius_m, cfg.water_intensity_max)
-    return np.asarray(keep, bool)
+    return mask(xyz, intensity, config.strategy.perception.lidar, config.strategy.vessel, nav)
 
 
 class DepthTable:
