@@ -69,7 +69,7 @@ class Harness:
                      "lidar_listen": f"127.0.0.1:{self.lidar_port}",
                      "imu_listen": f"127.0.0.1:{self.aux_port}"}
         # the demo configuration's bow camera, served by a simulated one on a free port
-        camera_port = free_udp_port()
+        camera_port = self.camera_port = free_udp_port()
         camera = {**cfg["sensors"]["camera_bow"],
                   "url": f"http://127.0.0.1:{camera_port}/stream"}
         scen["devices"] = [d for d in scen["devices"] if d["sim"] != "camera"] + [{
@@ -110,6 +110,18 @@ class Harness:
         return self._spawn("simulate", str(self.scenario), "--speed", str(self.speed),
                            "--seconds", str(seconds), "--truth", str(self.truth),
                            log="sim.log")
+
+    def wait_listening(self, port: int, timeout: float = 20.0) -> None:
+        """Until the simulator's TCP server (the camera's HTTP) on ``port`` accepts."""
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                return
+            except OSError:
+                if time.monotonic() > end:
+                    raise AssertionError(f"nothing listens on {port}\n{self.logs()}") from None
+                time.sleep(0.1)
 
     def start_daemon(self) -> subprocess.Popen[bytes]:
         return self._spawn("run", "-c", str(self.config), log="daemon.log")
@@ -198,6 +210,9 @@ def check_plotter_feed(harness: Harness, seconds: float, classes: bool = False
     """Run simulator + daemon; every target in the feed within 3 m, one number each, TTM
     consistent with TLL and own ship. Returns {target: (reports, worst error m)}."""
     harness.start_sim(seconds=seconds + 20)
+    # the camera restarting because it came up before its simulator served is not what the
+    # restart count below is about
+    harness.wait_listening(harness.camera_port)
     harness.start_daemon()
     sentences = harness.collect(seconds)
     assert sentences, harness.logs()
