@@ -226,7 +226,9 @@ def test_each_strategy_reaches_the_plotter(boat, best):
     t0 = time.time_ns()
     boat.run_until(lambda st: True, timeout=30, at_least=12.0)
     t1 = time.time_ns()
-    s = boat.score(t0, t1)
+    # 5 m, as tests/test_attitude_sources.py: the harbour's targets reach 140 m, where a
+    # stereo-placed hull's 3-4 % of range is past a fixed 3 m
+    s = boat.score(t0, t1, match_m=5.0)
     assert s.recall >= 0.75, s.table()
     assert s.phantom_tracks <= 1, (s.table(), s.phantoms)
     ran = Counter(lv for t, lv in boat.levels if t >= t0)
