@@ -213,6 +213,113 @@ def test_detector_failure_on_an_image_loses_the_boxes_not_the_tick(scene, caplog
     assert sum("illegal memory" in r.getMessage() for r in caplog.records) == 1
 
 
+# -- the camera work pipelined (pipeline: previous | threaded) ---------------------------------
+
+YAW_DEG = 5.0  # the own ship turns this much between two ticks 100 ms apart
+
+
+def turning_poses(t0: int, t1: int) -> Any:
+    """Own-ship poses turning YAW_DEG from ``t0`` to ``t1`` (level, at the origin)."""
+    rate = np.radians(YAW_DEG) / (t1 - t0)
+
+    def poses(t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = (np.asarray(t_ns, np.int64) - t0) * rate
+        c, s = np.cos(a), np.sin(a)
+        rot = np.zeros((len(a), 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
+        rot[:, 2, 2] = 1.0
+        return rot, np.zeros((len(a), 3))
+
+    return poses
+
+
+def turned_tick(scene: dict[str, Any], t1: int, image: ImageFrame, poses: Any) -> Bundle:
+    """The same world 100 ms later, seen from the own ship turned YAW_DEG: the LiDAR frame
+    of ``t1`` (the scene's points in the turned body frame) and ``image``."""
+    a = np.radians(YAW_DEG)
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    c = scene["cloud"]
+    xyz = (c.xyz.astype(np.float64) @ rz).astype(np.float32)  # body(t0) -> body(t1)
+    n = len(xyz)
+    cloud = PointCloud(c.sensor, t1, xyz, np.full(n, t1, np.int64), c.intensity, c.channel,
+                       c.return_id)
+    return Bundle(t1, {"lidar_bow": cloud}, None, images={"eo": image}, poses=poses)
+
+
+def test_pipelined_late_fuses_the_previous_image_projected_at_its_own_time(scene) -> None:
+    t0, t1 = scene["t"], scene["t"] + 100_000_000
+    poses = turning_poses(t0, t1)
+    first = Bundle(t0, {"lidar_bow": scene["cloud"]}, None, images={"eo": scene["image"]},
+                   poses=poses)
+    _, want = run(strategy(scene), first)
+    s = strategy(scene, pipeline="previous")
+    level, dets = run(s, first)
+    # the first tick has no finished camera result: the LiDAR's detections, nothing fused
+    assert level == "late"
+    assert dets
+    assert all(d.source == "lidar" for d in dets)
+    # 100 ms later the camera sees black (no boxes): this tick fuses the previous image's
+    # boxes, with the LiDAR points moved back to that image's time (5 deg of turn off)
+    dark = ImageFrame("eo", t1, np.zeros_like(scene["image"].image), "bgr8", frame_id=8)
+    level, dets = run(s, turned_tick(scene, t1, dark, poses))
+    assert level == "late"
+    a = np.radians(YAW_DEG)
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    assert len(dets) == len(want) == 3
+    for w in want:
+        expect = w.position @ rz  # where the turned ship sees it
+        d = min(dets, key=lambda d: float(np.linalg.norm(d.position - expect)))
+        assert d.source == "fused"
+        assert d.class_name == w.class_name
+        assert np.linalg.norm(d.position[:2] - expect[:2]) < 0.01 * np.hypot(*expect[:2])
+    # a box without LiDAR support from the earlier image: placed from that image, levelled
+    # with its own tick's attitude, then moved to this tick's (turned) body frame
+    nav = NavState(t0, 63.44, 10.40, 0.0, 0.0, attitude_sensor="ins")
+    boxes = s.boxes(first, scene["rig"], StageClock())
+    then = s.camera_only(first, scene["rig"], boxes, (t0, nav))
+    now = s.camera_only(turned_tick(scene, t1, dark, poses), scene["rig"], boxes, (t0, nav))
+    assert len(then) == len(now) == 3
+    for a_, b_ in zip(then, now, strict=True):
+        assert np.allclose(a_.position @ rz, b_.position, atol=1e-3)
+        assert b_.t_ns == t1
+    # the tick after uses the dark image's result: no box, the LiDAR alone
+    dark2 = ImageFrame("eo", t1 + 100_000_000, dark.image, "bgr8", frame_id=9)
+    _, dets = run(s, Bundle(t1 + 100_000_000, {"lidar_bow": scene["cloud"]}, None,
+                            images={"eo": dark2}))
+    assert all(d.source == "lidar" for d in dets)
+    st = s.status()
+    assert st["camera_results_used"] == 2
+    assert st["camera_results_pending"] == 1
+
+
+def test_pipelined_late_drops_a_stale_result_and_threaded_never_waits(scene) -> None:
+    counting = CountingDetector(scene["detector"])
+    s = strategy(scene, detector=counting, pipeline="threaded")
+    t = scene["t"]
+    for k in range(3):  # a 10 Hz camera, the worker let finish between the ticks
+        img = ImageFrame("eo", t + k * 100_000_000, scene["image"].image, "bgr8", frame_id=k)
+        run(s, Bundle(img.t_ns, {"lidar_bow": scene["cloud"]}, None, images={"eo": img}))
+        s.camera_worker.wait_idle(60.0)
+    _, dets = run(s, Bundle(t + 300_000_000, {"lidar_bow": scene["cloud"]}, None,
+                            images={"eo": ImageFrame("eo", t + 300_000_000,
+                                                     scene["image"].image, "bgr8",
+                                                     frame_id=3)}))
+    assert sum(d.source == "fused" for d in dets) == 3
+    # the camera stalls 1 s: its last result (frame 3) is ten intervals old for this tick
+    s.camera_worker.wait_idle(60.0)
+    late = t + 1_300_000_000
+    _, dets = run(s, Bundle(late, {"lidar_bow": scene["cloud"]}, None,
+                            images={"eo": ImageFrame("eo", late, scene["image"].image, "bgr8",
+                                                     frame_id=4)}))
+    assert all(d.source == "lidar" for d in dets)
+    s.camera_worker.wait_idle(60.0)
+    st = s.status()
+    assert st["camera_results_too_old"] == 1
+    assert st["camera_results_used"] == 3
+    assert counting.runs == 5  # every frame detected once, on the worker
+    assert st.get("camera_frames_skipped_busy", 0) == 0
+
+
 # -- edge check-config on the late options ----------------------------------------------------
 
 CAMINFO = """image_width: 640

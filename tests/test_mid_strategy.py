@@ -264,3 +264,50 @@ def test_a_box_on_part_of_a_hull_is_placed_with_the_lidar_object_it_claims(
     err = float(np.hypot(*(dets[0].position[:2] - centre[:2])))
     assert err < np.hypot(*(whole.position[:2] - centre[:2])) + 1.0, (err, whole.position)
     assert err < 2.0, dets[0].position
+
+
+def _pipelined(pipeline: str) -> MidStrategy:
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False,
+                                          pipeline=pipeline),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": _rig()}, detectors={"detector": make_detector({})})
+    return MidStrategy(spec)
+
+
+def _later(bundle: Bundle, k: int) -> Bundle:
+    """The bundle's frames k ticks (100 ms each) later: the same LiDAR frame and pair, new
+    frame ids (a still scene, no poses)."""
+    dt = k * 100_000_000
+    images = {s: ImageFrame(s, f.t_ns + dt, f.image, "bgr8", frame_id=f.frame_id + k)
+              for s, f in bundle.images.items()}
+    return Bundle(bundle.t_ns + dt, bundle.clouds, None, images=images)
+
+
+def _positions(dets: list) -> list[tuple[float, ...]]:
+    return sorted(tuple(np.round(d.position, 3)) for d in dets if d.source == "fused")
+
+
+@pytest.mark.parametrize("pipeline", ["previous", "threaded"])
+def test_pipelined_mid_fuses_the_previous_pairs_crops_off_the_tick(
+        scene: dict, strategy: MidStrategy, pipeline: str) -> None:
+    """The detector and the crops' SGBM leave the tick: the tick after the pair's fuses the
+    same detections inline mode gives, and its own stages hold neither."""
+    bundle = _bundle(scene)
+    want = _positions(strategy.process(bundle, strategy.select_level(bundle), StageClock()))
+    assert len(want) == 3
+    s = _pipelined(pipeline)
+    q = s.select_level(bundle)
+    assert s.levels[q].name == "mid"
+    first = s.process(bundle, q, StageClock())
+    assert all(d.source == "lidar" for d in first)  # no finished camera result yet
+    if pipeline == "threaded":
+        s.camera_worker.wait_idle(60.0)  # a tick never waits: let the worker finish here
+    clock = StageClock()
+    got = s.process(_later(bundle, 1), q, clock)
+    assert _positions(got) == want
+    assert len(got) == 3  # nothing beside the three fused targets
+    assert not {"detect", "detect_wait", "stereo"} & set(clock.costs), clock.costs
+    assert {"lidar_depth", "fuse", "cluster"} <= set(clock.costs)
+    assert s.status()["camera_results_used"] == 1
+    s.camera_worker.wait_idle(60.0)
+    s.camera_worker.close()

@@ -11,6 +11,14 @@ box's bottom edge meets the sea. The 2D detector runs on the tick's thread pool 
 ``threads``; onnxruntime releases the GIL) while the tick's own thread does the LiDAR stage:
 ``detect`` is timed in the detector's thread, ``detect_wait`` is what the tick waited for it.
 
+With ``pipeline: threaded`` (or ``previous``) the detector is off the tick altogether
+(:mod:`edge.camera_worker`): each image's boxes are found on a worker thread from the tick
+that first holds the image, and a tick fuses its LiDAR frame with the freshest finished boxes,
+the points projected at that image's own time, camera-only positions levelled with the nav of
+the image's own tick and moved to the bundle's time. ``inline`` (the default) detects in the
+tick as above. The ``camera`` level (no LiDAR) always detects in the tick: there is nothing to
+overlap with, and its ticks are the camera's own frames.
+
 Levels, best first: ``late`` needs the master LiDAR's frame and an image of the first
 detection camera; ``lidar`` the master's frame; ``camera`` nothing (camera-only from
 whatever images the bundle has). The strategy is not told which sensor is the master, so
@@ -30,10 +38,11 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 
+from edge.camera_worker import CameraMode, CameraResult, CameraWorker
 from edge.config import StrategySpec
 from edge.equip import DetectorRef
 from edge.hookspecs import hookimpl
-from edge.messages import Bundle, Detection, ImageFrame
+from edge.messages import Bundle, Detection, ImageFrame, NavState
 from edge.perception.camera_rig import CameraRig
 from edge.perception.cluster import Cluster
 from edge.perception.detection2d import Box2D
@@ -45,6 +54,7 @@ from edge.perception.late_fusion import (
     nearest_dense_mode,
 )
 from edge.perception.lidar_pipeline import detections_from, obstacle_mask, segment
+from edge.perception.motion import to_time
 from edge.perception.obstacles import measure_cluster
 from edge.perception.projection import (
     Projection,
@@ -64,6 +74,26 @@ CONTAINED_SLACK_SHARE = 0.1
 LIDAR_NEED = "lidar"  # the master LiDAR's frame, in the levels' needs (see the module doc)
 # started detections of one tick: camera name -> (its job, the clock it is timed on)
 Detections = dict[str, tuple["Future[list[Box2D]]", StageClock]]
+
+
+@dataclass(frozen=True)
+class CameraJob:
+    """What a camera frame's job needs: its rig, the frames (one image, or a stereo pair's
+    left and right) and the nav state of the tick that started it (the attitude at about
+    the image's time, for camera-only ranges)."""
+
+    kind: str  # "boxes" or, for mid, "stereo"
+    rig: CameraRig
+    frames: tuple[ImageFrame, ...]
+    nav: NavState | None
+
+
+@dataclass(frozen=True)
+class CameraBoxes:
+    """A finished detection job: the boxes and the nav state of the tick that started it."""
+
+    boxes: list[Box2D]
+    nav: NavState | None
 
 
 class LateOptions(LidarStrategyOptions):
@@ -92,6 +122,14 @@ class LateOptions(LidarStrategyOptions):
         2, ge=1, le=8, description="threads one tick uses: the 2D detector runs on the others "
                                    "while this one does the LiDAR stage (and mid's stereo); "
                                    "1 runs everything in turn (a one-core budget study)")
+    pipeline: CameraMode = Field(
+        "inline", description="where the camera work runs: inline (in the tick, which waits "
+        "for it), threaded (on a worker thread from the tick that first holds the image; a "
+        "tick fuses the freshest finished result and never waits) or previous (the result "
+        "of the frame an earlier tick started, waited for: deterministic)")
+    camera_max_age: float = Field(
+        1.5, gt=0.0, description="a pipelined camera result older than this many camera "
+                                 "frame intervals is not used")
 
     def own_cameras(self) -> list[str]:
         """Cameras a subclass's options name besides ``cameras`` (a stereo pair)."""
@@ -175,11 +213,17 @@ class LateStrategy(LidarStrategy):
         self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
         self._pool: ThreadPoolExecutor | None = None
         self.counters: Counter[str] = Counter()
+        mode = self.options.pipeline
+        self.camera_worker: CameraWorker[Any] | None = None if mode == "inline" else \
+            CameraWorker(self.camera_job, mode, self.options.camera_max_age,
+                         name=f"{spec.name}-camera")
 
     def status(self) -> dict[str, Any]:
-        """For the daemon's status (pipeline.strategy): what was refused or dropped."""
+        """For the daemon's status (pipeline.strategy): what was refused or dropped, and
+        what the camera worker did with its results."""
+        worker = self.camera_worker.counters if self.camera_worker is not None else {}
         return {"images_refused": dict(self.refused),
-                "detector_failures": dict(self.detector_failures), **self.counters}
+                "detector_failures": dict(self.detector_failures), **self.counters, **worker}
 
     @staticmethod
     def _detector_key(rig: CameraRig) -> str:
@@ -261,18 +305,48 @@ class LateStrategy(LidarStrategy):
         cached = self._box_cache.get(stream)
         if cached is not None and cached[0] == ident:
             return cached[1]
+        found = self.detect_image(rig, frame, clock)
+        self._box_cache[stream] = (ident, found)
+        return found
+
+    def detect_image(self, rig: CameraRig, frame: ImageFrame, clock: StageClock
+                     ) -> list[Box2D]:
+        """The rig's detector on one image (``detect``); a detector that raises loses this
+        image's boxes, counted and logged once per thousand, never the tick."""
+        key = self._detector_key(rig)
+        detector = self.spec.detectors.get(key)
+        if detector is None:
+            return []
         with clock.stage("detect"):
             try:
-                found = list(detector.detect(self._detector_input(frame)))
+                return list(detector.detect(self._detector_input(frame)))
             except Exception as exc:  # noqa: BLE001 - a detector must not stop the tick
                 n = self.detector_failures.get(rig.name, 0) + 1
                 self.detector_failures[rig.name] = n
                 if n == 1 or n % 1000 == 0:
                     _LOG.error("camera %s: the %s failed (%d times so far): %s: %s",
                                rig.name, key, n, type(exc).__name__, exc)
-                found = []
-        self._box_cache[stream] = (ident, found)
-        return found
+                return []
+
+    # -- the camera side, pipelined (pipeline: threaded | previous) -----------------------------
+
+    def camera_job(self, job: CameraJob, clock: StageClock) -> Any:
+        """One frame's work on the camera worker: its boxes (mid adds the stereo kind)."""
+        return CameraBoxes(self.detect_image(job.rig, job.frames[0], clock), job.nav)
+
+    def pipelined(self, bundle: Bundle, rig: CameraRig, kind: str = "boxes"
+                  ) -> CameraResult[Any] | None:
+        """Start this bundle's frame of ``rig`` on the camera worker (when new) and take the
+        freshest finished result to fuse (None: none yet, or too old)."""
+        assert self.camera_worker is not None
+        if kind == "stereo":
+            frames = (bundle.images[f"{rig.name}/left"], bundle.images[f"{rig.name}/right"])
+        else:
+            frames = (bundle.images[rig.image_stream],)
+        first = frames[0]
+        job = CameraJob(kind, rig, frames, bundle.nav)
+        return self.camera_worker.take(f"{kind}:{rig.name}", (first.frame_id, first.t_ns),
+                                       first.t_ns, job, bundle.t_ns)
 
     def start_boxes(self, bundle: Bundle, rigs: list[CameraRig]) -> Detections:
         """Start :meth:`boxes` of each rig on the tick's thread pool (onnxruntime releases
@@ -316,13 +390,17 @@ class LateStrategy(LidarStrategy):
         """Radiometric thermal frames in kelvin, anything else as delivered."""
         return frame.kelvin() if frame.radiometric is not None else frame.image
 
-    def _project(self, bundle: Bundle, pts: np.ndarray, t_ns: int, rig: CameraRig
-                 ) -> Projection:
-        """Body-frame points of ``t_ns`` into the rig's image, at the image's own time."""
+    def _project(self, bundle: Bundle, pts: np.ndarray, t_ns: int, rig: CameraRig,
+                 image_t_ns: int | None = None) -> Projection:
+        """Body-frame points of ``t_ns`` into the rig's image, at the image's own time (the
+        bundle's image of the rig, or the one taken at ``image_t_ns``)."""
         img = bundle.images.get(rig.image_stream)
-        if img is not None and bundle.poses is not None and self.options.motion_compensation:
+        if image_t_ns is None and img is not None:
+            image_t_ns = img.t_ns
+        if image_t_ns is not None and bundle.poses is not None and \
+                self.options.motion_compensation:
             try:
-                return project_points_at(pts, t_ns, rig.model, rig.pose, img.t_ns,
+                return project_points_at(pts, t_ns, rig.model, rig.pose, image_t_ns,
                                          bundle.poses)
             except ValueError:  # no usable pose: as they are (counted by the deskew)
                 self.deskew_failures += 1
@@ -330,17 +408,19 @@ class LateStrategy(LidarStrategy):
 
     def fuse_boxes(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
                    boxes: list[Box2D], clock: StageClock,
-                   taken: set[int] | None = None
+                   taken: set[int] | None = None, image_t_ns: int | None = None
                    ) -> tuple[list[Detection], set[int], list[Box2D]]:
         """Fused detections, the cluster indices they used, and the boxes no LiDAR point
         supports. Boxes are taken best score first; a box whose clusters an earlier box (or
-        ``taken``: another camera's) already claimed is supported but adds nothing."""
+        ``taken``: another camera's) already claimed is supported but adds nothing. The boxes
+        are of the bundle's image of the rig, or of the image taken at ``image_t_ns``."""
         if frame.empty or not boxes:
             return [], set(), list(boxes)
         with clock.stage("project"):
             c_xyz, c_label = frame.cluster_points()
             n = len(frame.points)
-            both = self._project(bundle, np.concatenate([frame.points, c_xyz]), frame.t_ns, rig)
+            both = self._project(bundle, np.concatenate([frame.points, c_xyz]), frame.t_ns, rig,
+                                 image_t_ns)
             proj = Projection(both.uv[:n], both.depth[:n], both.mask[:n], both.width,
                               both.height)
             cproj = Projection(both.uv[n:], both.depth[n:], both.mask[n:], both.width,
@@ -416,20 +496,29 @@ class LateStrategy(LidarStrategy):
                          orientation_rad=base.orientation_rad, extremity=base.extremity,
                          source="fused", camera=rig.name)
 
-    def camera_only(self, bundle: Bundle, rig: CameraRig, boxes: list[Box2D]
-                    ) -> list[Detection]:
+    def camera_only(self, bundle: Bundle, rig: CameraRig, boxes: list[Box2D],
+                    image: tuple[int, NavState | None] | None = None) -> list[Detection]:
         """Detections of boxes alone: bearing from the box, range from where its bottom edge
         meets the sea, ``sigma_m`` from that geometry; boxes that do not reach the sea (at
         or above the horizon), lie beyond ``camera_only_max_range_m`` or whose range error is
-        over ``camera_only_max_error`` of their range are dropped."""
+        over ``camera_only_max_error`` of their range are dropped. Boxes of an earlier tick's
+        image come with ``image``: its time and its tick's nav state (levelled with that
+        attitude, then moved to the bundle's time with the poses)."""
         out: list[Detection] = []
+        t_image, nav = (bundle.t_ns, bundle.nav) if image is None else image
+        poses = bundle.poses if self.options.motion_compensation else None
         for box in boxes:
-            found = camera_only_position(box, rig, bundle.nav, self.spec.vessel.waterline_z,
+            found = camera_only_position(box, rig, nav, self.spec.vessel.waterline_z,
                                          self.options.camera_only_max_range_m)
             if found is None:
                 continue
             p, sigma = found
             p = np.asarray(p, np.float64)
+            if poses is not None and t_image != bundle.t_ns:
+                try:
+                    p = to_time(p, t_image, bundle.t_ns, poses)[0].astype(np.float64)
+                except ValueError:  # no usable pose: where the image saw it
+                    self.deskew_failures += 1
             dist = float(np.linalg.norm(p - np.asarray(rig.pose[1], np.float64)))
             if sigma > self.options.camera_only_max_error * dist:
                 self.counters["camera_only_too_uncertain"] += 1
@@ -458,6 +547,8 @@ class LateStrategy(LidarStrategy):
             return out
         if level != "late":
             return list(self.lidar_frame(bundle, clock).detections)
+        if self.camera_worker is not None:
+            return self._late_pipelined(bundle, rigs, clock)
         jobs = self.start_boxes(bundle, rigs)
         try:
             return self._late(bundle, rigs, clock, jobs)
@@ -478,6 +569,29 @@ class LateStrategy(LidarStrategy):
             if self.options.camera_only and unsupported:
                 with clock.stage("camera_only"):
                     alone += self.camera_only(bundle, rig, unsupported)
+        lidar = [d for i, d in enumerate(frame.detections) if i not in used]
+        return lidar + fused + alone
+
+    def _late_pipelined(self, bundle: Bundle, rigs: list[CameraRig], clock: StageClock
+                        ) -> list[Detection]:
+        """:meth:`_late` with each rig's boxes from the camera worker: the freshest finished
+        ones, fused at their image's time; a rig with none fresh adds nothing this tick."""
+        results = [(rig, self.pipelined(bundle, rig)) for rig in rigs]
+        frame = self.lidar_frame(bundle, clock)
+        fused: list[Detection] = []
+        used: set[int] = set()
+        alone: list[Detection] = []
+        for rig, res in results:
+            if res is None:
+                continue
+            got, claimed, unsupported = self.fuse_boxes(bundle, frame, rig, res.value.boxes,
+                                                        clock, used, res.t_ns)
+            fused += got
+            used |= claimed
+            if self.options.camera_only and unsupported:
+                with clock.stage("camera_only"):
+                    alone += self.camera_only(bundle, rig, unsupported,
+                                              (res.t_ns, res.value.nav))
         lidar = [d for i, d in enumerate(frame.detections) if i not in used]
         return lidar + fused + alone
 

@@ -16,6 +16,12 @@ detector runs on the tick's thread pool (``threads``) while this thread does the
 and the stereo matching (``detect`` is timed in its thread, ``detect_wait`` is what the
 tick waited for it).
 
+With ``pipeline: threaded`` (or ``previous``) the camera work that needs only the pair
+leaves the tick (:mod:`edge.camera_worker`): the detector on the left image and the crops'
+SGBM depths run on a worker thread from the tick that first holds the pair, and a tick fuses
+its LiDAR frame with the freshest finished crops, the LiDAR projected at that left image's
+own time.
+
 Levels, best first: ``mid`` (the master LiDAR and the stereo pair), then the late strategy's
 ``late``, ``lidar`` and ``camera``. With ``cameras`` empty the stereo left eye is the late
 level's detection camera too.
@@ -23,6 +29,7 @@ level's detection camera too.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -30,7 +37,7 @@ from pydantic import Field, field_validator
 
 from edge.config import StrategySpec
 from edge.hookspecs import hookimpl
-from edge.messages import Bundle, Detection
+from edge.messages import Bundle, Detection, ImageFrame, NavState
 from edge.perception import macf
 from edge.perception.camera_rig import CameraRig
 from edge.perception.detection2d import Box2D
@@ -40,6 +47,7 @@ from edge.perception.stereo import PROFILES, StereoMatcher
 from edge.strategy import Level, StageClock
 from plugins.strategies.late import (
     LIDAR_NEED,
+    CameraJob,
     Detections,
     LateOptions,
     LateStrategy,
@@ -48,6 +56,21 @@ from plugins.strategies.late import (
 
 # the object's depths reach this share of its LiDAR depth beyond the LiDAR mode's span
 SPAN_SHARE = 0.1
+# boxes of an earlier tick's image: its time and that tick's nav state (None: the bundle's)
+ImageAt = tuple[int, NavState | None] | None
+
+
+@dataclass(frozen=True)
+class StereoCrops:
+    """The camera half of M-ACF for one pair, which needs no LiDAR: the boxes on the left
+    image (best score first), their object crops and the crops' stereo depths."""
+
+    boxes: list[Box2D]
+    windows: list[macf.Window]
+    depths: list[macf.StereoDepth]
+    width: int
+    height: int
+    nav: NavState | None = None
 
 
 class MidOptions(LateOptions):
@@ -114,6 +137,8 @@ class MidStrategy(LateStrategy):
             return super().process(bundle, max(quality, 1), clock)
         have = self.present(bundle)
         thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
+        if self.camera_worker is not None:
+            return self._mid_pipelined(bundle, rig, thermal, clock)
         jobs = self.start_boxes(bundle, [rig, *thermal])
         try:
             return self._mid(bundle, rig, thermal, clock, jobs)
@@ -125,20 +150,71 @@ class MidStrategy(LateStrategy):
         frame = self.lidar_frame(bundle, clock)
         boxes = self.collect_boxes(bundle, rig, clock, jobs)
         fused, used, unsupported = self.fuse_stereo(bundle, frame, rig, boxes, clock)
+        hot = [(other, self.collect_boxes(bundle, other, clock, jobs), None)
+               for other in thermal]
+        return self._finish(bundle, frame, fused, used, [(c, b, None) for c, b in unsupported],
+                            hot, clock)
+
+    def _mid_pipelined(self, bundle: Bundle, rig: CameraRig, thermal: list[CameraRig],
+                       clock: StageClock) -> list[Detection]:
+        """:meth:`_mid` with the pair's boxes and crop depths, and the hot spots, from the
+        camera worker (the freshest finished ones, fused at their own image's time)."""
+        res = self.pipelined(bundle, rig, "stereo")
+        hot_res = [(other, self.pipelined(bundle, other)) for other in thermal]
+        frame = self.lidar_frame(bundle, clock)
+        fused: list[Detection] = []
+        used: set[int] = set()
+        rest: list[tuple[CameraRig, Box2D, ImageAt]] = []
+        if res is not None:
+            crops: StereoCrops = res.value
+            fused, used, none = self.fuse_crops(bundle, frame, rig, crops, res.t_ns, clock)
+            rest = [(rig, b, (res.t_ns, crops.nav)) for _, b in none]
+        hot = [(other, r.value.boxes, (r.t_ns, r.value.nav)) for other, r in hot_res
+               if r is not None]
+        return self._finish(bundle, frame, fused, used, rest, hot, clock)
+
+    def _finish(self, bundle: Bundle, frame: LidarFrame, fused: list[Detection],
+                used: set[int], unsupported: list[tuple[CameraRig, Box2D, ImageAt]],
+                hot: list[tuple[CameraRig, list[Box2D], ImageAt]], clock: StageClock
+                ) -> list[Detection]:
+        """The thermal hot spots fused late beside the stereo boxes, the boxes with no depth
+        camera-only, and the LiDAR clusters no box claimed."""
         alone: list[Detection] = []
-        for other in thermal:  # hot spots: late fusion beside it
-            got, claimed, rest = self.fuse_boxes(
-                bundle, frame, other, self.collect_boxes(bundle, other, clock, jobs), clock,
-                used)
+        for other, boxes, at in hot:
+            got, claimed, left = self.fuse_boxes(bundle, frame, other, boxes, clock, used,
+                                                 at[0] if at is not None else None)
             fused += got
             used |= claimed
-            unsupported += [(other, b) for b in rest]
+            unsupported += [(other, b, at) for b in left]
         if self.options.camera_only:
             with clock.stage("camera_only"):
-                for cam, box in unsupported:
-                    alone += self.camera_only(bundle, cam, [box])
+                for cam, box, at in unsupported:
+                    alone += self.camera_only(bundle, cam, [box], at)
         lidar = [d for i, d in enumerate(frame.detections) if i not in used]
         return lidar + fused + alone
+
+    def camera_job(self, job: CameraJob, clock: StageClock) -> Any:
+        """One frame's work on the camera worker: a pair's boxes and crop depths, or (a
+        thermal camera) the late strategy's boxes."""
+        if job.kind != "stereo":
+            return super().camera_job(job, clock)
+        left, right = job.frames
+        boxes = self.detect_image(job.rig, left, clock)
+        return self.stereo_crops(job.rig, left, right, boxes, clock, job.nav)
+
+    def stereo_crops(self, rig: CameraRig, left: ImageFrame, right: ImageFrame,
+                     boxes: list[Box2D], clock: StageClock, nav: NavState | None = None
+                     ) -> StereoCrops:
+        """The boxes' object crops (best score first) and their SGBM depths (``stereo``)."""
+        h, w = left.image.shape[:2]
+        boxes = sorted(boxes, key=lambda b: -b.score)
+        wins = [macf.object_crop(b, self.options.crop_margin, w, h) for b in boxes]
+        sds: list[macf.StereoDepth] = []
+        if boxes:
+            with clock.stage("stereo"):
+                sds = macf.stereo_depths(left.image, right.image, wins, self.matcher,
+                                         rig.focal_px, rig.baseline_m)
+        return StereoCrops(boxes, wins, sds, w, h, nav)
 
     def fuse_stereo(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
                     boxes: list[Box2D], clock: StageClock
@@ -147,24 +223,29 @@ class MidStrategy(LateStrategy):
         with no depth at all."""
         left = bundle.images[f"{rig.name}/left"]
         right = bundle.images[f"{rig.name}/right"]
-        h, w = left.image.shape[:2]
+        if not boxes:
+            return [], set(), []
+        crops = self.stereo_crops(rig, left, right, boxes, clock)
+        return self.fuse_crops(bundle, frame, rig, crops, left.t_ns, clock)
+
+    def fuse_crops(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
+                   crops: StereoCrops, image_t_ns: int, clock: StageClock
+                   ) -> tuple[list[Detection], set[int], list[tuple[CameraRig, Box2D]]]:
+        """The LiDAR half of M-ACF on a pair's crops (its left image taken at
+        ``image_t_ns``): each crop's LiDAR depth, fused with its stereo depth, clustered."""
+        w, h = crops.width, crops.height
         out: list[Detection] = []
         used: set[int] = set()
         none: list[tuple[CameraRig, Box2D]] = []
-        if not boxes:
+        if not crops.boxes:
             return out, used, none
         with clock.stage("lidar_depth"):
-            view = self._view(bundle, frame, rig, left.t_ns)
-            proj = self._points_in(bundle, frame, rig, left.t_ns) if not frame.empty else None
-        boxes = sorted(boxes, key=lambda b: -b.score)
-        wins = [macf.object_crop(b, self.options.crop_margin, w, h) for b in boxes]
+            view = self._view(bundle, frame, rig, image_t_ns)
+            proj = self._points_in(bundle, frame, rig, image_t_ns) if not frame.empty else None
         opts = self.options
         floor = macf.disparity_floor(opts.stereo_sigma_px, opts.stereo_max_error)
         stereo_max_m = rig.focal_px * rig.baseline_m / floor
-        with clock.stage("stereo"):
-            sds = macf.stereo_depths(left.image, right.image, wins, self.matcher,
-                                     rig.focal_px, rig.baseline_m)
-        for box, win, sd in zip(boxes, wins, sds, strict=True):
+        for box, win, sd in zip(crops.boxes, crops.windows, crops.depths, strict=True):
             inner = macf.box_window(box, w, h)
             mine, taken = self._claim(frame, proj, box, used)
             if taken:  # its LiDAR object is an earlier box's: a second box on it adds nothing
