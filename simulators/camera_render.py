@@ -139,15 +139,22 @@ def _sea_and_sky(world: World, t_ns: int, centre: np.ndarray, rays: np.ndarray,
     return depth, mask, face_id, sea0, sea_in, wave.astype(np.float32), refl
 
 
-def _z_buffer(idx: np.ndarray, rays: np.ndarray, nrm: np.ndarray, facing: float,
-              depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Of the rays ``idx`` inside a face's polygon, those it is nearest for, and its depth."""
+def _z_write(idx: np.ndarray, rays: np.ndarray, nrm: np.ndarray, facing: float, label: int,
+             depth: np.ndarray, mask: np.ndarray, face_id: np.ndarray,
+             normals: list[np.ndarray]) -> None:
+    """One face into the z-buffer: of the rays ``idx`` inside its polygon, those it is
+    nearest for take its depth, target ``label`` and face id (the index of its normal,
+    appended to ``normals``)."""
     dot = rays[0, idx] * nrm[0] + rays[1, idx] * nrm[1] + rays[2, idx] * nrm[2]
     with np.errstate(divide="ignore"):
         sface = (facing / dot).astype(np.float32)
     # a face seen edge-on: its rasterised outline has rays that miss the plane ahead
     near = (sface > 0.05) & (sface < depth[idx])
-    return idx[near], sface[near]
+    idx = idx[near]
+    depth[idx] = sface[near]
+    mask[idx] = label
+    face_id[idx] = len(normals)
+    normals.append(nrm)
 
 
 _KERNEL3 = np.ones((3, 3), np.uint8)
@@ -172,11 +179,8 @@ def _geometry(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
         fill_face(sub, poly, x0, y0)
         ys, xs = np.nonzero(sub)
-        idx, sface = _z_buffer((ys + y0) * w + (xs + x0), rays, nrm, facing, depth)
-        depth[idx] = sface
-        mask[idx] = label
-        face_id[idx] = len(normals)
-        normals.append(nrm)
+        _z_write((ys + y0) * w + (xs + x0), rays, nrm, facing, label, depth, mask, face_id,
+                 normals)
     return _Geometry(rays, norm, depth, mask, face_id,
                      np.array(normals, np.float32).reshape(-1, 3), sea0, sea_in, wave, refl,
                      faces)
@@ -205,11 +209,7 @@ def _geometry_at(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
         if cand.size == 0:
             continue
         cand = cand[_centres_inside(poly, u[cand], v[cand])]
-        idx, sface = _z_buffer(cand, rays, nrm, facing, depth)
-        depth[idx] = sface
-        mask[idx] = label
-        face_id[idx] = len(normals)
-        normals.append(nrm)
+        _z_write(cand, rays, nrm, facing, label, depth, mask, face_id, normals)
     return _Geometry(rays, norm, depth, mask, face_id,
                      np.array(normals, np.float32).reshape(-1, 3), sea0, sea_in, wave, refl,
                      faces)
