@@ -80,12 +80,13 @@ def test_contained_clusters_are_those_wholly_inside_the_box() -> None:
 
 # -- camera-only position from the bottom edge ---------------------------------------------------
 
-def box_on_sea(point_body: np.ndarray, cam=None) -> Box2D:
-    """A box 40 px wide whose bottom-centre pixel is where the sea point is seen."""
+def box_on_sea(point_body: np.ndarray, cam=None, half_width_px: float = 2.0) -> Box2D:
+    """A narrow box whose bottom-centre is where the sea point is seen: the projection is
+    in the model's pixel centres, a box's coordinates are pixel edges (half a pixel on)."""
     p = project_points(point_body.reshape(1, 3), (cam or rig()).model, MOUNT)
     assert p.mask[0]
-    u, v = (float(x) for x in p.uv[0])
-    return Box2D(u - 20.0, v - 30.0, u + 20.0, v, 0.9, 0, "motor_boat")
+    u, v = (float(x) + 0.5 for x in p.uv[0])
+    return Box2D(u - half_width_px, v - 30.0, u + half_width_px, v, 0.9, 0, "motor_boat")
 
 
 @pytest.mark.parametrize("range_m", [30.0, 60.0, 100.0, 150.0])
@@ -170,3 +171,36 @@ def test_the_mode_of_a_box_whose_ranges_fill_one_or_two_bins() -> None:
     # two histogram bins used to break the neighbour sum (np.convolve "same" gave 3 values)
     assert nearest_dense_mode(np.array([50.0, 50.0, 50.6])).all()
     assert nearest_dense_mode(np.array([50.0, 50.1, 50.2])).all()
+
+
+def _footprint_distance(p: np.ndarray, centre: np.ndarray, yaw: float, length: float,
+                        width: float) -> float:
+    d = p[:2] - centre[:2]
+    c, s = math.cos(yaw), math.sin(yaw)
+    along, across = d[0] * c + d[1] * s, -d[0] * s + d[1] * c
+    return math.hypot(max(abs(along) - length / 2, 0.0), max(abs(across) - width / 2, 0.0))
+
+
+@pytest.mark.parametrize("range_m", [40.0, 90.0])
+@pytest.mark.parametrize("heading_deg", [0.0, 20.0, 45.0, 70.0, 90.0, 120.0, 150.0])
+def test_camera_only_places_a_hull_seen_at_an_angle_inside_its_footprint(
+        range_m: float, heading_deg: float) -> None:
+    """A 12 x 4 m hull's box: its bottom edge is the nearest corner, its centre column the
+    middle of its extent; the point must land on the hull, not in front of its middle."""
+    cam = rig()
+    length, width = 12.0, 4.0
+    centre = np.array([MOUNT.x + range_m * math.cos(0.1), range_m * math.sin(0.1), 0.0])
+    yaw = math.radians(heading_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    corners = np.array([[a * length / 2, b * width / 2] for a in (-1, 1) for b in (-1, 1)])
+    ne = centre[:2] + corners @ np.array([[c, s], [-s, c]])
+    water = np.c_[ne, np.zeros(4)]
+    deck = np.c_[ne, np.full(4, -1.5)]
+    p = project_points(np.r_[water, deck], cam.model, MOUNT)
+    assert p.mask.all()
+    uv = p.uv + 0.5  # pixel centres -> pixel edges, as a detector's box is given
+    box = Box2D(float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()),
+                float(uv[:4, 1].max()), 0.9, 0, "motor_boat")
+    found = camera_only_position(box, cam, None, 0.0)
+    assert found is not None
+    assert _footprint_distance(found[0], centre, yaw, length, width) < 0.005 * range_m

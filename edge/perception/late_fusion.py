@@ -104,6 +104,7 @@ PIXEL_SIGMA = 1.5  # the box's bottom edge against the true waterline, pixels (1
 ATTITUDE_SIGMA_KNOWN_RAD = math.radians(0.3)  # roll/pitch from an attitude source
 ATTITUDE_SIGMA_LEVEL_RAD = math.radians(2.0)  # assumed level: what a boat rolls unseen
 CAMERA_MAX_RANGE_M = 300.0
+DEPTH_SHARE = 0.25  # the object's centre behind its nearest waterline point, in box widths
 
 # p_frd = OPTICAL_TO_FRD @ p_optical (x forward = optical z, y starboard = optical x, ...)
 _OPTICAL_TO_FRD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -138,21 +139,34 @@ def camera_only_position(box: Box2D, rig: CameraRig, nav: NavState | None,
                          pixel_sigma: float = PIXEL_SIGMA) -> tuple[np.ndarray, float] | None:
     """Where a box's object sits on the sea, in the body frame, and its 1-sigma error.
 
-    The ray through the bottom-centre pixel of the box meets the sea plane ``z =
-    waterline_z`` of the levelled body frame (levelled with the nav state's roll and pitch
-    when an attitude source measured them, else taken as level). The point is the object's
-    waterline, the near side of its hull. None when the ray does not come down to the sea
-    (at or above the horizon) or meets it beyond ``max_range_m``.
+    The box's bottom edge is where the object's waterline comes nearest: the ray through
+    the bottom-centre of the box meets the sea plane ``z = waterline_z`` of the levelled
+    body frame (levelled with the nav state's roll and pitch when an attitude source
+    measured them, else taken as level) at that nearest range ``D``. Box coordinates are
+    pixel edges (a box around rows 10..19 ends at 20) and the camera model's are pixel
+    centres, so the edge is half a pixel above ``y1`` (at 100 m from 3 m up that half pixel
+    is 3 m of range). None when the ray does not come down to the sea (at or above the
+    horizon) or meets it beyond ``max_range_m``.
 
-    Error: with the camera ``h`` above the sea and the ray ``theta`` below the horizon, the
-    horizontal distance is ``D = h / tan(theta)``, so ``dD/dtheta = (D^2 + h^2) / h``: it
-    grows as range squared over height. ``theta`` is off by the edge's pixel error over the
-    focal length and by the attitude error (much larger when level is assumed); across the
-    ray, the same pixel error gives ``D * pixel_sigma / fx``. ``sigma_m`` is the two in
-    quadrature.
+    The nearest waterline point is a hull's nearest corner, which for a hull seen at an
+    angle lies at one end of the box, not on its centre ray, and in front of the hull's
+    middle. A centrally symmetric footprint's centre does lie on the centre ray (far off),
+    ``d / 2`` behind the nearest point, ``d`` its depth along the line of sight; for an
+    unknown heading a hull's mean ``d`` equals its mean apparent width ``w``. The point is
+    placed :data:`DEPTH_SHARE` of ``w`` behind ``D`` on the centre ray: inside the footprint
+    of any hull up to 3 times as long as wide at any heading (half ``w`` overshoots a hull
+    seen broadside by up to half its length), and a buoy's near half.
+
+    Error: with the camera ``h`` above the sea and the ray ``theta`` below the horizon,
+    ``D = h / tan(theta)``, so ``dD/dtheta = (D^2 + h^2) / h``: it grows as range squared
+    over height. ``theta`` is off by the edge's pixel error over the focal length and by
+    the attitude error (much larger when level is assumed); across the ray, the same pixel
+    error gives ``D * pixel_sigma / fx``; along it, the object's unknown depth adds half
+    that offset (its centre within a quarter of ``w`` of the point for the hulls above).
+    ``sigma_m`` is the three in quadrature.
     """
-    u = 0.5 * (box.x0 + box.x1)
-    v = float(box.y1)
+    u = 0.5 * (box.x0 + box.x1) - 0.5  # pixel edges -> the model's pixel centres
+    v = float(box.y1) - 0.5
     origin, d = pixel_ray(rig, u, v)
     lev = _level(nav)
     o_l, d_l = lev @ origin, lev @ d
@@ -163,14 +177,17 @@ def camera_only_position(box: Box2D, rig: CameraRig, nav: NavState | None,
     theta = math.atan2(d_l[2], horiz)  # depression below the horizon
     dist = h / math.tan(theta)  # horizontal, from the camera
     s = h / d_l[2]
+    width_m = max(float(box.width), 0.0) / rig.model.fx * s  # apparent width at the edge
+    behind = DEPTH_SHARE * width_m
     p_l = o_l + s * d_l
+    p_l[:2] += behind * d_l[:2] / horiz
     if math.hypot(p_l[0], p_l[1]) > max_range_m:
         return None
     att = ATTITUDE_SIGMA_KNOWN_RAD if _attitude_known(nav) else ATTITUDE_SIGMA_LEVEL_RAD
     sigma_theta = math.hypot(pixel_sigma / rig.model.fy, att)
     sigma_range = (dist * dist + h * h) / h * sigma_theta
     sigma_cross = dist * pixel_sigma / rig.model.fx
-    return lev.T @ p_l, math.hypot(sigma_range, sigma_cross)
+    return lev.T @ p_l, math.sqrt(sigma_range ** 2 + sigma_cross ** 2 + (0.5 * behind) ** 2)
 
 
 # -- the class of a fused detection --------------------------------------------------------------
