@@ -4,6 +4,7 @@ cases, and a tiny end-to-end run through every registered strategy of lidar/late
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -195,3 +196,82 @@ def test_a_tiny_run_writes_every_key_for_every_registered_strategy(tmp_path, reg
     assert set(report["depth_rmse"]) >= {"lidar", "stereo", "fused"}
     assert (tmp_path / "fusion_error_vs_range.png").stat().st_size > 1000
     assert (tmp_path / "fusion_recall.png").stat().st_size > 1000
+
+
+def viewed(t_ns: int) -> fs.TickTruth:
+    """:func:`truth` with the 90 m ship out of every camera's view."""
+    return dataclasses.replace(truth(t_ns), in_view=np.array([True, False, True]))
+
+
+def test_recall_in_view_counts_only_the_targets_a_camera_could_see():
+    s = Samples()
+    reports = [perfect(t, skip=(1,)) for t in TIMES]  # the ship (out of view) never reported
+    s.add_run([viewed(r.t_ns) for r in reports], reports)
+    out = s.summary()
+    assert out["recall_100"] == pytest.approx(1 / 2)
+    assert out["recall_100_in_view"] == 1.0
+    assert out["samples_100_in_view"] == len(TIMES)
+    assert out["recall_200_in_view"] == 1.0
+    s.add_run([viewed(r.t_ns) for r in reports], [perfect(r.t_ns, skip=(0, 1)) for r in reports])
+    assert s.summary()["recall_100_in_view"] == pytest.approx(1 / 2)
+    plain = run(reports)  # truth without the flag: no in-view recall, not a made-up one
+    assert plain["recall_100_in_view"] is None
+    assert plain["samples_100_in_view"] == 0
+
+
+def bow_rig():
+    from edge.config import Mount
+    from edge.perception.camera_model import CameraModel
+    from edge.perception.camera_rig import mono_rig
+
+    k = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    return mono_rig("eo_bow", Mount(x=2.0, z=-3.0), CameraModel(k, np.zeros(5), 640, 480, "eo"))
+
+
+def level_pose(heading_deg: float):
+    from simulators.world import attitude_matrix
+
+    def poses(t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = len(np.asarray(t_ns).reshape(-1))
+        r = attitude_matrix(math.radians(heading_deg), 0.0, 0.0)
+        return np.repeat(np.asarray(r)[None], n, 0), np.zeros((n, 3))
+    return poses
+
+
+def test_in_view_is_the_camera_frustum_of_any_part_of_the_footprint():
+    from plugins.tools.fusion_view import in_view
+
+    # own ship heading east (90 deg): ahead 60 m east, 50 m north (40 deg off the bow: past
+    # the 32.6 deg half view), astern, and a 200 m quay whose centre lies 60 deg off the
+    # bow but whose near end reaches into the view
+    tt = fs.TickTruth(0, np.zeros(2),
+                      np.array([[0.0, 60.0], [50.0, 60.0], [0.0, -60.0], [-105.0, 60.0]]),
+                      np.radians([0.0, 0.0, 0.0, 0.0]), np.array([8.0, 8.0, 8.0, 200.0]),
+                      np.array([3.0, 3.0, 3.0, 10.0]), ("motor_boat",) * 3 + ("quay",),
+                      ("ahead", "wide", "astern", "quay"))
+    assert in_view(tt, [bow_rig()], level_pose(90.0)).tolist() == [True, False, False, True]
+    # turned to 060: the 'wide' boat (bearing 50 deg) and the one east (30 deg off the bow)
+    # are in view, the quay's near end (bearing 95 deg) is not; no camera sees nothing
+    assert in_view(tt, [bow_rig()], level_pose(60.0)).tolist() == [True, True, False, False]
+    assert not in_view(tt, [], level_pose(90.0)).any()
+
+
+def test_a_part_of_the_matrix_runs_and_each_row_has_its_conditions(tmp_path, registry):
+    args = argparse.Namespace(quick=True, out=tmp_path, scenarios=1, frames_per_scenario=3,
+                              seed=2, strategies="lidar", cases="no_camera,all")
+    assert bf.main(args) == 0
+    report = json.loads((tmp_path / "fusion.json").read_text())
+    assert set(report["strategies"]) == {"lidar"}
+    assert list(report["strategies"]["lidar"]) == ["all", "no_camera"]
+    row = report["strategies"]["lidar"]["all"]
+    assert set(row["by_condition"]) == {"clear"}  # scenario 0 of random_scenarios is clear
+    clear = row["by_condition"]["clear"]
+    assert set(clear) == set(bf.CONDITION_KEYS)
+    assert clear["recall_100"] == row["recall_100"]  # one scenario: the same samples
+    assert row["samples_100_in_view"] <= row["samples_100"]
+    assert "eo_bow" in report["in_view"]
+    table = bf.format_table(report)
+    assert "R100 view" in table
+    assert "by condition" in table
+    bad = argparse.Namespace(**{**vars(args), "cases": "no_radar"})
+    assert bf.main(bad) == 2

@@ -51,6 +51,10 @@ def add_bench_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
                    help="revolutions kept per scenario (default: the report's)")
     p.add_argument("--seed", type=int, default=None, help="seed of the random scenarios")
     p.add_argument("--jobs", type=int, default=None, help="worker processes")
+    p.add_argument("--strategies", default=None,
+                   help="fusion: strategies to run, comma-separated (default lidar,late,mid)")
+    p.add_argument("--cases", default=None, help="fusion: cases to run, comma-separated "
+                   "(default all,no_lidar,no_camera,no_stereo)")
     p.add_argument("--trees", type=_int_list, default=None,
                    help="rfe: forest sizes to score, comma-separated (default 64,128)")
     p.add_argument("--model", type=Path, default=None,

@@ -8,7 +8,10 @@ the feed would show), in four cases: ``all`` sensors, ``no_lidar`` (no cloud, th
 ``bundle.missing``: ticks come from the strategy's ``tick_streams`` cameras, as in the
 daemon; a strategy without any ticks not at all), ``no_camera`` (the mono camera's images
 absent) and ``no_stereo`` (the stereo pair's absent). ``plugins.tools.fusion_score`` scores
-each run against the truth at each report's instant.
+each run against the truth at each report's instant, over all targets and over those inside
+some configured camera's image (``plugins.tools.fusion_view``: ``recall_R_in_view``), and
+per scenario condition (``by_condition``: clear, fog, night, glare). ``--strategies`` and
+``--cases`` (comma-separated) run a part of the matrix.
 
 Ticks are timed with ``perf_counter`` around ``run_tick`` with the process pinned to one
 core (OpenCV told to use one thread). Paper 000's depth table (per-object depth RMSE of
@@ -22,12 +25,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,19 +41,26 @@ from edge.config import Config, validate_config
 from edge.equip import equip
 from edge.errors import EdgeError, UnknownNameError
 from edge.messages import Bundle, TargetReport
+from edge.perception.camera_rig import CameraRig
 from edge.pipeline import Pipeline
 from edge.scheduler import PROFILES
 from edge.strategy import StageClock
 from plugins.tools import fusion_scenes as fs
 from plugins.tools.fusion_depth import DEPTH_BINS_M, DepthTable
 from plugins.tools.fusion_score import Reported, Samples, TickReport
+from plugins.tools.fusion_view import configured_rigs, in_view
 
 _LOG = logging.getLogger(__name__)
 STRATEGIES: tuple[str, ...] = ("lidar", "late", "mid")
 CASES: tuple[str, ...] = ("all", "no_lidar", "no_camera", "no_stereo")
-KEYS: tuple[str, ...] = ("recall_50", "recall_100", "recall_200", "precision",
+KEYS: tuple[str, ...] = ("recall_50", "recall_100", "recall_200", "recall_100_in_view",
+                         "by_condition", "precision",
                          "position_p95_m", "position_p95_pct", "bearing_p95_deg",
                          "class_accuracy", "tick_ms_p50", "tick_ms_p99")
+CONDITION_KEYS: tuple[str, ...] = ("recall_50", "recall_100", "recall_200",
+                                   "recall_100_in_view", "samples_100", "samples_100_in_view",
+                                   "precision", "false_per_min", "position_p95_m",
+                                   "position_p95_pct")
 DETECTOR = {"plugin": "onnx"}
 BUDGET = PROFILES["generic_x86"]  # the profile the bench config runs under
 
@@ -131,13 +142,24 @@ def _reported(scene: fs.RenderedScene, report: TargetReport) -> tuple[Reported, 
 class RunResult:
     def __init__(self) -> None:
         self.samples = Samples()
+        self.by_condition: dict[str, Samples] = {}
         self.errors = 0
         self.stages: dict[str, list[float]] = {}
 
 
+def viewed_truth(scene: fs.RenderedScene, t_ns: int, rigs: Sequence[CameraRig]
+                 ) -> fs.TickTruth:
+    """The truth at ``t_ns`` with each target's in-view flag for ``rigs`` (none: no flag)."""
+    tt = fs.truth_at(scene.world, t_ns)
+    if not rigs:
+        return tt
+    return dataclasses.replace(tt, in_view=in_view(tt, rigs, scene.poses))
+
+
 def run_case(contender: Contender, scene: fs.RenderedScene, case: str,
-             result: RunResult) -> None:
-    """One scenario through one strategy with one case's sensor dead, into ``result``."""
+             result: RunResult, rigs: Sequence[CameraRig] = ()) -> None:
+    """One scenario through one strategy with one case's sensor dead, into ``result``
+    (and its condition's samples); ``rigs`` are the cameras whose view flags the truth."""
     pipe = contender.pipeline()
     streams = tuple(pipe.strategy.tick_streams)
     truth: list[fs.TickTruth] = []
@@ -145,7 +167,7 @@ def run_case(contender: Contender, scene: fs.RenderedScene, case: str,
     for tick in scene.ticks:
         bundle = case_bundle(scene, tick, case, streams)
         if bundle is None:
-            truth.append(tick.truth)
+            truth.append(viewed_truth(scene, tick.truth.t_ns, rigs))
             reports.append(TickReport(tick.t_ns))
             continue
         clock = StageClock()
@@ -157,15 +179,16 @@ def run_case(contender: Contender, scene: fs.RenderedScene, case: str,
             if result.errors == 1:
                 _LOG.error("%s/%s: tick failed: %s: %s", contender.name, case,
                            type(err).__name__, err)
-            truth.append(fs.truth_at(scene.world, bundle.t_ns))
+            truth.append(viewed_truth(scene, bundle.t_ns, rigs))
             reports.append(TickReport(bundle.t_ns))
             continue
         ms = (time.perf_counter() - t0) * 1e3
         for stage, cost in clock.costs.items():
             result.stages.setdefault(stage, []).append(cost * 1e3)
-        truth.append(fs.truth_at(scene.world, report.t_ns))
+        truth.append(viewed_truth(scene, report.t_ns, rigs))
         reports.append(TickReport(report.t_ns, _reported(scene, report), ms, report.level))
     result.samples.add_run(truth, reports)
+    result.by_condition.setdefault(scene.condition, Samples()).add_run(truth, reports)
 
 
 @contextlib.contextmanager
@@ -194,9 +217,28 @@ def _opt(args: argparse.Namespace, key: str, default: Any) -> Any:
     return default if value is None else value
 
 
+def _choice(args: argparse.Namespace, key: str, known: tuple[str, ...]) -> tuple[str, ...]:
+    """A comma-separated ``--strategies`` / ``--cases`` (all when not given), in the harness's
+    order; ValueError naming the unknown ones."""
+    value = getattr(args, key, None)
+    if not value:
+        return known
+    asked = [v.strip() for v in str(value).split(",") if v.strip()]
+    bad = [v for v in asked if v not in known]
+    if bad or not asked:
+        raise ValueError(f"--{key}: unknown {', '.join(bad) or repr(value)} "
+                         f"(one or more of {', '.join(known)})")
+    return tuple(k for k in known if k in asked)
+
+
 def main(args: argparse.Namespace) -> int:
     from edge.plugins import build_registry
 
+    try:
+        names, cases = _choice(args, "strategies", STRATEGIES), _choice(args, "cases", CASES)
+    except ValueError as err:
+        print(f"fusion: {err}", file=sys.stderr)
+        return 2
     quick = bool(getattr(args, "quick", False))
     out = Path(_opt(args, "out", "bench/out"))
     n_sc = int(_opt(args, "scenarios", 2 if quick else 8))
@@ -207,7 +249,7 @@ def main(args: argparse.Namespace) -> int:
     calibrations = fs.write_calibrations(out / "fusion_calibration")
     contenders: dict[str, Contender] = {}
     skipped: dict[str, str] = {}
-    for name in STRATEGIES:
+    for name in names:
         try:
             contenders[name] = Contender(name, registry, calibrations)
         except UnknownNameError:
@@ -223,18 +265,20 @@ def main(args: argparse.Namespace) -> int:
               f"({len(spec['targets'])} targets, {n_ticks} ticks)", file=sys.stderr, flush=True)
         scenes.append(fs.render(spec, n_ticks, calibrations, registry,
                                 lambda m: print(f"  {m}", file=sys.stderr, flush=True)))
-    results = {(s, c): RunResult() for s in contenders for c in CASES}
-    depth = DepthTable(validate_config(edge_config("lidar", calibrations), registry))
+    results = {(s, c): RunResult() for s in contenders for c in cases}
+    bench_config = validate_config(edge_config("lidar", calibrations), registry)
+    rigs = configured_rigs(bench_config)
+    depth = DepthTable(bench_config)
     with one_core() as core_note:
         for scene in scenes:
             for name, contender in contenders.items():
-                for case in CASES:
+                for case in cases:
                     print(f"fusion: {scene.name}: {name} / {case}", file=sys.stderr, flush=True)
-                    run_case(contender, scene, case, results[(name, case)])
+                    run_case(contender, scene, case, results[(name, case)], rigs)
             for tick in scene.ticks:
                 depth.add(scene, tick)
     report = build_report(results, skipped, depth, scenes, core_note, quick, seed,
-                          time.monotonic() - t_start)
+                          time.monotonic() - t_start, [r.name for r in rigs])
     out.mkdir(parents=True, exist_ok=True)
     (out / "fusion.json").write_text(json.dumps(report, indent=1))
     print(format_table(report))
@@ -247,7 +291,8 @@ def main(args: argparse.Namespace) -> int:
 
 def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, str],
                  depth: DepthTable, scenes: list[fs.RenderedScene], core_note: str,
-                 quick: bool, seed: int, wall_s: float) -> dict[str, Any]:
+                 quick: bool, seed: int, wall_s: float, cameras: Sequence[str] = ()
+                 ) -> dict[str, Any]:
     strategies: dict[str, Any] = {}
     for (name, case), res in results.items():
         summ: dict[str, Any] = dict(res.samples.summary())
@@ -255,7 +300,10 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
         summ.update(errors=res.errors, levels=dict(res.samples.levels),
                     ticks_over_budget=int(np.count_nonzero(ms > BUDGET.budget_ms)),
                     stages_ms_p50={k: round(float(np.median(v)), 3)
-                                   for k, v in sorted(res.stages.items())})
+                                   for k, v in sorted(res.stages.items())},
+                    by_condition={c: _condition_summary(res.by_condition[c])
+                                  for c in (*fs.CONDITIONS, "unknown")
+                                  if c in res.by_condition})
         strategies.setdefault(name, {})[case] = summ
     for name, why in skipped.items():
         strategies[name] = {"skipped": why}
@@ -269,9 +317,18 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
                        **s.counters} for s in scenes],
         "timing": core_note,
         "budget_ms": BUDGET.budget_ms, "budget_profile": BUDGET.name, "navigation": "truth (the harness measures fusion, not navigation)",
-        "gate": "3 m or 5 % of range from the footprint", "quick": quick, "seed": seed,
+        "gate": "3 m or 5 % of range from the footprint",
+        "in_view": "recall_R_in_view: of the targets with a point of their waterline footprint "
+                   f"inside the image of {', '.join(cameras) or 'no camera'}, any light or "
+                   "weather",
+        "quick": quick, "seed": seed,
         "wall_s": round(wall_s, 1),
     }
+
+
+def _condition_summary(samples: Samples) -> dict[str, Any]:
+    summ = samples.summary()
+    return {k: summ.get(k) for k in CONDITION_KEYS}
 
 
 def _fmt(v: Any, digits: int = 2) -> str:
@@ -283,11 +340,12 @@ def _fmt(v: Any, digits: int = 2) -> str:
 
 
 def format_table(report: dict[str, Any]) -> str:
-    cols = ("recall_50", "recall_100", "recall_200", "precision", "false_per_min",
-            "position_p50_m", "position_p95_m", "position_p95_pct", "bearing_p95_deg",
-            "class_accuracy", "class_accuracy_past_100", "tick_ms_p50", "tick_ms_p99")
-    heads = ("R50", "R100", "R200", "prec", "false/min", "p50 m", "p95 m", "p95 %",
-             "brg95", "class", "class>100", "ms p50", "ms p99")
+    cols = ("recall_50", "recall_100", "recall_100_in_view", "recall_200", "precision",
+            "false_per_min", "position_p50_m", "position_p95_m", "position_p95_pct",
+            "bearing_p95_deg", "class_accuracy", "class_accuracy_past_100", "tick_ms_p50",
+            "tick_ms_p99")
+    heads = ("R50", "R100", "R100 view", "R200", "prec", "false/min", "p50 m", "p95 m",
+             "p95 %", "brg95", "class", "class>100", "ms p50", "ms p99")
     lines = [f"{'strategy':<9}{'case':<11}" + "".join(f"{h:>10}" for h in heads)]
     for name, cases in report["strategies"].items():
         if "skipped" in cases:
@@ -302,11 +360,35 @@ def format_table(report: dict[str, Any]) -> str:
                                                           for c in cols)
                          + (f"  ({row['errors']} ticks failed)" if row.get("errors") else ""))
     lines.append(f"ms per tick: {report['timing']}, against the {report['budget_profile']} "
-                 f"budget of {report['budget_ms']:g} ms; navigation from the truth")
+                 f"budget of {report['budget_ms']:g} ms; navigation from the truth; "
+                 "R100 view: of the targets inside a camera's image")
+    lines += condition_table(report)
     lines.append("depth RMSE (m) by range bin: " + (report["depth_rmse_note"] or ""))
     for src, bins in report["depth_rmse"].items():
         lines.append(f"  {src:<16}" + "  ".join(f"{b}: {_fmt(v)}" for b, v in bins.items()))
     return "\n".join(lines)
+
+
+def condition_table(report: dict[str, Any]) -> list[str]:
+    """Recall within 100 m, all round / in a camera's view, per strategy, case and condition."""
+    conds = [c for c in (*fs.CONDITIONS, "unknown")
+             if any(c in row.get("by_condition", {}) for cases in report["strategies"].values()
+                    if "skipped" not in cases for row in cases.values())]
+    if not conds:
+        return []
+    lines = ["recall within 100 m by condition (all round / in view):",
+             f"{'strategy':<9}{'case':<11}" + "".join(f"{c:>14}" for c in conds)]
+    for name, cases in report["strategies"].items():
+        if "skipped" in cases:
+            continue
+        for case, row in cases.items():
+            if not row.get("ticks"):
+                continue
+            by = row.get("by_condition", {})
+            cells = [f"{_fmt(by[c].get('recall_100'))} / {_fmt(by[c].get('recall_100_in_view'))}"
+                     if c in by else "-" for c in conds]
+            lines.append(f"{name:<9}{case:<11}" + "".join(f"{v:>14}" for v in cells))
+    return lines
 
 
 def plot_errors(results: dict[tuple[str, str], RunResult], path: Path) -> None:
@@ -338,12 +420,13 @@ def plot_recall(report: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = [n for n, c in report["strategies"].items() if "skipped" not in c]
+    cases = [c for c in CASES if any(c in report["strategies"][n] for n in names)]
     fig, ax = plt.subplots(figsize=(8, 5))
     width = 0.8 / max(len(names), 1)
     for i, name in enumerate(names):
-        vals = [report["strategies"][name][c].get("recall_100") or 0.0 for c in CASES]
-        ax.bar(np.arange(len(CASES)) + i * width, vals, width, label=name)
-    ax.set_xticks(np.arange(len(CASES)) + width * (len(names) - 1) / 2, CASES)
+        vals = [report["strategies"][name].get(c, {}).get("recall_100") or 0.0 for c in cases]
+        ax.bar(np.arange(len(cases)) + i * width, vals, width, label=name)
+    ax.set_xticks(np.arange(len(cases)) + width * (len(names) - 1) / 2, cases)
     ax.set_ylabel("recall within 100 m")
     ax.set_ylim(0, 1.05)
     ax.set_title("recall per case")

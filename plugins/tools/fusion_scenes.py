@@ -230,6 +230,7 @@ class TickTruth:
     width_m: np.ndarray  # (n,)
     classes: tuple[str, ...]
     ids: tuple[str, ...]
+    in_view: np.ndarray | None = None  # (n,) bool, inside some camera's image (fusion_view)
 
     @property
     def range_m(self) -> np.ndarray:
@@ -264,6 +265,12 @@ class RenderedScene:
     world: Any  # simulators.world.World
     ticks: list[Tick] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def condition(self) -> str:
+        """The scenario's light and weather (``random_scenarios`` ends each name with it)."""
+        last = self.name.rsplit("_", 1)[-1]
+        return last if last in CONDITIONS else "unknown"
 
     def poses(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The own ship's true poses (body FRD -> NED, body origin in the tangent plane)."""

@@ -15,6 +15,10 @@ each target's footprint (its hull rectangle turned to its course, as
   target's range; *bearing error*: between the bearing of the report and that of the
   footprint's nearest point, from the own ship.
 - *Class accuracy*: of the matched reports, the share whose class is the target's.
+- *Recall in view* within R (``recall_R_in_view``): recall over the target-ticks whose
+  truth says the target was inside some camera's image (``TickTruth.in_view``): what a rig
+  of forward cameras can do, against the all-round ``recall_R``. None when no truth carries
+  the flag.
 
 Everything is per tick and per target as numpy arrays; :class:`Samples` adds runs together.
 """
@@ -78,6 +82,9 @@ class Samples:
     bins: tuple[float, ...] = RANGE_BINS_M
     target_range: list[np.ndarray] = field(default_factory=list)  # per target-tick
     target_found: list[np.ndarray] = field(default_factory=list)
+    target_in_view: list[np.ndarray] = field(default_factory=list)  # only truth with the flag
+    view_found: list[np.ndarray] = field(default_factory=list)
+    view_range: list[np.ndarray] = field(default_factory=list)
     reports: int = 0
     matched_reports: int = 0
     error_m: list[np.ndarray] = field(default_factory=list)  # per matched report
@@ -131,6 +138,11 @@ class Samples:
             self.reports += len(rep.tracks)
             self.target_range.append(rng)
             self.target_found.append(found)
+            if tt.in_view is not None:
+                view = np.asarray(tt.in_view, bool)
+                self.target_in_view.append(view)
+                self.view_found.append(found)
+                self.view_range.append(rng)
         self.tracks += len(by_track)
         self.false_tracks += sum(1 for h in by_track.values() if np.mean(h) < 0.5)
         self.duration_s += len(truth) * period_s
@@ -143,6 +155,12 @@ class Samples:
             inside = rng <= b
             out[f"recall_{int(b)}"] = _share(found[inside])
             out[f"samples_{int(b)}"] = int(inside.sum())
+        v_rng, v_found = _cat(self.view_range), _cat(self.view_found).astype(bool)
+        view = _cat(self.target_in_view).astype(bool)
+        for b in self.bins:
+            inside = view & (v_rng <= b)
+            out[f"recall_{int(b)}_in_view"] = _share(v_found[inside])
+            out[f"samples_{int(b)}_in_view"] = int(inside.sum())
         err, er = _cat(self.error_m), _cat(self.error_range)
         pct = 100.0 * err / np.maximum(er, 1.0)
         ok = _cat(self.class_ok).astype(bool)
