@@ -10,6 +10,16 @@ and onnxruntime on one thread each. Every camera image is new at every tick (10 
 the detector's per-image cache saves nothing here; with the demo's 5 Hz bow camera it runs
 every other tick).
 
+Then the camera work pipelined (``pipeline: threaded``, the never-waiting mode, and
+``previous``, the deterministic one that waits for the earlier frame's result): the
+detector, and for `mid` the crops' SGBM, on the camera worker's thread while the tick does
+the LiDAR stage. These ticks are paced at 10 Hz on both cores (a tick that ends early waits for
+the next frame's instant, as the daemon's ticks wait for the LiDAR), so the worker has the
+frame interval to finish in; `lidar` runs paced in the same run for the ratios. Rows: the
+tick's critical path (what the scheduler waits for), the worker's ms per frame, frames
+dropped at 10 Hz, the worker's counters, and CPU seconds per wall second (above 1: both
+cores at work; onnxruntime and SGBM release the GIL).
+
 "Sustains 10 Hz": the ticks replayed through the scheduler's rule (one tick at a time, latest
 frame wins) with the measured costs and a frame every 100 ms: a frame that arrives while a
 tick runs waits; a second one replaces it and the first is dropped. The daemon's event loop
@@ -103,6 +113,89 @@ def time_ticks(scene: Any, contenders: dict[str, Any], case_bundle: Any, threads
     return stages, totals, levels
 
 
+def time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipeline: str
+               ) -> dict[str, dict[str, Any]]:
+    """Every contender's ticks at the 10 Hz frame rate on both cores, the fusion strategies
+    with ``pipeline``: tick costs (s), the camera worker's costs (s) and counters, CPU
+    seconds per wall second over the run."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, c in contenders.items():
+        spec = c.spec
+        if "pipeline" in type(spec.options).model_fields:
+            spec = dataclasses.replace(spec, options=spec.options.model_copy(
+                update={"pipeline": pipeline}))
+        pipe = Pipeline(c.config, c.entry.factory(spec))
+        streams = tuple(pipe.strategy.tick_streams)
+        bundles = [b for t in scene.ticks if (b := case_bundle(scene, t, "all", streams))]
+        pipe.run_tick(bundles[0], 0, StageClock())  # warm, as time_ticks does
+        pipe = Pipeline(c.config, c.entry.factory(spec))
+        worker = getattr(pipe.strategy, "camera_worker", None)
+        tot: list[float] = []
+        lv: dict[str, int] = {}
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        for i, bundle in enumerate(bundles):
+            delay = wall0 + i * PERIOD_S - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            t0 = time.perf_counter()
+            report = pipe.run_tick(bundle, 0, StageClock())
+            tot.append(time.perf_counter() - t0)
+            lv[report.level] = lv.get(report.level, 0) + 1
+        if worker is not None:
+            worker.wait_idle(60.0)
+        cpu = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
+        out[name] = {"ticks": tot, "levels": lv, "cpu_per_wall": cpu,
+                     "worker": list(worker.costs_s) if worker is not None else [],
+                     "counters": dict(worker.counters) if worker is not None else {}}
+        if worker is not None:
+            worker.close()
+        print(f"{name} (paced 10 Hz, pipeline {pipeline}): {len(tot)} ticks, levels {lv}",
+              flush=True)
+    return out
+
+
+def pipelined_rows(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The table's numbers of :func:`time_paced`'s runs (ms)."""
+    rows: dict[str, dict[str, Any]] = {}
+    for n, r in runs.items():
+        t = np.asarray(r["ticks"]) * 1e3
+        w = np.asarray(r["worker"]) * 1e3
+        rows[n] = {"ticks": len(t), "tick_p50_ms": float(np.median(t)),
+                   "tick_p99_ms": float(np.percentile(t, 99)),
+                   "worker_p50_ms": float(np.median(w)) if len(w) else None,
+                   "worker_p99_ms": float(np.percentile(w, 99)) if len(w) else None,
+                   "dropped_at_10hz": dropped_at_rate(list(t / 1e3)),
+                   "cpu_per_wall": round(float(r["cpu_per_wall"]), 2),
+                   "levels": r["levels"], "counters": r["counters"]}
+    return rows
+
+
+def print_pipelined(label: str, rows: dict[str, dict[str, Any]]) -> None:
+    names = list(rows)
+    base = rows.get("lidar", {}).get("tick_p50_ms")
+
+    def line(title: str, vals: list[Any], fmt: str) -> None:
+        print(f"{title:<16}" + "".join(f"{v:>10{fmt}}" if v is not None else f"{'-':>10}"
+                                       for v in vals))
+
+    print(f"\n{label}")
+    print(f"{'':<16}" + "".join(f"{n:>10}" for n in names))
+    line("tick p50", [rows[n]["tick_p50_ms"] for n in names], ".1f")
+    line("tick p99", [rows[n]["tick_p99_ms"] for n in names], ".1f")
+    line("x lidar (p50)", [rows[n]["tick_p50_ms"] / base if base else None for n in names],
+         ".2f")
+    line("worker p50", [rows[n]["worker_p50_ms"] for n in names], ".1f")
+    line("worker p99", [rows[n]["worker_p99_ms"] for n in names], ".1f")
+    line("dropped @10 Hz", [rows[n]["dropped_at_10hz"] for n in names], "d")
+    for key, title in (("camera_results_used", "results used"),
+                       ("camera_results_too_old", "too old"),
+                       ("camera_results_pending", "none yet"),
+                       ("camera_frames_skipped_busy", "skipped busy")):
+        line(title, [rows[n]["counters"].get(key, 0) if rows[n]["counters"] else None
+                     for n in names], "d")
+    line("cpu s / wall s", [rows[n]["cpu_per_wall"] for n in names], ".2f")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ticks", type=int, default=40)
@@ -134,6 +227,8 @@ def main() -> int:
         # both cores, the detector on its own thread beside the LiDAR stage (as the daemon
         # runs it; there the event loop and, in the demo, the simulators share them too)
         _, wall2, _ = time_ticks(scene, contenders, case_bundle, threads=2)
+        paced = {mode: pipelined_rows(time_paced(scene, contenders, case_bundle, mode))
+                 for mode in ("threaded", "previous")}
     budget_ms = PROFILES["generic_x86"].budget_ms
     names = list(totals)
     order: list[str] = []
@@ -172,10 +267,14 @@ def main() -> int:
         print(f"{label:<16}" + "".join(f"{two[n][key]:>10.1f}" for n in names))
     print(f"{'dropped @10 Hz':<16}" + "".join(f"{two[n]['dropped_at_10hz']:>10d}"
                                               for n in names))
+    print_pipelined("both cores, paced at 10 Hz, pipeline: threaded (the tick never waits "
+                    "for the camera worker)", paced["threaded"])
+    print_pipelined("both cores, paced at 10 Hz, pipeline: previous (the tick waits for the "
+                    "previous frame's result)", paced["previous"])
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({"machine": cpu_model(), "note": note, "budget_ms": budget_ms,
                                "ticks": args.ticks, "seed": args.seed, "strategies": rows,
-                               "two_cores": two}, indent=1))
+                               "two_cores": two, "pipelined": paced}, indent=1))
     print(f"\nwrote {OUT}")
     return 0
 

@@ -362,3 +362,15 @@ def test_check_config_names_bad_late_references(tmp_path: Any) -> None:
     assert "onnx" in bad["fusion.options.detector.plugin"]
     none = problems(config(tmp_path, {"cameras": []}))
     assert any("detection camera" in why for why in none.values())
+
+
+def test_check_config_takes_the_camera_pipeline_and_names_a_bad_one(tmp_path: Any) -> None:
+    cfg = validate_config(config(tmp_path, {"cameras": ["eo"], "pipeline": "threaded",
+                                            "camera_max_age": 2.0}),
+                          build_registry(load_entry_points=False))
+    assert cfg.strategy.options.pipeline == "threaded"
+    assert cfg.strategy.options.camera_max_age == 2.0
+    bad = problems(config(tmp_path, {"cameras": ["eo"], "pipeline": "sometimes",
+                                     "camera_max_age": 0}))
+    assert "'inline', 'previous' or 'threaded'" in bad["fusion.options.pipeline"]
+    assert "greater than 0" in bad["fusion.options.camera_max_age"]
