@@ -42,11 +42,16 @@ class SgbmParams(BaseModel):
     downscale: Literal[1, 2] = 1  # match at half resolution, upsample the disparity
     lr_check: bool = True
     lr_tolerance_px: float = Field(1.0, gt=0)
+    # after the LR check: consistent blobs under this many pixels whose disparities stay
+    # within one (downscaled) pixel of each other are dropped too (0: off); see
+    # ``speckle_inconsistent``
+    lr_speckle_px: int = Field(0, ge=0)
 
 
 PROFILES: dict[str, SgbmParams] = {
     "jetson_fast": SgbmParams(num_disparities=64, block_size=5, mode="3way", downscale=2),
-    "balanced": SgbmParams(num_disparities=128, block_size=5, mode="3way"),
+    "balanced": SgbmParams(num_disparities=128, block_size=5, mode="3way",
+                           lr_speckle_px=100),
     "quality": SgbmParams(num_disparities=192, block_size=7, mode="sgbm", uniqueness_ratio=5,
                           speckle_window=100),
 }
@@ -87,6 +92,26 @@ def lr_inconsistent(disp_left: np.ndarray, disp_right: np.ndarray,
     dr = np.take_along_axis(disp_right, np.clip(xr, 0, w - 1), axis=1)
     ok = inside & (dr > 0) & (np.abs(disp_left - dr) <= tolerance_px)
     out: np.ndarray = ~ok
+    return out
+
+
+def speckle_inconsistent(disparity: np.ndarray, inconsistent: np.ndarray, max_size: int,
+                         max_diff_px: float = 1.0) -> np.ndarray:
+    """``inconsistent`` plus the pixels of the small blobs the LR check left: 4-connected
+    regions of consistent disparities (neighbours within ``max_diff_px``) of fewer than
+    ``max_size`` pixels (OpenCV's ``filterSpeckles`` on the checked disparity).
+
+    Where SGBM has nothing to match (a dark hull at night, a flat grey quay in fog) it
+    still returns disparities, and a few patches of them pass the LR check by chance: on
+    the harness's night harbour a quay at 160 m (true disparity 1.7 px) came out at 2-3 m
+    from such patches. SGBM's own speckle filter runs before the LR check, on the raw
+    disparity, where the mismatches are still joined to real surfaces; here they are
+    islands."""
+    if max_size <= 0:
+        return inconsistent
+    d16 = np.where(inconsistent, 0, np.rint(disparity * 16.0)).astype(np.int16)
+    cv2.filterSpeckles(d16, 0, int(max_size), int(round(16 * max_diff_px)))
+    out: np.ndarray = inconsistent | (d16 <= 0)
     return out
 
 
@@ -194,6 +219,8 @@ class StereoMatcher:
         if self.params.lr_check:
             dr = self.disparity_right(left, right)
             inconsistent = lr_inconsistent(dl, dr, self.params.lr_tolerance_px)
+            inconsistent = speckle_inconsistent(dl, inconsistent, self.params.lr_speckle_px,
+                                                float(self.params.downscale))
             valid &= ~inconsistent
         depth = None
         if self.focal_px is not None and self.baseline_m is not None:
