@@ -376,3 +376,56 @@ def test_an_object_past_the_disparity_floor_has_no_stereo_depth(scene) -> None:
             assert not np.isfinite(cut.depth).any()
         else:
             assert cut is sd
+
+
+# --- the object-level fused depth (our deviation from the per-pixel Eq. 8) ------------------
+def test_fuse_object_depth_weights_each_source_by_its_own_error() -> None:
+    lidar = macf.SourceDepth(100.0, 0.1, 40)
+    stereo = macf.SourceDepth(100.5, 0.3, 2000)
+    # inverse variance: weights 100 and 11.1 -> 100 + 0.5 * 11.1 / 111.1
+    assert macf.fuse_object_depth(lidar, stereo) == pytest.approx(100.05, abs=1e-9)
+    # further apart than 3 combined sigmas: the LiDAR's, not a blend of two surfaces
+    assert macf.fuse_object_depth(lidar, macf.SourceDepth(103.0, 0.3, 2000)) == 100.0
+    # a stray return or two is no LiDAR depth: the stereo's
+    assert macf.fuse_object_depth(macf.SourceDepth(60.0, 0.02, 2), stereo) == 100.5
+    none = macf.SourceDepth(float("nan"), float("inf"), 0)
+    assert macf.fuse_object_depth(lidar, none) == 100.0
+    assert macf.fuse_object_depth(none, stereo) == 100.5
+    assert np.isnan(macf.fuse_object_depth(none, none))
+
+
+def test_source_depths_and_their_error_models() -> None:
+    win, box = macf.Window(0, 0, 20, 10), macf.Window(2, 1, 18, 9)
+    d_l = np.full((10, 20), np.nan, np.float32)
+    d_l[2, 3:13] = np.linspace(39.0, 41.0, 10)  # ten voxels on a hull 2 m deep
+    d_l[0, 0] = 5.0  # in the margin: not the object's
+    lo = macf.lidar_object_depth(d_l, win, box)
+    assert lo.n == 10
+    assert lo.depth == pytest.approx(40.0, abs=1e-5)
+    spread = 1.2533 * np.std(np.linspace(39.0, 41.0, 10)) / np.sqrt(10)
+    assert lo.sigma == pytest.approx(np.hypot(spread, macf.LIDAR_RANGE_SIGMA_M), rel=1e-4)
+    d_s = np.full((10, 20), 50.0, np.float32)
+    so = macf.stereo_object_depth(d_s, win, box, FX, B, 0.25)
+    assert so.n == box.width * box.height
+    assert so.depth == pytest.approx(50.0)
+    assert so.sigma == pytest.approx(2500 * 0.25 / (FX * B))  # not divided by the pixels
+    empty = macf.lidar_object_depth(np.full((10, 20), np.nan, np.float32), win, box)
+    assert empty.n == 0
+    assert np.isnan(empty.depth)
+    assert empty.sigma == np.inf
+
+
+def test_object_depths_fused_is_object_level_and_keeps_the_papers_eq8(scene) -> None:
+    """On the rendered pair + XT32: the object-level fused depth is within the LiDAR's 1 %,
+    the per-pixel Eq. 8 map's (``fused_eq8``, the stereo's) within the stereo's 4 %."""
+    rig = _rig()
+    left, right = scene["left"], scene["right"]
+    view = macf.lidar_view(scene["xyz"], None, scene["t_ns"], rig, scene["t_ns"], None)
+    depths = macf.object_depths(_truth_boxes(left), left.image, right.image, view, rig,
+                                StereoMatcher("jetson_fast"))
+    for i, d in enumerate(depths):
+        truth = float(np.median(left.depth[left.mask == i]))
+        assert abs(d.fused - truth) < 0.01 * truth, (TARGETS[i]["id"], d, truth)
+        assert abs(d.fused_eq8 - truth) < 0.04 * truth, (TARGETS[i]["id"], d, truth)
+        assert d.n_lidar >= macf.MIN_LIDAR_POINTS
+        assert d.sigma_lidar < d.sigma_stereo

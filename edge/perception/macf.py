@@ -21,10 +21,17 @@ silent:
 - **Stereo depth** (:func:`stereo_depth`): SGBM with the left-right check on a band of rows
   spanning the crop, and columns widened by the disparity search range (both views need it),
   so the cost scales with the boxes, not with the image. ``D_S = f B / d``;
-  ``C_S = 1 - N_occ / N_total`` (Eq. 11) over the crop.
+  ``C_S = 1 - N_occ / N_total`` (Eq. 11) over the crop. With the matcher's
+  ``lr_speckle_px``, the small islands the check left count as inconsistent too
+  (``stereo.speckle_inconsistent``).
 - **Fusion** (:func:`fuse_depth`): ``alpha = C_L / (C_L + C_S)`` (Eq. 9), one value per crop
   (the paper's "local region"), ``F = alpha D_L + (1 - alpha) D_S`` (Eq. 8) where both exist,
-  the one that exists elsewhere.
+  the one that exists elsewhere. The paper fuses "sparse LiDAR and dense stereo" and does
+  not densify ``D_L``; neither do we, so a fused map is the stereo's but at the LiDAR's
+  pixels. One object's depth for the depth table comes two ways (:func:`object_depths`):
+  the paper's, the robust depth of that map (``fused_eq8``: it follows the stereo), and
+  ours, object-level (:func:`fuse_object_depth`: each source's object depth weighted by its
+  own error model, the LiDAR's where they disagree).
 - **3D** (:func:`backproject`): Eq. 12, ``X = Z (u - cx) / fx``, ``Y = Z (v - cy) / fy``, then
   the rig's pose into the body frame.
 - **Object** (:func:`object_points`, :func:`object_fit`): the pixels of the nearest
@@ -55,7 +62,7 @@ from edge.perception.detection2d import Box2D
 from edge.perception.obstacles import ClusterShape, measure_cluster
 from edge.perception.projection import FRD_TO_OPTICAL, project_points_at
 from edge.perception.sor import sor_mask
-from edge.perception.stereo import StereoMatcher, lr_inconsistent
+from edge.perception.stereo import StereoMatcher, lr_inconsistent, speckle_inconsistent
 from edge.perception.voxel import voxel_downsample
 
 DEFAULT_MARGIN = 0.1
@@ -280,6 +287,8 @@ def _match_band(left: np.ndarray, right: np.ndarray, band: Window, matcher: Ster
     if matcher.params.lr_check:
         bad = lr_inconsistent(dl, matcher.disparity_right(lb, rb),
                               matcher.params.lr_tolerance_px)
+        bad = speckle_inconsistent(dl, bad, matcher.params.lr_speckle_px,
+                                   float(matcher.params.downscale))
     else:
         bad = ~(dl > 0)
     return dl, bad
@@ -530,30 +539,108 @@ def object_position(points: np.ndarray, position: Position = "box",
 
 
 # --- per-object depths for the accuracy harness -------------------------------------------------
+LIDAR_RANGE_SIGMA_M = 0.02  # XT32 range accuracy (Hesai: +-2 cm), taken as 1 sigma
+STEREO_SIGMA_PX = 0.25  # the mid strategy's default disparity noise (1 sigma)
+MIN_LIDAR_POINTS = 3  # the mid strategy's min_box_points
+AGREE_SIGMAS = 3.0  # two object depths further apart than this many sigmas saw different things
+
+
+@dataclass(frozen=True)
+class SourceDepth:
+    """One source's depth of one object, its 1-sigma error from that source's model and the
+    map pixels it rests on."""
+
+    depth: float  # metres, NaN where the map has none in the box
+    sigma: float  # metres, inf where no depth
+    n: int
+
+
+def lidar_object_depth(d_l: np.ndarray, window: Window, box: Window,
+                       range_sigma_m: float = LIDAR_RANGE_SIGMA_M) -> SourceDepth:
+    """The object's depth from the sparse ``D_L``: :func:`robust_depth` of the box's LiDAR
+    pixels (the median of their nearest dense mode). Its sigma: the median's spread over the
+    mode's ``n`` depths (``1.2533 std / sqrt(n)``: where the rings fell on a hull that spans
+    metres in depth) with the range noise."""
+    z = _inner(d_l, window, box).ravel()
+    m = nearest_mode(z)
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return SourceDepth(float("nan"), float("inf"), 0)
+    zm = z[m].astype(np.float64)
+    spread = 1.2533 * float(np.std(zm)) / np.sqrt(n)
+    return SourceDepth(float(np.median(zm)), float(np.hypot(spread, range_sigma_m)), n)
+
+
+def stereo_object_depth(d_s: np.ndarray, window: Window, box: Window, focal_px: float,
+                        baseline_m: float, sigma_d_px: float = STEREO_SIGMA_PX) -> SourceDepth:
+    """The object's depth from ``D_S`` (:func:`robust_depth` of the box's pixels) and the
+    disparity model's sigma ``Z^2 sigma_d / (f B)`` at it, not divided by the pixel count:
+    a hull's disparities share their error (SGBM's sub-pixel interpolation locks them to
+    the same whole pixel), so a thousand pixels are not a thousand measurements."""
+    z = _inner(d_s, window, box).ravel()
+    m = nearest_mode(z)
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return SourceDepth(float("nan"), float("inf"), 0)
+    d = float(np.median(z[m]))
+    return SourceDepth(d, float(stereo_sigma_m(d, focal_px, baseline_m, sigma_d_px)), n)
+
+
+def fuse_object_depth(lidar: SourceDepth, stereo: SourceDepth,
+                      min_lidar_points: int = MIN_LIDAR_POINTS,
+                      agree_sigmas: float = AGREE_SIGMAS) -> float:
+    """One object's fused depth from the two sources' object depths (our deviation from the
+    paper's per-pixel Eq. 8, see :func:`object_depths`): their inverse-variance mean where
+    both exist and agree within ``agree_sigmas`` of their combined error; the LiDAR's where
+    they disagree (it measured that surface; the stereo matched another one or mismatched,
+    as Eq. 8's gap guard in the strategy rules); the one that exists elsewhere. A LiDAR
+    depth on fewer than ``min_lidar_points`` pixels does not count (a stray return)."""
+    has_l = np.isfinite(lidar.depth) and lidar.n >= min_lidar_points
+    has_s = bool(np.isfinite(stereo.depth))
+    if has_l and has_s:
+        if abs(lidar.depth - stereo.depth) > agree_sigmas * np.hypot(lidar.sigma, stereo.sigma):
+            return lidar.depth
+        w_l, w_s = 1.0 / max(lidar.sigma, 1e-6) ** 2, 1.0 / max(stereo.sigma, 1e-6) ** 2
+        return float((w_l * lidar.depth + w_s * stereo.depth) / (w_l + w_s))
+    if has_l:
+        return lidar.depth
+    return stereo.depth if has_s else float("nan")
+
+
 @dataclass(frozen=True)
 class ObjectDepth:
     """One box's object depth (optical-axis, metres; NaN where that map has none)."""
 
     lidar: float  # from D_L alone
     stereo: float  # from D_S alone
-    fused: float  # from the fused map
+    fused: float  # the object-level rule (fuse_object_depth)
     alpha: float  # the crop's fusion weight
     c_lidar: float
     c_stereo: float
+    fused_eq8: float = float("nan")  # the paper's: robust depth of the per-pixel Eq. 8 map
+    n_lidar: int = 0  # LiDAR pixels of the object's mode in the box
+    sigma_lidar: float = float("inf")
+    sigma_stereo: float = float("inf")
 
 
 def object_depths(boxes: list[Box2D] | list[tuple[float, float, float, float]],
                   left: np.ndarray, right: np.ndarray, view: LidarView, rig: CameraRig,
-                  matcher: StereoMatcher, margin: float = DEFAULT_MARGIN) -> list[ObjectDepth]:
-    """Per box, the object's depth from LiDAR alone, stereo alone and M-ACF fused.
+                  matcher: StereoMatcher, margin: float = DEFAULT_MARGIN,
+                  sigma_d_px: float = STEREO_SIGMA_PX) -> list[ObjectDepth]:
+    """Per box, the object's depth from LiDAR alone, stereo alone and fused, two ways.
 
     ``left``/``right``: the rectified pair ``rig`` delivers; ``view``: the tick's LiDAR points
     in that image (:func:`lidar_view`); ``matcher``: SGBM with the left-right check. Each
-    depth is the same robust estimator (:func:`robust_depth`: median of the nearest dense
-    mode) over the box's pixels of one map: ``D_L``, ``D_S``, and the fused map of Eq. 8
-    with the crop's alpha. Nothing here looks at ground truth; to score it, compare with the
-    truth depth of the target's visible surface along the optical axis (e.g. the median of
-    the renderer's z-depth over the target's mask in the box).
+    source's depth is the same robust estimator (:func:`robust_depth`: median of the nearest
+    dense mode) over the box's pixels of its map.
+
+    ``fused_eq8`` is the paper's: the robust depth of the per-pixel Eq. 8 map with the crop's
+    alpha. Eq. 8 blends only where both maps have a depth; ``D_L`` is sparse (tens of voxel
+    pixels on a hull of thousands, the paper's "sparse LiDAR"), so everywhere else the fused
+    map is ``D_S`` and its robust depth is the stereo's, errors and all. ``fused`` is ours,
+    object-level (:func:`fuse_object_depth`): each source's object depth weighted by the
+    inverse variance of its own error model. On the harness's quick scenes it is the better
+    of the two in every range bin (README, depth table). Nothing here looks at ground truth.
     """
     h, w = left.shape[:2]
     out: list[ObjectDepth] = []
@@ -562,10 +649,13 @@ def object_depths(boxes: list[Box2D] | list[tuple[float, float, float, float]],
         inner = box_window(box, w, h)
         ld = lidar_depth(view, win)
         sd = stereo_depth(left, right, win, matcher, rig.focal_px, rig.baseline_m)
-        fused = fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
-        out.append(ObjectDepth(robust_depth(_inner(ld.depth, win, inner)),
-                               robust_depth(_inner(sd.depth, win, inner)),
-                               robust_depth(_inner(fused, win, inner)),
+        eq8 = fuse_depth(ld.depth, sd.depth, ld.confidence, sd.confidence)
+        lo = lidar_object_depth(ld.depth, win, inner)
+        so = stereo_object_depth(sd.depth, win, inner, rig.focal_px, rig.baseline_m,
+                                 sigma_d_px)
+        out.append(ObjectDepth(lo.depth, so.depth, fuse_object_depth(lo, so),
                                fusion_weight(ld.confidence, sd.confidence),
-                               ld.confidence, sd.confidence))
+                               ld.confidence, sd.confidence,
+                               robust_depth(_inner(eq8, win, inner)), lo.n, lo.sigma,
+                               so.sigma))
     return out
