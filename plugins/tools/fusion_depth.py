@@ -9,8 +9,14 @@ so rectification is the identity and the rendered boxes are the rectified image'
 The estimates are ``edge.perception.macf.object_depths`` on the tick's rectified pair and
 its LiDAR points after the LiDAR path's own filters (range, hull, water, spray), the way the
 ``mid`` strategy sees them. Each source's RMSE is over the objects it gave a depth for
-(``<source>_coverage`` says what share). Without that function the table stays empty and
-says why.
+(``<source>_coverage`` says what share); that compares different object sets (the LiDAR's
+are the near, well-lit ones), so ``same_<source>`` is each source's RMSE over the objects
+all three gave a depth for (``same_objects`` of them) and ``same_ratio`` is fused over
+LiDAR there: the goal's ratio. ``fused`` is the object-level rule, ``fused_eq8`` the
+paper's per-pixel map (``macf.object_depths``). ``lidar_<N>plus`` / ``lidar_under<N>``
+split the LiDAR's RMSE by the pixels its depth rests on (``LIDAR_SUPPORT``): what its own
+noise gives against stray returns of something else in the box. Without
+``object_depths`` the table stays empty and says why.
 """
 
 from __future__ import annotations
@@ -25,7 +31,9 @@ from plugins.tools import fusion_scenes as fs
 from plugins.tools.fusion_score import rmse
 
 DEPTH_BINS_M: tuple[float, ...] = (0.0, 25.0, 50.0, 100.0, 150.0, 200.0, 300.0)
-SOURCES: tuple[str, ...] = ("lidar", "stereo", "fused")
+SOURCES: tuple[str, ...] = ("lidar", "stereo", "fused", "fused_eq8")
+SAME: tuple[str, ...] = ("lidar", "stereo", "fused")  # the sources that must all exist
+LIDAR_SUPPORT = 10  # LiDAR pixels (voxels) under which an object's LiDAR depth is "few points"
 
 
 def _bin_names() -> list[str]:
@@ -43,7 +51,7 @@ class DepthTable:
     """Collects (true depth, LiDAR, stereo, fused) per object and tick."""
 
     def __init__(self, config: Config | None = None, profile: str = "balanced") -> None:
-        self.rows: list[tuple[float, float, float, float]] = []
+        self.rows: list[tuple[float, ...]] = []  # truth, SOURCES..., LiDAR pixels
         self.note = ""
         self._macf: Any = None
         self.config = config
@@ -100,27 +108,46 @@ class DepthTable:
         depths = self._macf.object_depths([o.box for o in tick.seen], left.image, right.image,
                                           view, self.rig, self.matcher)
         for obj, d in zip(tick.seen, depths, strict=True):
-            self.rows.append((obj.depth_m, d.lidar, d.stereo, d.fused))
+            self.rows.append((obj.depth_m, d.lidar, d.stereo, d.fused, d.fused_eq8,
+                              float(d.n_lidar)))
 
     def table(self) -> dict[str, dict[str, float | None]]:
-        """{source: {bin: RMSE}}, plus each bin's object count under ``objects`` and each
-        source's share of objects it gave a depth for under ``<source>_coverage``."""
+        """{source: {bin: RMSE}} per source over the objects it gave a depth for, with each
+        bin's object count under ``objects`` and each source's share under
+        ``<source>_coverage``; ``same_<source>`` over the objects all of ``SAME`` gave a
+        depth for (``same_objects``), ``same_ratio`` fused / LiDAR there; the LiDAR's RMSE
+        with at least and under ``LIDAR_SUPPORT`` pixels."""
         names = _bin_names()
-        out: dict[str, dict[str, float | None]] = {s: {} for s in SOURCES}
-        out["objects"] = {}
-        for s in SOURCES:
-            out[f"{s}_coverage"] = {}
+        few, many = f"lidar_under{LIDAR_SUPPORT}", f"lidar_{LIDAR_SUPPORT}plus"
+        keys = [*SOURCES, "objects", *(f"{s}_coverage" for s in SOURCES), "same_objects",
+                *(f"same_{s}" for s in SOURCES), "same_ratio", many, few]
+        out: dict[str, dict[str, float | None]] = {k: {} for k in keys}
         if not self.rows:
             return out
         a = np.array(self.rows, dtype=np.float64)
-        which = np.digitize(a[:, 0], DEPTH_BINS_M[1:-1])
-        inside = (a[:, 0] >= DEPTH_BINS_M[0]) & (a[:, 0] < DEPTH_BINS_M[-1])
+        truth, n_lidar = a[:, 0], a[:, -1]
+        col = {s: a[:, j] for j, s in enumerate(SOURCES, start=1)}
+        which = np.digitize(truth, DEPTH_BINS_M[1:-1])
+        inside = (truth >= DEPTH_BINS_M[0]) & (truth < DEPTH_BINS_M[-1])
+        same = np.logical_and.reduce([np.isfinite(col[s]) for s in SAME])
         for k, name in enumerate(names):
             sel = inside & (which == k)
             out["objects"][name] = int(sel.sum())
-            for j, s in enumerate(SOURCES, start=1):
-                est = a[sel, j]
-                out[s][name] = rmse(est - a[sel, 0])
+            for s in SOURCES:
+                est = col[s][sel]
+                out[s][name] = rmse(est - truth[sel])
                 out[f"{s}_coverage"][name] = (float(np.isfinite(est).mean()) if est.size
                                               else None)
+            both = sel & same
+            out["same_objects"][name] = int(both.sum())
+            for s in SOURCES:
+                out[f"same_{s}"][name] = rmse(col[s][both] - truth[both])
+            lid, fus = out["same_lidar"][name], out["same_fused"][name]
+            out["same_ratio"][name] = (round(fus / lid, 3) if lid and fus is not None
+                                       else None)
+            has = sel & np.isfinite(col["lidar"])
+            out[many][name] = rmse(col["lidar"][has & (n_lidar >= LIDAR_SUPPORT)]
+                                   - truth[has & (n_lidar >= LIDAR_SUPPORT)])
+            out[few][name] = rmse(col["lidar"][has & (n_lidar < LIDAR_SUPPORT)]
+                                  - truth[has & (n_lidar < LIDAR_SUPPORT)])
         return out
