@@ -17,8 +17,10 @@ the LiDAR stage. These ticks are paced at 10 Hz on both cores (a tick that ends 
 the next frame's instant, as the daemon's ticks wait for the LiDAR), so the worker has the
 frame interval to finish in; `lidar` runs paced in the same run for the ratios. Rows: the
 tick's critical path (what the scheduler waits for), the worker's ms per frame, frames
-dropped at 10 Hz, the worker's counters, and CPU seconds per wall second (above 1: both
-cores at work; onnxruntime and SGBM release the GIL).
+dropped at 10 Hz, the worker's counters, CPU seconds per wall second (above 1: both cores
+at work; onnxruntime and SGBM release the GIL), and the CPU time of the tick's thread and of
+the worker's per frame: what each costs a free core, which a box loaded by other work does
+not change much (each must stay under the frame interval for 10 Hz on two free cores).
 
 "Sustains 10 Hz": the ticks replayed through the scheduler's rule (one tick at a time, latest
 frame wins) with the measured costs and a frame every 100 ms: a frame that arrives while a
@@ -117,7 +119,20 @@ def time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipelin
                ) -> dict[str, dict[str, Any]]:
     """Every contender's ticks at the 10 Hz frame rate on both cores, the fusion strategies
     with ``pipeline``: tick costs (s), the camera worker's costs (s) and counters, CPU
-    seconds per wall second over the run."""
+    seconds per wall second over the run. OpenCV on one thread, so the SGBM's CPU time is the
+    worker thread's own (onnxruntime runs on its caller's thread: ``intra_op_threads: 1``)."""
+    import cv2
+
+    saved = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _time_paced(scene, contenders, case_bundle, pipeline)
+    finally:
+        cv2.setNumThreads(saved)
+
+
+def _time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipeline: str
+                ) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name, c in contenders.items():
         spec = c.spec
@@ -131,21 +146,24 @@ def time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipelin
         pipe = Pipeline(c.config, c.entry.factory(spec))
         worker = getattr(pipe.strategy, "camera_worker", None)
         tot: list[float] = []
+        cpu_tick: list[float] = []
         lv: dict[str, int] = {}
         cpu0, wall0 = time.process_time(), time.perf_counter()
         for i, bundle in enumerate(bundles):
             delay = wall0 + i * PERIOD_S - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             report = pipe.run_tick(bundle, 0, StageClock())
             tot.append(time.perf_counter() - t0)
+            cpu_tick.append(time.thread_time() - c0)
             lv[report.level] = lv.get(report.level, 0) + 1
         if worker is not None:
             worker.wait_idle(60.0)
         cpu = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
-        out[name] = {"ticks": tot, "levels": lv, "cpu_per_wall": cpu,
+        out[name] = {"ticks": tot, "tick_cpu": cpu_tick, "levels": lv, "cpu_per_wall": cpu,
                      "worker": list(worker.costs_s) if worker is not None else [],
+                     "worker_cpu": list(worker.cpu_s) if worker is not None else [],
                      "counters": dict(worker.counters) if worker is not None else {}}
         if worker is not None:
             worker.close()
@@ -160,10 +178,13 @@ def pipelined_rows(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]
     for n, r in runs.items():
         t = np.asarray(r["ticks"]) * 1e3
         w = np.asarray(r["worker"]) * 1e3
+        wc = np.asarray(r["worker_cpu"]) * 1e3
         rows[n] = {"ticks": len(t), "tick_p50_ms": float(np.median(t)),
                    "tick_p99_ms": float(np.percentile(t, 99)),
+                   "tick_cpu_p50_ms": float(np.median(r["tick_cpu"]) * 1e3),
                    "worker_p50_ms": float(np.median(w)) if len(w) else None,
                    "worker_p99_ms": float(np.percentile(w, 99)) if len(w) else None,
+                   "worker_cpu_p50_ms": float(np.median(wc)) if len(wc) else None,
                    "dropped_at_10hz": dropped_at_rate(list(t / 1e3)),
                    "cpu_per_wall": round(float(r["cpu_per_wall"]), 2),
                    "levels": r["levels"], "counters": r["counters"]}
@@ -186,6 +207,8 @@ def print_pipelined(label: str, rows: dict[str, dict[str, Any]]) -> None:
          ".2f")
     line("worker p50", [rows[n]["worker_p50_ms"] for n in names], ".1f")
     line("worker p99", [rows[n]["worker_p99_ms"] for n in names], ".1f")
+    line("tick cpu p50", [rows[n]["tick_cpu_p50_ms"] for n in names], ".1f")
+    line("worker cpu p50", [rows[n]["worker_cpu_p50_ms"] for n in names], ".1f")
     line("dropped @10 Hz", [rows[n]["dropped_at_10hz"] for n in names], "d")
     for key, title in (("camera_results_used", "results used"),
                        ("camera_results_too_old", "too old"),

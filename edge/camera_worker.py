@@ -28,7 +28,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Hashable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from time import perf_counter
+from time import perf_counter, thread_time
 from typing import Any, Generic, Literal, TypeVar
 
 from edge.scheduler import WorkerThread
@@ -45,13 +45,15 @@ INTERVALS_KEPT = 9  # frame times kept per stream to measure its interval (media
 class CameraResult(Generic[T]):
     """One frame's finished job: ``key`` names the frame, ``t_ns`` is the image's own time
     (project the LiDAR into the image at this time), ``stages`` the job's own stage costs
-    (seconds) and ``cost_s`` its wall time on the worker."""
+    (seconds), ``cost_s`` its wall time on the worker and ``cpu_s`` the worker thread's CPU
+    time for it (what it costs a free core, whatever else loads the machine)."""
 
     key: Hashable
     t_ns: int
     value: T
     cost_s: float
     stages: dict[str, float] = field(default_factory=dict)
+    cpu_s: float = 0.0
 
 
 @dataclass
@@ -84,6 +86,7 @@ class CameraWorker(Generic[T]):
         self.work, self.mode, self.max_age_frames, self.name = work, mode, max_age_frames, name
         self.counters: Counter[str] = Counter()
         self.costs_s: deque[float] = deque(maxlen=1000)  # worker wall time per finished job
+        self.cpu_s: deque[float] = deque(maxlen=1000)  # and its thread's CPU time
         self._slots: dict[str, _Slot[T]] = {}
 
     def take(self, stream: str, key: Hashable, t_ns: int, payload: Any, now_ns: int
@@ -135,9 +138,10 @@ class CameraWorker(Generic[T]):
 
     def _run(self, payload: Any, key: Hashable, t_ns: int) -> CameraResult[T]:
         clock = StageClock()
-        t0 = perf_counter()
+        t0, c0 = perf_counter(), thread_time()
         value = self.work(payload, clock)
-        return CameraResult(key, t_ns, value, perf_counter() - t0, dict(clock.costs))
+        return CameraResult(key, t_ns, value, perf_counter() - t0, dict(clock.costs),
+                            thread_time() - c0)
 
     def _finish(self, slot: _Slot[T], wait: bool) -> None:
         job, slot.running = slot.running, None
@@ -151,6 +155,7 @@ class CameraWorker(Generic[T]):
                            self.name, n, type(exc).__name__, exc)
             return
         self.costs_s.append(res.cost_s)
+        self.cpu_s.append(res.cpu_s)
         slot.done = res
 
     def _fresh(self, slot: _Slot[T], res: CameraResult[T], key: Hashable, now_ns: int) -> bool:
