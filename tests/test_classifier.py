@@ -90,6 +90,51 @@ def test_random_scenarios_cover_every_class() -> None:
     assert max(ranges) <= 150.0
 
 
+def test_random_scenarios_are_the_simulators_world() -> None:
+    """The set is drawn around the simulator's own class reflectivities, with its hull
+    finishes and fog, and every scenario is one the simulator accepts."""
+    from edge.perception import dataset
+    from simulators.runner import parse_scenario
+    from simulators.world import DEFAULT_REFLECTIVITY
+
+    assert dataset._REFLECTIVITY == DEFAULT_REFLECTIVITY
+    rng = np.random.default_rng(7)
+    scenarios = [random_scenario(rng) for _ in range(80)]
+    for sc in scenarios:
+        parse_scenario(sc)
+    targets = [t for sc in scenarios for t in sc["targets"]]
+    finishes = {(t["class"], t["surface"]) for t in targets}
+    assert {("ship", "dark"), ("motor_boat", "wet"), ("ship", "matte")} <= finishes
+    assert all(t["surface"] == "matte" for t in targets if t["class"] in ("quay", "buoy"))
+    ships = [t["reflectivity"] for t in targets if t["class"] == "ship"]
+    assert min(ships) >= 7.5  # 15 % x 0.5..2
+    assert max(ships) <= 30.0
+    fog = [sc["visibility_m"] for sc in scenarios if sc["visibility_m"] is not None]
+    assert 0 < len(fog) < len(scenarios) / 2
+    assert all(300 <= v <= 3000 for v in fog)
+
+
+def test_holdout_table_by_class_and_range() -> None:
+    from edge.perception.training import format_holdout, holdout_table
+
+    truth = ["ship", "ship", "ship", "buoy", "quay", "quay"]
+    pred = ["ship", "quay", "ship", "buoy", "quay", "ship"]
+    rng = [30.0, 110.0, 120.0, 20.0, 60.0, 140.0]
+    t = holdout_table(np.array(truth), np.array(pred), np.array(rng))
+    assert t["all"] == {"accuracy": round(4 / 6, 4), "n": 6}
+    assert t["per_class"]["ship"] == {"accuracy": round(2 / 3, 4), "n": 3}
+    assert list(t["per_class"]) == ["quay", "ship", "buoy"]  # CLASSES order
+    assert t["per_range"] == {"0-50": {"accuracy": 1.0, "n": 2},
+                              "50-100": {"accuracy": 1.0, "n": 1},
+                              ">100": {"accuracy": round(1 / 3, 4), "n": 3}}
+    assert t["per_class_range"]["buoy"][">100"] == {"accuracy": None, "n": 0}
+    assert t["per_class_range"]["ship"][">100"] == {"accuracy": 0.5, "n": 2}
+    text = format_holdout({"previous": t, "new": t})
+    assert "previous" in text.splitlines()[0]
+    assert "range >100 m" in text
+    assert "buoy >100 m" not in text  # empty cells are not listed
+
+
 @pytest.fixture(scope="module")
 def model() -> ClusterClassifier:
     return ClusterClassifier(DEFAULT_MODEL)
@@ -101,7 +146,7 @@ def test_shipped_model_classifies_held_out_clusters(model: ClusterClassifier) ->
     assert model.training["hyperparameters"]["n_estimators"] == 128
     rng = np.random.default_rng(HELD_OUT_SEED)
     clusters, truth = [], []
-    for _ in range(30):
+    for _ in range(40):  # the honest XT32 loses dark and far hulls: ~2 clusters a scenario
         for frame in render_xt32(random_scenario(rng), 1):
             for xyz, inten, cls in split_clusters(frame, 20, 0.2):
                 clusters.append(Cluster(xyz, inten))
@@ -114,6 +159,30 @@ def test_shipped_model_classifies_held_out_clusters(model: ClusterClassifier) ->
     acc = np.mean(np.array(names) == np.array(truth))
     assert acc >= 0.90, f"held-out accuracy {acc:.3f}"
     assert model.predict([]) == ([], [])
+
+
+def test_shipped_model_past_100_m(model: ClusterClassifier) -> None:
+    """Past 100 m, where the XT32 sees a dark steel ship (15 %) as a few weak rows, the
+    shipped model still names it; a model trained on brighter ships called it a quay.
+    Every target has the simulator's class reflectivity, as in the fusion harness."""
+    rng = np.random.default_rng(HELD_OUT_SEED + 1)
+    clusters, truth = [], []
+    for _ in range(40):
+        sc = random_scenario(rng, range_m=(100.0, 120.0))
+        for t in sc["targets"]:
+            del t["reflectivity"]
+        for frame in render_xt32(sc, 1):
+            for xyz, inten, cls in split_clusters(frame, 20, 0.2):
+                clusters.append(Cluster(xyz, inten))
+                truth.append(cls)
+    truth_a = np.array(truth)
+    assert len(truth) >= 50
+    assert (truth_a == "ship").sum() >= 8
+    names = np.array(model.predict(clusters)[0])
+    acc = float(np.mean(names == truth_a))
+    ships = float(np.mean(names[truth_a == "ship"] == "ship"))
+    assert acc >= 0.90, f"accuracy past 100 m {acc:.3f}"
+    assert ships >= 0.85, f"ships past 100 m {ships:.3f}"
 
 
 def test_truncated_model_is_refused(tmp_path: Path) -> None:
@@ -149,7 +218,7 @@ def test_unavailable_provider_falls_back_to_cpu(caplog: pytest.LogCaptureFixture
     assert "falling back" in caplog.text
 
 
-def test_train_command_round_trip(tmp_path: Path) -> None:
+def test_train_command_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("skl2onnx")
     from edge.plugins import build_registry
     from plugins.tools.train_classifier import add_train_command
@@ -159,11 +228,23 @@ def test_train_command_round_trip(tmp_path: Path) -> None:
     ap = argparse.ArgumentParser()
     handler = add_train_command(ap.add_subparsers(dest="command"))
     out = tmp_path / "m.onnx"
-    args = ap.parse_args(["train-classifier", "--scenarios", "24", "--frames-per-scenario",
-                          "1", "--seed", "5", "--out", str(out), "--jobs", "1",
-                          "--folds", "2"])
+    base = ["train-classifier", "--scenarios", "24", "--frames-per-scenario", "1", "--seed",
+            "5", "--out", str(out), "--jobs", "1", "--folds", "2"]
+    assert handler(ap.parse_args([*base, "--holdout-seed", "5"])) == 2
+    assert "is the training seed" in capsys.readouterr().out
+    assert not out.exists()
+    args = ap.parse_args([*base, "--holdout-scenarios", "10", "--holdout-seed", "6",
+                          "--compare", str(DEFAULT_MODEL)])
     assert handler(args) == 0
+    printed = capsys.readouterr().out
+    assert "previous" in printed
+    assert "range >100 m" in printed
     clf = ClusterClassifier(out)
+    held = clf.training["holdout"]
+    assert held["dataset"]["seed"] == 6
+    assert held["dataset"]["scenarios"] == 10
+    assert held["all"]["n"] == sum(c["n"] for c in held["per_range"].values()) > 0
+    assert 0.0 <= held["all"]["accuracy"] <= 1.0
     assert clf.training["dataset"]["scenarios"] == 24
     assert set(clf.classes) <= set(CLASSES)
     assert len(clf.classes) >= 3

@@ -42,8 +42,17 @@ _SIZES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, f
     "buoy": ((0.6, 3.0), (1.0, 1.0), (1.0, 4.5)),              # W = L, H (m)
     "quay": ((20.0, 160.0), (4.0, 20.0), (0.8, 3.0)),          # W (m), H (m)
 }
-_REFLECTIVITY = {"motor_boat": 60.0, "sailing_boat": 50.0, "ship": 80.0, "buoy": 120.0,
-                 "quay": 40.0}
+# The simulator's class defaults (simulators.world.DEFAULT_REFLECTIVITY, which ``edge`` cannot
+# import; a test keeps the two equal): % of a Lambertian target, above 100 retro-reflective.
+_REFLECTIVITY = {"motor_boat": 70.0, "sailing_boat": 70.0, "ship": 15.0, "buoy": 150.0,
+                 "quay": 30.0}
+# Hull finishes the simulator models (simulators.lidar_physics.SURFACES) and how often a hull
+# of the set wears each; quays and buoys stay matte.
+_HULL_SURFACES = ("matte", "dark", "wet")
+_HULL_SURFACE_P = (0.7, 0.15, 0.15)
+_HULLS = ("motor_boat", "sailing_boat", "ship")
+FOG_SHARE = 0.15  # scenarios in fog (LiDAR extinction), visibility log-uniform in FOG_VIS_M
+FOG_VIS_M = (300.0, 3000.0)
 
 
 @dataclass(frozen=True)
@@ -106,9 +115,10 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
 
     Targets sit at spread-out bearings (less mutual occlusion), at ranges drawn uniformly
     within ``range_m`` but never so close that a long hull reaches the own ship, with random
-    course (hence aspect), speed, reflectivity (a factor 0.5..2 of the class default, so
-    intensity alone does not give the class away) and size. The sea state, own-ship motion,
-    sensor height and spray vary too; one ``hesai_xt32`` device block holds the mount.
+    course (hence aspect), speed, reflectivity (a factor 0.5..2 of the simulator's class
+    default, so intensity alone does not give the class away), hull finish (matte, dark or
+    wet) and size. The sea state, own-ship motion, sensor height, spray and fog vary too;
+    one ``hesai_xt32`` device block holds the mount.
     """
     n = int(rng.integers(n_targets[0], n_targets[1] + 1))
     slot = 360.0 / n
@@ -122,12 +132,17 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
         bearing = (first + i * slot + rng.uniform(-0.3, 0.3) * slot) % 360.0
         speed = 0.0 if cls in ("quay", "buoy") else float(rng.uniform(0.0, 8.0))
         refl = _REFLECTIVITY[cls] * float(np.exp(rng.uniform(math.log(0.5), math.log(2.0))))
+        surface = (str(rng.choice(_HULL_SURFACES, p=_HULL_SURFACE_P)) if cls in _HULLS
+                   else "matte")
         targets.append({
             "id": f"t{i}", "class": cls,
             "position": {"range": round(float(r), 2), "bearing_deg": round(float(bearing), 2)},
             "course_deg": round(float(rng.uniform(0.0, 360.0)), 1), "speed_mps": round(speed, 2),
-            "size": size, "reflectivity": round(float(np.clip(refl, 11.0, 255.0)), 1)})
+            "size": size, "reflectivity": round(float(np.clip(refl, 1.0, 255.0)), 1),
+            "surface": surface})
     sea = float(rng.uniform(0.0, 1.0))  # 0 calm .. 1 rough
+    fog = rng.uniform() < FOG_SHARE
+    visibility = float(np.exp(rng.uniform(*np.log(FOG_VIS_M))))
     return {
         "seed": int(rng.integers(0, 2**31 - 1)),
         "origin": {"lat": 63.44, "lon": 10.4},
@@ -142,6 +157,7 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
         "water": {"wave_height_m": round(0.1 + 1.2 * sea, 2),
                   "wave_direction_deg": round(float(rng.uniform(0.0, 360.0)), 1)},
         "spray": {"points_per_frame": int(rng.integers(0, 80))},
+        "visibility_m": round(visibility) if fog else None,
         "devices": [{"sim": "hesai_xt32", "gps_target": None, "ptc_listen": None,
                      "mount": {"x": round(float(rng.uniform(0.0, 3.0)), 2),
                                "z": round(float(rng.uniform(-4.0, -1.5)), 2)}}],

@@ -30,6 +30,61 @@ PAPER_RF: dict[str, Any] = {"n_estimators": 128, "max_depth": 10, "max_features"
                             "min_samples_leaf": 2, "min_samples_split": 5}
 
 
+# Edges of the held-out report's range bins (m): a cluster's range is its centroid's, level.
+RANGE_BINS_M: tuple[float, ...] = (50.0, 100.0)
+
+
+def range_bin_names(edges: tuple[float, ...] = RANGE_BINS_M) -> list[str]:
+    lo = (0.0, *edges[:-1])
+    return [f"{a:.0f}-{b:.0f}" for a, b in zip(lo, edges, strict=True)] + [f">{edges[-1]:.0f}"]
+
+
+def holdout_table(truth: np.ndarray, pred: np.ndarray, range_m: np.ndarray,
+                  edges: tuple[float, ...] = RANGE_BINS_M) -> dict[str, Any]:
+    """Accuracy of class names ``pred`` against ``truth``: overall, per true class, per
+    range bin and per class within each bin (``None`` where a cell is empty), with counts."""
+    truth, pred = np.asarray(truth, dtype=str), np.asarray(pred, dtype=str)
+    ok = truth == pred
+    which = np.digitize(np.asarray(range_m, dtype=np.float64), edges)
+    bins = range_bin_names(edges)
+
+    def cell(mask: np.ndarray) -> dict[str, Any]:
+        n = int(mask.sum())
+        return {"accuracy": round(float(ok[mask].mean()), 4) if n else None, "n": n}
+
+    classes = class_order(truth)
+    return {"all": cell(np.ones(len(ok), bool)),
+            "per_class": {c: cell(truth == c) for c in classes},
+            "per_range": {b: cell(which == i) for i, b in enumerate(bins)},
+            "per_class_range": {c: {b: cell((truth == c) & (which == i))
+                                    for i, b in enumerate(bins)} for c in classes}}
+
+
+def format_holdout(tables: dict[str, dict[str, Any]]) -> str:
+    """Held-out accuracy side by side, one column per model (e.g. ``previous``, ``new``):
+    overall, per class, per range bin, then class x range."""
+    names = list(tables)
+    first = tables[names[0]]
+
+    def row(label: str, cells: list[dict[str, Any]]) -> str:
+        vals = "".join("        -" if c["accuracy"] is None else f"{c['accuracy']:>9.3f}"
+                       for c in cells)
+        return f"  {label:<26}{vals}   n={cells[0]['n']}"
+
+    lines = [f"  {'held-out accuracy':<26}" + "".join(f"{n:>9}" for n in names)]
+    lines.append(row("all", [t["all"] for t in tables.values()]))
+    for c in first["per_class"]:
+        lines.append(row(c, [t["per_class"][c] for t in tables.values()]))
+    for b in first["per_range"]:
+        lines.append(row(f"range {b} m", [t["per_range"][b] for t in tables.values()]))
+    for c, by in first["per_class_range"].items():
+        for b in by:
+            if by[b]["n"]:
+                lines.append(row(f"{c} {b} m", [t["per_class_range"][c][b]
+                                                for t in tables.values()]))
+    return "\n".join(lines)
+
+
 def make_forest(seed: int = 0, jobs: int = 1) -> Any:
     from sklearn.ensemble import RandomForestClassifier
 
@@ -102,8 +157,11 @@ def export_onnx(forest: Any, classes: list[str], path: str | Path,
 
 
 def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: int = 0,
-                     jobs: int = 1, verbose: bool = True) -> dict[str, Any]:
-    """Cross-validate, fit on everything, export; returns the summary stored in the model."""
+                     jobs: int = 1, verbose: bool = True,
+                     holdout: ClusterSet | None = None) -> dict[str, Any]:
+    """Cross-validate, fit on everything, score the ``holdout`` set (scenarios of another
+    seed, never trained on: :func:`holdout_table`), export; returns the summary stored in
+    the model."""
     t0 = time.monotonic()
     cv = cross_validate(data, folds, seed, jobs, verbose) if folds > 1 else None
     classes = cv["classes"] if cv else class_order(data.y)
@@ -123,6 +181,10 @@ def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: i
                        cv_per_class={c: {k: round(float(v), 4) for k, v in cv["report"][c].items()}
                                      for c in classes},
                        cv_confusion=cv["confusion"])
+    if holdout is not None and len(holdout):
+        pred = np.asarray(classes)[forest.predict(holdout.X)]
+        summary["holdout"] = {"dataset": holdout.params,
+                              **holdout_table(holdout.y, pred, holdout.range_m)}
     export_onnx(forest, classes, path, summary)
     summary["report_text"] = cv["report_text"] if cv else ""
     summary["classes"] = classes

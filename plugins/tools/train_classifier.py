@@ -22,6 +22,7 @@ from edge.perception.dataset import LabelledFrame
 _LOG = logging.getLogger(__name__)
 T0_NS = 1_750_000_000 * 1_000_000_000
 FRAME_STEP = 12  # revolutions between the frames kept of one scenario (1.2 s at 10 Hz)
+HOLDOUT_SEED = 424242  # the held-out scenarios' seed (the training default is 1)
 
 
 @hookimpl
@@ -76,13 +77,46 @@ def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
                    help="worker processes for rendering and features, and for the forest")
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds")
     p.add_argument("--min-points", type=int, default=20, help="smallest cluster kept")
+    p.add_argument("--holdout-scenarios", type=int, default=300,
+                   help="random scenarios of --holdout-seed scored after training (0: none)")
+    p.add_argument("--holdout-seed", type=int, default=HOLDOUT_SEED,
+                   help="seed of the held-out scenarios (must differ from --seed)")
+    p.add_argument("--compare", type=Path, default=None,
+                   help="model scored on the same held-out set beside the new one "
+                        "(default: the --out file as it was before training)")
     return run_train
 
 
-def run_train(args: argparse.Namespace) -> int:
-    from edge.perception.dataset import build_dataset
-    from edge.perception.training import format_report, train_and_export
+def _previous(path: Path) -> Any:
+    """The model to compare against, loaded before training overwrites it (None if absent
+    or not loadable by this build: why is printed)."""
+    from edge.perception.classifier import ClusterClassifier, ModelError
 
+    if not path.exists():
+        return None
+    try:
+        return ClusterClassifier(path)
+    except ModelError as err:
+        print(f"not comparing with {path}: {err}")
+        return None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from edge.perception.dataset import build_dataset
+    from edge.perception.training import (
+        format_holdout,
+        format_report,
+        holdout_table,
+        train_and_export,
+    )
+
+    if args.holdout_scenarios > 0 and args.holdout_seed == args.seed:
+        print(f"--holdout-seed {args.holdout_seed} is the training seed: the held-out "
+              "scenarios would be the training ones")
+        return 2
+    previous = _previous(args.compare or args.out)
     print(f"rendering {args.scenarios} scenarios x {args.frames_per_scenario} frames "
           f"(seed {args.seed}, {args.jobs} jobs)", flush=True)
     data = build_dataset(args.scenarios, args.frames_per_scenario, args.seed, render_xt32,
@@ -90,7 +124,22 @@ def run_train(args: argparse.Namespace) -> int:
     if len(data) == 0:
         print("no clusters: nothing to train on")
         return 1
-    summary = train_and_export(data, args.out, folds=args.folds, jobs=args.jobs)
+    holdout = None
+    if args.holdout_scenarios > 0:
+        print(f"rendering {args.holdout_scenarios} held-out scenarios "
+              f"(seed {args.holdout_seed})", flush=True)
+        holdout = build_dataset(args.holdout_scenarios, args.frames_per_scenario,
+                                args.holdout_seed, render_xt32, jobs=args.jobs,
+                                min_points=args.min_points)
+    summary = train_and_export(data, args.out, folds=args.folds, jobs=args.jobs,
+                               holdout=holdout)
     print(format_report(summary))
+    if "holdout" in summary:
+        tables = {"new": summary["holdout"]}
+        if previous is not None:
+            prob = previous.predict_features(holdout.X)
+            pred = np.asarray(previous.classes)[prob.argmax(axis=1)]
+            tables = {"previous": holdout_table(holdout.y, pred, holdout.range_m), **tables}
+        print(format_holdout(tables))
     print(f"model written to {args.out} ({args.out.stat().st_size / 1e6:.2f} MB)")
     return 0
