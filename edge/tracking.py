@@ -28,6 +28,9 @@ PARTIAL_SHARE = 0.6  # a detection shorter than this share of its track saw only
 STATIC_CLASSES = frozenset({"quay"})
 # A track a LiDAR-supported detection placed this recently is not moved by a camera-only one
 LIDAR_HOLD_S = 0.5
+# A camera-only detection's range is uncertain, its bearing is not: the box's centre on the
+# silhouette's within a few pixels, and the heading's error (1 sigma)
+CAMERA_BEARING_SIGMA_RAD = math.radians(0.5)
 
 
 @dataclass
@@ -129,18 +132,29 @@ class NearestTracker:
         # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target:
         # "near" is within fragment_m of the obstacle's hull, so half its length counts, and
         # a camera-only detection's range error too (3 sigma: its range comes from where the
-        # box meets the sea, tens of metres uncertain far out).
+        # box meets the sea, tens of metres uncertain far out) -- along its line of sight.
+        # Across it a box is a whole silhouette at a sharp bearing: it is a fragment only
+        # where the two objects' widths overlap (a buoy 10 m beside a boat at 90 m is a
+        # second target, however uncertain both ranges are).
         occupied = [*pred_ne]
         reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
+        half = [t.length_m / 2 for t in self._tracks]
         slack = self._slack(detections, det_ne)
         for i, det in enumerate(detections):
             if i in matched_det:
                 continue
-            if occupied and np.any(np.linalg.norm(np.array(occupied) - det_ne[i], axis=1)
-                                   < np.array(reach) + slack[i]):
-                continue
+            if occupied:
+                occ = np.array(occupied)
+                near = np.linalg.norm(occ - det_ne[i], axis=1) < np.array(reach) + slack[i]
+                if det.source == "camera":
+                    near &= self._across(occ, det_ne[i:i + 1])[:, 0] < (
+                        np.array(half) + det.length_m / 2
+                        + self._bearing_slack(det_ne[i:i + 1])[0])
+                if np.any(near):
+                    continue
             occupied.append(det_ne[i])
             reach.append(self.cfg.fragment_m + det.length_m / 2)
+            half.append(det.length_m / 2)
             track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
                            np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
                            first=[(t_ns, det.lat_deg, det.lon_deg)], source=det.source)
@@ -172,6 +186,20 @@ class NearestTracker:
         camera-only detections whose sigma is over 30 % of their range): 0 for LiDAR-grade
         detections."""
         return 3.0 * np.array([d.sigma_m for d in detections], dtype=np.float64)
+
+    @staticmethod
+    def _across(points_ne: np.ndarray, det_ne: np.ndarray) -> np.ndarray:
+        """(points, dets): how far each point lies across each detection's line of sight
+        (from the own ship, the origin of these north/east coordinates)."""
+        r = np.linalg.norm(det_ne, axis=1)
+        normal = np.stack([-det_ne[:, 1], det_ne[:, 0]], axis=1) / np.maximum(r, 1e-9)[:, None]
+        diff = points_ne[:, None, :] - det_ne[None, :, :]
+        return np.abs(np.einsum("pdk,dk->pd", diff, normal))
+
+    @staticmethod
+    def _bearing_slack(det_ne: np.ndarray) -> np.ndarray:
+        """3 sigma of a camera-only detection's position across its line of sight."""
+        return 3.0 * np.linalg.norm(det_ne, axis=1) * math.sin(CAMERA_BEARING_SIGMA_RAD)
 
     def _correct(self, tr: _Track, t_ns: int, prev: np.ndarray, pred: np.ndarray,
                  ne: np.ndarray, det: GeoDetection, lat0: float, lon0: float) -> None:

@@ -161,3 +161,22 @@ def test_a_camera_only_detection_never_moves_a_track_the_lidar_holds():
     for k in range(4):
         out = tr2.update(k * 100_000_000, OWN, [det(120, 0), cam_det(200, 0, 10.0)])
     assert len(out) == 2
+
+
+def test_camera_only_targets_side_by_side_are_two_however_uncertain_their_ranges():
+    """With the LiDAR dead, a buoy 10 m beside a boat at 90 m: both ranges are +-36 m (3
+    sigma) but their bearings are 6 deg apart, so the buoy's box is not the boat's
+    fragment; a box at the boat's own bearing 20 m further out still is."""
+    def buoy(n: float, e: float, sigma_m: float) -> GeoDetection:
+        d = cam_det(n, e, sigma_m)
+        return GeoDetection(d.lat_deg, d.lon_deg, 0, "buoy", 1.0, 0.8, source="camera",
+                            sigma_m=sigma_m)
+
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(6):
+        out = tr.update(k * 100_000_000, OWN, [cam_det(90, 0, 12.0), buoy(90, 10, 12.0)])
+    assert sorted(t.class_name for t in out) == ["buoy", "motor_boat"]
+    tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(6):
+        out = tr2.update(k * 100_000_000, OWN, [cam_det(90, 0, 12.0), buoy(110, 1, 12.0)])
+    assert [t.class_name for t in out] == ["motor_boat"]
