@@ -145,9 +145,11 @@ def test_without_the_lidar_the_boxes_come_out_camera_only_at_about_the_range(sce
         assert d.sigma_m > 0.0
         i, err = nearest_truth(scene, d.position)
         rng = float(np.hypot(*scene["truth"][i, :2]))
-        # from a camera 3.2 m above the sea, one pixel of box bottom is ~6 m of range at
-        # 100 m: the ship's box ends ~5 px short of its waterline
-        assert err < 0.35 * rng
+        # from a camera 3.2 m above the sea one pixel of box bottom is ~4 m of range at 90 m:
+        # the ship's box (the one past 80 m) ends ~6 px short of its waterline and its point
+        # lies a quarter of its ~40 m box width behind that edge; the near hulls' boxes sit on
+        # their waterlines
+        assert err < (0.5 if rng > 80.0 else 0.1) * rng
         assert err < 2.0 * d.sigma_m + 3.0
         seen.add(i)
     assert seen == {0, 1, 2}
