@@ -18,6 +18,11 @@ Either way a result whose image is older than ``max_age_frames`` camera frame in
 several ticks (a camera slower than the LiDAR). ``counters`` say what happened:
 ``camera_results_used``, ``camera_results_too_old``, ``camera_results_pending`` (no result
 yet), ``camera_frames_skipped_busy``, ``camera_worker_errors``.
+
+:meth:`CameraWorker.load` is each stream's background load: a finished job's wall time over
+the stream's frame interval, smoothed. Over 1 the worker cannot keep up with its camera (in
+``threaded`` mode it skips frames and its results go stale; in ``previous`` mode the ticks
+wait for it); the strategy hands it to the frame budget (``StageClock.background``).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from __future__ import annotations
 import logging
 import statistics
 from collections import Counter, deque
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from time import perf_counter, thread_time
@@ -39,6 +44,10 @@ _LOG = logging.getLogger(__name__)
 CameraMode = Literal["inline", "previous", "threaded"]
 T = TypeVar("T")
 INTERVALS_KEPT = 9  # frame times kept per stream to measure its interval (median of 8)
+LOAD_ALPHA = 0.3  # EWMA weight of a finished job's load
+# a result this many frame intervals after the stream's previous one restarts its load: the
+# stream was not used meanwhile (a cheaper level ran), its old load says nothing of now
+LOAD_RESTART_FRAMES = 4.0
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,7 @@ class _Slot(Generic[T]):
     running: _Job[T] | None = None
     done: CameraResult[T] | None = None
     times: deque[int] = field(default_factory=lambda: deque(maxlen=INTERVALS_KEPT))
+    load: float | None = None
 
 
 class CameraWorker(Generic[T]):
@@ -78,12 +88,14 @@ class CameraWorker(Generic[T]):
     """
 
     def __init__(self, work: Callable[[Any, StageClock], T], mode: CameraMode,
-                 max_age_frames: float = 1.5, name: str = "camera") -> None:
+                 max_age_frames: float = 1.5, name: str = "camera",
+                 timer: Callable[[], float] = perf_counter) -> None:
         if mode not in ("previous", "threaded"):
             raise ValueError(f"camera worker mode must be previous or threaded, not {mode!r}")
         if max_age_frames <= 0:
             raise ValueError("max_age_frames must be positive")
         self.work, self.mode, self.max_age_frames, self.name = work, mode, max_age_frames, name
+        self._timer = timer  # a job's wall time (injectable for the tests)
         self.counters: Counter[str] = Counter()
         self.costs_s: deque[float] = deque(maxlen=1000)  # worker wall time per finished job
         self.cpu_s: deque[float] = deque(maxlen=1000)  # and its thread's CPU time
@@ -124,6 +136,13 @@ class CameraWorker(Generic[T]):
         slot = self._slots.get(stream)
         return _interval(slot.times) if slot is not None else None
 
+    def load(self, streams: Iterable[str]) -> float | None:
+        """The highest smoothed load (job wall time over the frame interval) of ``streams``,
+        None while none has one (no job finished with an interval known)."""
+        loads = [s.load for n in streams if (s := self._slots.get(n)) is not None
+                 and s.load is not None]
+        return max(loads) if loads else None
+
     def wait_idle(self, timeout_s: float | None = None) -> None:
         """Wait for every running job (the bench and the tests; a tick never calls it)."""
         for slot in list(self._slots.values()):
@@ -138,9 +157,9 @@ class CameraWorker(Generic[T]):
 
     def _run(self, payload: Any, key: Hashable, t_ns: int) -> CameraResult[T]:
         clock = StageClock()
-        t0, c0 = perf_counter(), thread_time()
+        t0, c0 = self._timer(), thread_time()
         value = self.work(payload, clock)
-        return CameraResult(key, t_ns, value, perf_counter() - t0, dict(clock.costs),
+        return CameraResult(key, t_ns, value, self._timer() - t0, dict(clock.costs),
                             thread_time() - c0)
 
     def _finish(self, slot: _Slot[T], wait: bool) -> None:
@@ -156,6 +175,15 @@ class CameraWorker(Generic[T]):
             return
         self.costs_s.append(res.cost_s)
         self.cpu_s.append(res.cpu_s)
+        interval = _interval(slot.times)
+        if interval:
+            load = res.cost_s * 1e9 / interval
+            last = slot.done
+            if slot.load is None or last is None or \
+                    res.t_ns - last.t_ns > LOAD_RESTART_FRAMES * interval:
+                slot.load = load
+            else:
+                slot.load = LOAD_ALPHA * load + (1 - LOAD_ALPHA) * slot.load
         slot.done = res
 
     def _fresh(self, slot: _Slot[T], res: CameraResult[T], key: Hashable, now_ns: int) -> bool:

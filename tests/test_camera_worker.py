@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 
 import pytest
 
@@ -158,3 +159,50 @@ def test_streams_have_their_own_slots() -> None:
 def test_inline_is_not_a_worker_mode() -> None:
     with pytest.raises(ValueError, match="previous or threaded"):
         CameraWorker(Gate(), "inline")
+
+
+class Costly:
+    """A job whose frame ``k`` costs ``cost(k)`` seconds on a fake clock (the worker's timer):
+    the test, not the machine, decides what each frame costs."""
+
+    def __init__(self, cost: Callable[[int], float]) -> None:
+        self.now = 0.0
+        self.cost = cost
+
+    def timer(self) -> float:
+        return self.now
+
+    def __call__(self, payload: int, clock: StageClock) -> int:
+        self.now += self.cost(payload)
+        return payload
+
+
+def test_load_is_the_jobs_time_over_the_frame_interval_smoothed_per_stream() -> None:
+    # 150 ms a frame of a 10 Hz camera (it cannot keep up), then 50 ms from frame 6, then
+    # after a pause 120 ms; the 5 Hz "slow" stream's frames (100 + k) 120 ms
+    job = Costly(lambda k: 0.12 if k >= 20 else 0.05 if k >= 6 else 0.15)
+    w = CameraWorker(job, "previous", timer=job.timer)
+    try:
+        assert w.load(["cam"]) is None
+        for k in range(6):
+            key, t = frame(k)
+            w.take("cam", key, t, k, t)
+        assert w.load(["cam"]) == pytest.approx(1.5)
+        for k in range(6, 12):  # the load goes: the smoothed load follows, not at once
+            key, t = frame(k)
+            w.take("cam", key, t, k, t)
+        assert 0.5 < w.load(["cam"]) < 1.0
+        # the stream unused for a while (a cheaper level ran): its old load is forgotten
+        for k in (20, 21):
+            key, t = frame(k)
+            w.take("cam", key, t, k, t)
+        assert w.load(["cam"]) == pytest.approx(1.2)
+        # each stream its own; the load asked for is the worst of the streams named
+        for k in range(3):
+            key, t = frame(k, period_ms=200)
+            w.take("slow", 100 + k, t, 100 + k, t)
+        assert w.load(["slow"]) == pytest.approx(0.6)
+        assert w.load(["slow", "cam"]) == pytest.approx(1.2)
+        assert w.load(["nothing"]) is None
+    finally:
+        w.close()
