@@ -8,7 +8,9 @@ arrives is kept pending and every older one is counted as dropped. Nothing is ev
 
 Every tick records its plan (the quality level), its measured cost per stage and in total,
 and whether it missed the deadline (cost above the budget). An EWMA of the cost drives the
-quality level through :func:`choose_quality`.
+quality level through :func:`choose_quality`, with the load of the work a strategy runs off
+the tick for it (``StageClock.background``: a camera worker that cannot keep up with its
+camera turns a fusing level into LiDAR-only ticks while the tick itself stays cheap).
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ QualityPolicy = Callable[[Mapping[str, float], float, Sequence[str], int], int]
 
 
 def choose_quality(ewma_costs: Mapping[str, float], budget_s: float, levels: Sequence[str],
-                   current: int, headroom: float = 0.6) -> int:
+                   current: int, headroom: float = 0.6, background_limit: float = 1.0) -> int:
     """The quality level (index into ``levels``, 0 best) for the next ticks.
 
     First version: ``ewma_costs["total"]`` is the smoothed cost measured at ``current``. Over
@@ -88,16 +90,26 @@ def choose_quality(ewma_costs: Mapping[str, float], budget_s: float, levels: Seq
     between: stay. Together
     with the scheduler's dwell (several ticks at a level before it is judged again) the gap
     between ``headroom`` and 1 is the hysteresis.
+
+    The work a level runs off the tick counts too: ``ewma_costs["background"]`` (a ratio,
+    not seconds: the strategy's background load at ``current``, its worker's seconds per
+    camera frame over the frame interval) over ``background_limit`` is a level down, as a
+    cost over the budget is; ``ewma_costs["background_above"]`` (the better level's load
+    when it last ran, scaled as ``above`` is) over the limit keeps it from going back up.
     """
     total = ewma_costs.get("total")
     if total is None or not levels:
         return current
-    if total > budget_s and current < len(levels) - 1:
-        return current + 1
+    background = ewma_costs.get("background")
+    over = total > budget_s or (background is not None and background > background_limit)
+    if over:
+        return min(current + 1, len(levels) - 1)
     # the better level's cost as the scheduler expects it now (see Scheduler._adapt): no use
     # going back up to a level that would be over the budget again (it would flap)
     above = ewma_costs.get("above")
-    if total < headroom * budget_s and current > 0 and (above is None or above <= budget_s):
+    above_bg = ewma_costs.get("background_above")
+    if total < headroom * budget_s and current > 0 and (above is None or above <= budget_s) \
+            and (above_bg is None or above_bg <= background_limit):
         return current - 1
     return current
 
@@ -260,10 +272,12 @@ class Scheduler:
         self.quality = 0
         self.ewma: dict[str, float] = {}  # per stage and "total", over all ticks (seconds)
         self._level_ewma: float | None = None  # total cost at the current level only
+        self._level_bg: float | None = None  # the strategy's latest background load there
         self._at_level = 0
-        # level left for a cheaper one -> [its cost then, the cheaper level's first cost]:
-        # the load may change, so the better level's cost now is guessed as its cost then
-        # times how the cheaper level's cost moved since (a load gone shows in both)
+        # level left for a cheaper one -> [its cost then, the cheaper level's first cost,
+        # its background load then]: the load may change, so the better level's cost (and
+        # background load) now is guessed as then times how the cheaper level's cost moved
+        # since (a load gone shows in both)
         self._left: dict[int, list[float | None]] = {}
         self._errors_in_row = 0
         self.counters: Counter[str] = Counter()
@@ -421,6 +435,8 @@ class Scheduler:
         self.counters["ticks"] += 1
         self.counters["misses"] += missed
         self._observe(clock.costs, cost)
+        if clock.background is not None:  # already smoothed by the strategy
+            self._level_bg = float(clock.background)
         ran = getattr(report, "level", "") or self.levels[q]
         self.recent.append(TickRecord(seq, bundle.t_ns, q, self.levels[q], cost,
                                       dict(clock.costs), missed, len(report.targets),
@@ -469,23 +485,29 @@ class Scheduler:
         if self._at_level < self._dwell or self._level_ewma is None:
             return
         costs = {**self.ewma, "total": self._level_ewma}
+        if self._level_bg is not None:
+            costs["background"] = self._level_bg
         above = self._left.get(self.quality - 1)
         if above is not None:
             if above[1] is None:
                 above[1] = self._level_ewma  # this level's cost when it began
             if above[0] is not None and above[1]:
                 costs["above"] = above[0] * self._level_ewma / above[1]
+            if above[2] is not None and above[1]:
+                costs["background_above"] = above[2] * self._level_ewma / above[1]
         new = self._policy(costs, self.budget_s, self.levels, self.quality)
         new = min(max(int(new), 0), len(self.levels) - 1)
         if new != self.quality:
-            _LOG.info("quality %s -> %s (cost %.1f ms, budget %.1f ms)",
+            bg = "" if self._level_bg is None else f", background load {self._level_bg:.2f}"
+            _LOG.info("quality %s -> %s (cost %.1f ms, budget %.1f ms%s)",
                       self.levels[self.quality], self.levels[new], self._level_ewma * 1e3,
-                      self.budget_s * 1e3)
+                      self.budget_s * 1e3, bg)
             if new > self.quality:
-                self._left[self.quality] = [self._level_ewma, None]
+                self._left[self.quality] = [self._level_ewma, None, self._level_bg]
             self.quality = new
             self.counters["quality_changes"] += 1
             self._level_ewma = None
+            self._level_bg = None
             self._at_level = 0
 
     def snapshot(self, recent: int = 10) -> dict[str, Any]:
@@ -506,6 +528,8 @@ class Scheduler:
             "errors": self.counters["errors"],
             "quality_changes": self.counters["quality_changes"],
             "ewma_ms": {k: round(v * 1e3, 3) for k, v in self.ewma.items()},
+            # the strategy's off-tick load at this level (worker time per camera frame)
+            "background_load": None if self._level_bg is None else round(self._level_bg, 3),
             "busy": self._busy_since is not None,
             "recent": [r.to_dict() for r in list(self.recent)[-recent:]],
         }

@@ -16,10 +16,16 @@ _LOG = logging.getLogger(__name__)
 
 
 class StageClock:
-    """Wall time of each named stage of one tick, in seconds."""
+    """Wall time of each named stage of one tick, in seconds, and ``background``: the load of
+    work the strategy runs off the tick for it (a camera worker's seconds per camera frame
+    over the frame interval, smoothed; None when the tick used none). Over 1 the background
+    work cannot keep up with its camera, whatever the tick's own cost; the frame budget
+    steps down for it as for a tick over the budget (:func:`edge.scheduler.choose_quality`).
+    """
 
     def __init__(self) -> None:
         self.costs: dict[str, float] = {}
+        self.background: float | None = None
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
@@ -90,7 +96,12 @@ class Strategy(ABC):
 
     def select_level(self, bundle: Bundle, cap: int = 0) -> int:
         """The best level at index ``cap`` or below (cheaper) whose sensors are all present;
-        the last level when none fits (it then works with whatever the bundle has)."""
+        the last level when none fits (it then works with whatever the bundle has).
+
+        The pipeline calls it once per tick, just before :meth:`process` with the same
+        bundle, and the report names the level it returns: a strategy whose level depends on
+        more than the sensors (a camera result computed off the tick, fresh or not)
+        overrides it so that this is the level that runs."""
         have = self.present(bundle)
         cap = min(max(0, cap), max(len(self.quality_levels) - 1, 0))
         for i in range(cap, len(self.levels)):

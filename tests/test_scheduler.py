@@ -46,6 +46,8 @@ class FakePipeline:
         self.bundles: list[Bundle] = []
         self.threads: set[str] = set()
         self.fail = False
+        # the strategy's background load at a quality (a camera worker's), on the tick's clock
+        self.background: Callable[[int], float | None] = lambda q: None
 
     def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport:
         self.threads.add(threading.current_thread().name)
@@ -58,6 +60,7 @@ class FakePipeline:
             raise ValueError("bad frame")
         with clock.stage("detect"):
             self.timer.now += self.cost(quality)
+        clock.background = self.background(quality)
         return TargetReport(bundle.t_ns, bundle.nav, ())
 
 
@@ -406,3 +409,48 @@ def test_quality_does_not_flap_back_to_a_level_that_stays_over_budget():
     qs = run_ticks({0: 0.25, 1: 0.04, 2: 0.02}.__getitem__, [40], ewma_alpha=0.5,
                    dwell_ticks=5)
     assert qs == [0] * 5 + [1] * 35
+
+
+def test_choose_quality_counts_the_background_load():
+    levels = ("mid", "late", "lidar")
+    cases = [
+        ({"total": 0.03, "background": 1.3}, 0, 1),  # a cheap tick, a worker that cannot keep up
+        ({"total": 0.03, "background": 1.3}, 2, 2),  # never below the last level, nor up
+        ({"total": 0.03, "background": 0.9}, 1, 0),  # it keeps up: the tick cost decides
+        ({"total": 0.03, "background_above": 1.2}, 1, 1),  # back up would be over again
+        ({"total": 0.03, "background_above": 0.8}, 1, 0),
+        ({"total": 0.08, "background": 0.5}, 1, 1),  # between headroom and budget: stay
+    ]
+    got = [choose_quality(costs, 0.1, levels, current) for costs, current, _ in cases]
+    assert got == [want for *_, want in cases]
+
+
+def test_quality_steps_down_for_a_worker_that_cannot_keep_up_and_back_when_it_can():
+    # mid's tick costs 30 ms (well inside 100 ms) but its camera worker needs 1.4 frame
+    # intervals a frame (its results go stale: the ticks would be LiDAR-only); late has no
+    # worker here and costs 20 ms. Then the machine's load goes: late's tick halves, so mid's
+    # worker is expected at 0.7 (its 1.4 scaled as the tick cost moved) and mid comes back.
+    phase = [0]
+
+    async def main() -> tuple[list[int], dict]:
+        timer = FakeTimer()
+        pipe = FakePipeline(timer, cost=lambda q: {0: 0.03, 1: 0.02 if phase[0] == 0 else 0.01,
+                                                   2: 0.01}[q])
+        pipe.background = lambda q: (1.4 if phase[0] == 0 else 0.7) if q == 0 else None
+        sched, reports = make(pipe, timer, ewma_alpha=0.5, dwell_ticks=5)
+        task = asyncio.create_task(sched.run())
+        await drive(sched, reports, 30)
+        snap = sched.snapshot()
+        phase[0] = 1
+        await drive(sched, reports, 15, 30)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        sched.close()
+        return [q for _, q in pipe.calls], snap
+
+    qs, snap = asyncio.run(main())
+    # down after the dwell, held there (no flapping back to a worker still over), then up
+    assert qs[:30] == [0] * 5 + [1] * 25
+    assert qs[30:] == [1] * 2 + [0] * 13
+    assert snap["quality_changes"] == 1
+    assert snap["background_load"] is None  # late runs no worker
