@@ -256,8 +256,9 @@ def test_pipelined_late_fuses_the_previous_image_projected_at_its_own_time(scene
     _, want = run(strategy(scene), first)
     s = strategy(scene, pipeline="previous")
     level, dets = run(s, first)
-    # the first tick has no finished camera result: the LiDAR's detections, nothing fused
-    assert level == "late"
+    # the first tick has no finished camera result: the LiDAR's detections, nothing fused,
+    # and it says so (the report names the level that ran, not the one the sensors allow)
+    assert level == "lidar"
     assert dets
     assert all(d.source == "lidar" for d in dets)
     # 100 ms later the camera sees black (no boxes): this tick fuses the previous image's
@@ -284,10 +285,12 @@ def test_pipelined_late_fuses_the_previous_image_projected_at_its_own_time(scene
     for a_, b_ in zip(then, now, strict=True):
         assert np.allclose(a_.position @ rz, b_.position, atol=1e-3)
         assert b_.t_ns == t1
-    # the tick after uses the dark image's result: no box, the LiDAR alone
+    # the tick after uses the dark image's result: no box, the LiDAR alone (late fusion ran
+    # on a fresh result that held no box)
     dark2 = ImageFrame("eo", t1 + 100_000_000, dark.image, "bgr8", frame_id=9)
-    _, dets = run(s, Bundle(t1 + 100_000_000, {"lidar_bow": scene["cloud"]}, None,
-                            images={"eo": dark2}))
+    level, dets = run(s, Bundle(t1 + 100_000_000, {"lidar_bow": scene["cloud"]}, None,
+                                images={"eo": dark2}))
+    assert level == "late"
     assert all(d.source == "lidar" for d in dets)
     st = s.status()
     assert st["camera_results_used"] == 2
@@ -310,10 +313,11 @@ def test_pipelined_late_drops_a_stale_result_and_threaded_never_waits(scene) -> 
     # the camera stalls 1 s: its last result (frame 3) is ten intervals old for this tick
     s.camera_worker.wait_idle(60.0)
     late = t + 1_300_000_000
-    _, dets = run(s, Bundle(late, {"lidar_bow": scene["cloud"]}, None,
-                            images={"eo": ImageFrame("eo", late, scene["image"].image, "bgr8",
-                                                     frame_id=4)}))
+    level, dets = run(s, Bundle(late, {"lidar_bow": scene["cloud"]}, None,
+                                images={"eo": ImageFrame("eo", late, scene["image"].image,
+                                                         "bgr8", frame_id=4)}))
     assert all(d.source == "lidar" for d in dets)
+    assert level == "lidar"  # what ran: the stale boxes were not fused
     s.camera_worker.wait_idle(60.0)
     st = s.status()
     assert st["camera_results_too_old"] == 1
@@ -376,3 +380,25 @@ def test_check_config_takes_the_camera_pipeline_and_names_a_bad_one(tmp_path: An
                                      "camera_max_age": 0}))
     assert "'inline', 'previous' or 'threaded'" in bad["fusion.options.pipeline"]
     assert "greater than 0" in bad["fusion.options.camera_max_age"]
+
+
+def test_pipelined_ticks_hand_the_workers_load_to_the_frame_budget(scene) -> None:
+    s = strategy(scene, pipeline="previous")
+    inline = strategy(scene)
+    t = scene["t"]
+    loads = []
+    for k in range(3):
+        img = ImageFrame("eo", t + k * 100_000_000, scene["image"].image, "bgr8", frame_id=k)
+        b = Bundle(img.t_ns, {"lidar_bow": scene["cloud"]}, None, images={"eo": img})
+        clock = StageClock()
+        s.process(b, s.select_level(b), clock)
+        loads.append(clock.background)
+        clock = StageClock()
+        inline.process(b, inline.select_level(b), clock)
+        assert clock.background is None  # no work off the tick
+    # none until a job finished with the camera's interval known, then the worker's load
+    assert loads[0] is None
+    assert loads[2] is not None
+    assert loads[2] > 0
+    assert loads[2] == s.camera_worker.load(["boxes:eo"])
+    s.camera_worker.close()

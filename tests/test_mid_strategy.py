@@ -297,17 +297,31 @@ def test_pipelined_mid_fuses_the_previous_pairs_crops_off_the_tick(
     assert len(want) == 3
     s = _pipelined(pipeline)
     q = s.select_level(bundle)
-    assert s.levels[q].name == "mid"
     first = s.process(bundle, q, StageClock())
     assert all(d.source == "lidar" for d in first)  # no finished camera result yet
+    assert s.levels[q].name == "lidar"  # and the tick says what ran
     if pipeline == "threaded":
         s.camera_worker.wait_idle(60.0)  # a tick never waits: let the worker finish here
     clock = StageClock()
-    got = s.process(_later(bundle, 1), q, clock)
+    later = _later(bundle, 1)
+    q = s.select_level(later)
+    assert s.levels[q].name == "mid"
+    got = s.process(later, q, clock)
     assert _positions(got) == want
     assert len(got) == 3  # nothing beside the three fused targets
     assert not {"detect", "detect_wait", "stereo"} & set(clock.costs), clock.costs
     assert {"lidar_depth", "fuse", "cluster"} <= set(clock.costs)
     assert s.status()["camera_results_used"] == 1
     s.camera_worker.wait_idle(60.0)
+    s.camera_worker.close()
+
+
+def test_a_pipelined_mid_tick_names_what_its_fresh_results_allow() -> None:
+    s = _pipelined("previous")
+    rig, fresh = s.stereo, object()  # a finished result (the rule reads only its presence)
+    assert s.level_ran("mid", [(rig, "stereo", fresh), (rig, "boxes", None)]) == "mid"
+    # no fresh crops: only the thermal camera's hot spots are fused beside the LiDAR
+    assert s.level_ran("mid", [(rig, "stereo", None), (rig, "boxes", fresh)]) == "late"
+    assert s.level_ran("mid", [(rig, "stereo", None), (rig, "boxes", None)]) == "lidar"
+    assert s.level_ran("late", [(rig, "boxes", None)]) == "lidar"
     s.camera_worker.close()

@@ -17,7 +17,10 @@ that first holds the image, and a tick fuses its LiDAR frame with the freshest f
 the points projected at that image's own time, camera-only positions levelled with the nav of
 the image's own tick and moved to the bundle's time. ``inline`` (the default) detects in the
 tick as above. The ``camera`` level (no LiDAR) always detects in the tick: there is nothing to
-overlap with, and its ticks are the camera's own frames.
+overlap with, and its ticks are the camera's own frames. A pipelined tick reports the level
+that ran: ``late`` only when it fused some camera's fresh result, ``lidar`` when none was
+fresh (its detections are the LiDAR's alone); the load of the worker
+(:meth:`edge.camera_worker.CameraWorker.load`) goes to the frame budget on the tick's clock.
 
 Levels, best first: ``late`` needs the master LiDAR's frame and an image of the first
 detection camera; ``lidar`` the master's frame; ``camera`` nothing (camera-only from
@@ -74,6 +77,8 @@ CONTAINED_SLACK_SHARE = 0.1
 LIDAR_NEED = "lidar"  # the master LiDAR's frame, in the levels' needs (see the module doc)
 # started detections of one tick: camera name -> (its job, the clock it is timed on)
 Detections = dict[str, tuple["Future[list[Box2D]]", StageClock]]
+# a pipelined tick's camera results: (rig, job kind, its freshest finished result or None)
+Taken = list[tuple[CameraRig, str, "CameraResult[Any] | None"]]
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,8 @@ class LateStrategy(LidarStrategy):
     """Late fusion of the detection cameras' boxes and the LiDAR's clusters (paper 002)."""
 
     quality_levels = ("late", "lidar", "camera")
+    # the levels whose camera work the camera worker does, with pipeline previous|threaded
+    pipelined_levels: ClassVar[frozenset[str]] = frozenset({"late"})
 
     def __init__(self, spec: StrategySpec) -> None:
         super().__init__(spec)
@@ -217,6 +224,8 @@ class LateStrategy(LidarStrategy):
         self.camera_worker: CameraWorker[Any] | None = None if mode == "inline" else \
             CameraWorker(self.camera_job, mode, self.options.camera_max_age,
                          name=f"{spec.name}-camera")
+        # select_level's camera results for the tick's bundle, which process then fuses
+        self._taken: tuple[Bundle, str, Taken] | None = None
 
     def status(self) -> dict[str, Any]:
         """For the daemon's status (pipeline.strategy): what was refused or dropped, and
@@ -265,6 +274,32 @@ class LateStrategy(LidarStrategy):
                     _LOG.error("%s; its images are not used (counted from now on)", why)
                 break
         return have
+
+    def select_level(self, bundle: Bundle, cap: int = 0) -> int:
+        """The level that will run: a pipelined level takes its camera results here (once
+        per tick, for :meth:`process` to fuse) and is the level reported only when they
+        allow it (:meth:`level_ran`)."""
+        i = super().select_level(bundle, cap)
+        self._taken = None
+        name = self.levels[i].name
+        if self.camera_worker is None or name not in self.pipelined_levels:
+            return i
+        taken = self.take_results(bundle, name)
+        self._taken = (bundle, name, taken)
+        ran = self.level_ran(name, taken)
+        return next(j for j, lv in enumerate(self.levels) if lv.name == ran)
+
+    def take_results(self, bundle: Bundle, level: str) -> Taken:
+        """Start the bundle's frames of the level's cameras on the camera worker and take
+        each one's freshest finished result."""
+        have = self.present(bundle)
+        return [(rig, "boxes", self.pipelined(bundle, rig)) for rig in self.rigs
+                if rig.name in have]
+
+    def level_ran(self, level: str, taken: Taken) -> str:
+        """What a pipelined ``level`` with these results runs: ``late`` when a camera has a
+        fresh result to fuse, else the LiDAR alone."""
+        return level if any(res is not None for *_, res in taken) else "lidar"
 
     # -- the LiDAR side -----------------------------------------------------------------------
 
@@ -345,7 +380,7 @@ class LateStrategy(LidarStrategy):
             frames = (bundle.images[rig.image_stream],)
         first = frames[0]
         job = CameraJob(kind, rig, frames, bundle.nav)
-        return self.camera_worker.take(f"{kind}:{rig.name}", (first.frame_id, first.t_ns),
+        return self.camera_worker.take(_stream(kind, rig), (first.frame_id, first.t_ns),
                                        first.t_ns, job, bundle.t_ns)
 
     def start_boxes(self, bundle: Bundle, rigs: list[CameraRig]) -> Detections:
@@ -536,6 +571,11 @@ class LateStrategy(LidarStrategy):
 
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
         level = self.levels[quality].name if 0 <= quality < len(self.levels) else "camera"
+        taken, self._taken = self._taken, None
+        if taken is not None and taken[0] is bundle:  # select_level's (the level it named)
+            return self.pipelined_tick(bundle, taken[1], taken[2], clock)
+        if self.camera_worker is not None and level in self.pipelined_levels:
+            return self.pipelined_tick(bundle, level, self.take_results(bundle, level), clock)
         have = self.present(bundle)
         rigs = [r for r in self.rigs if r.name in have]
         if level == "camera":
@@ -547,8 +587,6 @@ class LateStrategy(LidarStrategy):
             return out
         if level != "late":
             return list(self.lidar_frame(bundle, clock).detections)
-        if self.camera_worker is not None:
-            return self._late_pipelined(bundle, rigs, clock)
         jobs = self.start_boxes(bundle, rigs)
         try:
             return self._late(bundle, rigs, clock, jobs)
@@ -572,11 +610,23 @@ class LateStrategy(LidarStrategy):
         lidar = [d for i, d in enumerate(frame.detections) if i not in used]
         return lidar + fused + alone
 
-    def _late_pipelined(self, bundle: Bundle, rigs: list[CameraRig], clock: StageClock
-                        ) -> list[Detection]:
+    def pipelined_tick(self, bundle: Bundle, level: str, taken: Taken, clock: StageClock
+                       ) -> list[Detection]:
+        """A pipelined level's tick on the results taken for it; the worker's load of those
+        streams goes on the clock for the frame budget."""
+        assert self.camera_worker is not None
+        clock.background = self.camera_worker.load(_stream(k, rig) for rig, k, _ in taken)
+        return self.fuse_taken(bundle, level, taken, clock)
+
+    def fuse_taken(self, bundle: Bundle, level: str, taken: Taken, clock: StageClock
+                   ) -> list[Detection]:
+        return self._late_pipelined(bundle, [(rig, res) for rig, _, res in taken], clock)
+
+    def _late_pipelined(self, bundle: Bundle,
+                        results: list[tuple[CameraRig, CameraResult[Any] | None]],
+                        clock: StageClock) -> list[Detection]:
         """:meth:`_late` with each rig's boxes from the camera worker: the freshest finished
         ones, fused at their image's time; a rig with none fresh adds nothing this tick."""
-        results = [(rig, self.pipelined(bundle, rig)) for rig in rigs]
         frame = self.lidar_frame(bundle, clock)
         fused: list[Detection] = []
         used: set[int] = set()
@@ -594,6 +644,11 @@ class LateStrategy(LidarStrategy):
                                               (res.t_ns, res.value.nav))
         lidar = [d for i, d in enumerate(frame.detections) if i not in used]
         return lidar + fused + alone
+
+
+def _stream(kind: str, rig: CameraRig) -> str:
+    """The camera worker's stream of a job kind on a rig."""
+    return f"{kind}:{rig.name}"
 
 
 @hookimpl

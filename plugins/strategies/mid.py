@@ -20,7 +20,8 @@ With ``pipeline: threaded`` (or ``previous``) the camera work that needs only th
 leaves the tick (:mod:`edge.camera_worker`): the detector on the left image and the crops'
 SGBM depths run on a worker thread from the tick that first holds the pair, and a tick fuses
 its LiDAR frame with the freshest finished crops, the LiDAR projected at that left image's
-own time.
+own time. Such a tick reports the level that ran: ``mid`` with the pair's fresh crops, else
+``late`` when a thermal camera's fresh hot spots were fused, else ``lidar``.
 
 Levels, best first: ``mid`` (the master LiDAR and the stereo pair), then the late strategy's
 ``late``, ``lidar`` and ``camera``. With ``cameras`` empty the stereo left eye is the late
@@ -52,6 +53,7 @@ from plugins.strategies.late import (
     LateOptions,
     LateStrategy,
     LidarFrame,
+    Taken,
 )
 
 # the object's depths reach this share of its LiDAR depth beyond the LiDAR mode's span
@@ -111,6 +113,7 @@ class MidStrategy(LateStrategy):
     """M-ACF mid-level fusion of the stereo pair and the LiDAR (paper 000)."""
 
     quality_levels = ("mid", "late", "lidar", "camera")
+    pipelined_levels: ClassVar[frozenset[str]] = frozenset({"mid", "late"})
 
     def __init__(self, spec: StrategySpec) -> None:
         super().__init__(spec)
@@ -133,12 +136,14 @@ class MidStrategy(LateStrategy):
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
         level = self.levels[quality].name if 0 <= quality < len(self.levels) else "camera"
         rig = self.stereo
+        if self._taken is not None and self._taken[0] is bundle:
+            return super().process(bundle, quality, clock)  # select_level's pipelined level
         if level != "mid" or rig is None or rig.name not in self.present(bundle):
             return super().process(bundle, max(quality, 1), clock)
+        if self.camera_worker is not None:
+            return super().process(bundle, quality, clock)
         have = self.present(bundle)
         thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
-        if self.camera_worker is not None:
-            return self._mid_pipelined(bundle, rig, thermal, clock)
         jobs = self.start_boxes(bundle, [rig, *thermal])
         try:
             return self._mid(bundle, rig, thermal, clock, jobs)
@@ -155,12 +160,36 @@ class MidStrategy(LateStrategy):
         return self._finish(bundle, frame, fused, used, [(c, b, None) for c, b in unsupported],
                             hot, clock)
 
-    def _mid_pipelined(self, bundle: Bundle, rig: CameraRig, thermal: list[CameraRig],
-                       clock: StageClock) -> list[Detection]:
+    def take_results(self, bundle: Bundle, level: str) -> Taken:
+        """At ``mid``: the pair's crops, then each thermal camera's boxes."""
+        if level != "mid" or self.stereo is None:
+            return super().take_results(bundle, level)
+        have = self.present(bundle)
+        thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
+        return [(self.stereo, "stereo", self.pipelined(bundle, self.stereo, "stereo")),
+                *((r, "boxes", self.pipelined(bundle, r)) for r in thermal)]
+
+    def level_ran(self, level: str, taken: Taken) -> str:
+        """``mid`` with the pair's fresh crops; without them ``late`` when a thermal camera's
+        fresh boxes are fused beside the LiDAR, else the LiDAR alone."""
+        if level != "mid":
+            return super().level_ran(level, taken)
+        if taken and taken[0][2] is not None:
+            return "mid"
+        return "late" if any(res is not None for *_, res in taken[1:]) else "lidar"
+
+    def fuse_taken(self, bundle: Bundle, level: str, taken: Taken, clock: StageClock
+                   ) -> list[Detection]:
+        if level != "mid" or not taken or taken[0][1] != "stereo":
+            return super().fuse_taken(bundle, level, taken, clock)
+        return self._mid_pipelined(bundle, taken, clock)
+
+    def _mid_pipelined(self, bundle: Bundle, taken: Taken, clock: StageClock
+                       ) -> list[Detection]:
         """:meth:`_mid` with the pair's boxes and crop depths, and the hot spots, from the
         camera worker (the freshest finished ones, fused at their own image's time)."""
-        res = self.pipelined(bundle, rig, "stereo")
-        hot_res = [(other, self.pipelined(bundle, other)) for other in thermal]
+        rig, _, res = taken[0]
+        hot_res = [(other, r) for other, _, r in taken[1:]]
         frame = self.lidar_frame(bundle, clock)
         fused: list[Detection] = []
         used: set[int] = set()
