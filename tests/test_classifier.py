@@ -107,8 +107,9 @@ def test_random_scenarios_are_the_simulators_world() -> None:
     assert {("ship", "dark"), ("motor_boat", "wet"), ("ship", "matte")} <= finishes
     assert all(t["surface"] == "matte" for t in targets if t["class"] in ("quay", "buoy"))
     ships = [t["reflectivity"] for t in targets if t["class"] == "ship"]
-    assert min(ships) >= 7.5  # 15 % x 0.5..2
-    assert max(ships) <= 30.0
+    assert min(ships) >= 7.5  # 15 % x 0.5..6: dark steel to white paint
+    assert max(ships) <= 90.0
+    assert max(ships) > 40.0
     fog = [sc["visibility_m"] for sc in scenarios if sc["visibility_m"] is not None]
     assert 0 < len(fog) < len(scenarios) / 2
     assert all(300 <= v <= 3000 for v in fog)

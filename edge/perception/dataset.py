@@ -46,6 +46,10 @@ _SIZES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, f
 # import; a test keeps the two equal): % of a Lambertian target, above 100 retro-reflective.
 _REFLECTIVITY = {"motor_boat": 70.0, "sailing_boat": 70.0, "ship": 15.0, "buoy": 150.0,
                  "quay": 30.0}
+# Around each class default by a factor 0.5..2, except ships: bare dark steel (the default,
+# 15 %) to white-painted coasters and ferries (~80 %), so a ship's brightness does not give
+# its class away and a white one is not taken for a boat.
+_REFLECTIVITY_FACTOR = {"ship": (0.5, 6.0)}
 # Hull finishes the simulator models (simulators.lidar_physics.SURFACES) and how often a hull
 # of the set wears each; quays and buoys stay matte.
 _HULL_SURFACES = ("matte", "dark", "wet")
@@ -116,8 +120,8 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
     Targets sit at spread-out bearings (less mutual occlusion), at ranges drawn uniformly
     within ``range_m`` but never so close that a long hull reaches the own ship, with random
     course (hence aspect), speed, reflectivity (a factor 0.5..2 of the simulator's class
-    default, so intensity alone does not give the class away), hull finish (matte, dark or
-    wet) and size. The sea state, own-ship motion, sensor height, spray and fog vary too;
+    default, 0.5..6 for ships, so intensity alone does not give the class away), hull
+    finish (matte, dark or wet) and size. The sea state, own-ship motion, sensor height, spray and fog vary too;
     one ``hesai_xt32`` device block holds the mount.
     """
     n = int(rng.integers(n_targets[0], n_targets[1] + 1))
@@ -131,7 +135,8 @@ def random_scenario(rng: np.random.Generator, n_targets: tuple[int, int] = (2, 5
         r = rng.uniform(min(r_min, range_m[1] - 1.0), range_m[1])
         bearing = (first + i * slot + rng.uniform(-0.3, 0.3) * slot) % 360.0
         speed = 0.0 if cls in ("quay", "buoy") else float(rng.uniform(0.0, 8.0))
-        refl = _REFLECTIVITY[cls] * float(np.exp(rng.uniform(math.log(0.5), math.log(2.0))))
+        lo, hi = _REFLECTIVITY_FACTOR.get(cls, (0.5, 2.0))
+        refl = _REFLECTIVITY[cls] * float(np.exp(rng.uniform(math.log(lo), math.log(hi))))
         surface = (str(rng.choice(_HULL_SURFACES, p=_HULL_SURFACE_P)) if cls in _HULLS
                    else "matte")
         targets.append({
