@@ -20,7 +20,8 @@ several ticks (a camera slower than the LiDAR). ``counters`` say what happened:
 yet), ``camera_frames_skipped_busy``, ``camera_worker_errors``.
 
 :meth:`CameraWorker.load` is each stream's background load: a finished job's wall time over
-the stream's frame interval, smoothed. Over 1 the worker cannot keep up with its camera (in
+the stream's frame interval, the median of its last few jobs (a first inference that warms
+the detector up, a pause of the machine, is one job, not the load). Over 1 the worker cannot keep up with its camera (in
 ``threaded`` mode it skips frames and its results go stale; in ``previous`` mode the ticks
 wait for it); the strategy hands it to the frame budget (``StageClock.background``).
 """
@@ -44,7 +45,8 @@ _LOG = logging.getLogger(__name__)
 CameraMode = Literal["inline", "previous", "threaded"]
 T = TypeVar("T")
 INTERVALS_KEPT = 9  # frame times kept per stream to measure its interval (median of 8)
-LOAD_ALPHA = 0.3  # EWMA weight of a finished job's load
+LOAD_JOBS = 5  # a stream's load: the median of its last jobs' loads ...
+LOAD_MIN_JOBS = 3  # ... once this many have one (none yet: no load)
 # a result this many frame intervals after the stream's previous one restarts its load: the
 # stream was not used meanwhile (a cheaper level ran), its old load says nothing of now
 LOAD_RESTART_FRAMES = 4.0
@@ -78,7 +80,7 @@ class _Slot(Generic[T]):
     running: _Job[T] | None = None
     done: CameraResult[T] | None = None
     times: deque[int] = field(default_factory=lambda: deque(maxlen=INTERVALS_KEPT))
-    load: float | None = None
+    loads: deque[float] = field(default_factory=lambda: deque(maxlen=LOAD_JOBS))
 
 
 class CameraWorker(Generic[T]):
@@ -137,10 +139,10 @@ class CameraWorker(Generic[T]):
         return _interval(slot.times) if slot is not None else None
 
     def load(self, streams: Iterable[str]) -> float | None:
-        """The highest smoothed load (job wall time over the frame interval) of ``streams``,
-        None while none has one (no job finished with an interval known)."""
-        loads = [s.load for n in streams if (s := self._slots.get(n)) is not None
-                 and s.load is not None]
+        """The highest load of ``streams`` (job wall time over the frame interval, the
+        median of the last ``LOAD_JOBS`` jobs), None while none has ``LOAD_MIN_JOBS``."""
+        loads = [statistics.median(s.loads) for n in streams
+                 if (s := self._slots.get(n)) is not None and len(s.loads) >= LOAD_MIN_JOBS]
         return max(loads) if loads else None
 
     def wait_idle(self, timeout_s: float | None = None) -> None:
@@ -177,13 +179,10 @@ class CameraWorker(Generic[T]):
         self.cpu_s.append(res.cpu_s)
         interval = _interval(slot.times)
         if interval:
-            load = res.cost_s * 1e9 / interval
             last = slot.done
-            if slot.load is None or last is None or \
-                    res.t_ns - last.t_ns > LOAD_RESTART_FRAMES * interval:
-                slot.load = load
-            else:
-                slot.load = LOAD_ALPHA * load + (1 - LOAD_ALPHA) * slot.load
+            if last is None or res.t_ns - last.t_ns > LOAD_RESTART_FRAMES * interval:
+                slot.loads.clear()
+            slot.loads.append(res.cost_s * 1e9 / interval)
         slot.done = res
 
     def _fresh(self, slot: _Slot[T], res: CameraResult[T], key: Hashable, now_ns: int) -> bool:

@@ -177,28 +177,36 @@ class Costly:
         return payload
 
 
-def test_load_is_the_jobs_time_over_the_frame_interval_smoothed_per_stream() -> None:
-    # 150 ms a frame of a 10 Hz camera (it cannot keep up), then 50 ms from frame 6, then
-    # after a pause 120 ms; the 5 Hz "slow" stream's frames (100 + k) 120 ms
-    job = Costly(lambda k: 0.12 if k >= 20 else 0.05 if k >= 6 else 0.15)
+def test_load_is_the_jobs_time_over_the_frame_interval_robustly_per_stream() -> None:
+    # 150 ms a frame of a 10 Hz camera (it cannot keep up) but for frame 1's 2 s (the first
+    # inference warming the detector up), 50 ms from frame 6, after a pause 120 ms; the 5 Hz
+    # "slow" stream's frames (100 + k) 120 ms
+    job = Costly(lambda k: 2.0 if k == 1 else 0.12 if k >= 20 else 0.05 if k >= 6 else 0.15)
     w = CameraWorker(job, "previous", timer=job.timer)
     try:
-        assert w.load(["cam"]) is None
+        loads = []
         for k in range(6):
             key, t = frame(k)
             w.take("cam", key, t, k, t)
-        assert w.load(["cam"]) == pytest.approx(1.5)
-        for k in range(6, 12):  # the load goes: the smoothed load follows, not at once
+            loads.append(w.load(["cam"]))
+        # none until three jobs had an interval to measure; one slow job is not the load
+        assert loads[:4] == [None] * 4
+        assert loads[4:] == [pytest.approx(1.5)] * 2
+        for k in range(6, 12):  # the load goes
             key, t = frame(k)
             w.take("cam", key, t, k, t)
-        assert 0.5 < w.load(["cam"]) < 1.0
+        assert w.load(["cam"]) == pytest.approx(0.5)
         # the stream unused for a while (a cheaper level ran): its old load is forgotten
         for k in (20, 21):
             key, t = frame(k)
             w.take("cam", key, t, k, t)
+        assert w.load(["cam"]) is None
+        for k in (22, 23):
+            key, t = frame(k)
+            w.take("cam", key, t, k, t)
         assert w.load(["cam"]) == pytest.approx(1.2)
         # each stream its own; the load asked for is the worst of the streams named
-        for k in range(3):
+        for k in range(5):
             key, t = frame(k, period_ms=200)
             w.take("slow", 100 + k, t, 100 + k, t)
         assert w.load(["slow"]) == pytest.approx(0.6)
