@@ -93,6 +93,7 @@ def strategy(scene: dict[str, Any], detector: Any = "shipped", **opts: Any) -> L
         "detector": scene["detector"] if detector == "shipped" else detector}
     problems = {} if detector is not None else {
         "fusion.options.detector": "detector onnx failed to load: test"}
+    opts = {"pipeline": "inline", **opts}  # whatever the daemon's default
     spec = StrategySpec("late", LateOptions(cameras=["eo"], **opts), PerceptionConfig(),
                         VesselConfig(), {"lidar_bow": Mount()}, cameras={"eo": scene["rig"]},
                         detectors=dets, problems=problems)
@@ -360,6 +361,14 @@ def test_check_config_accepts_good_late_options(tmp_path: Any) -> None:
     assert cfg.strategy.options.detector.plugin == "onnx"
 
 
+def test_the_accuracy_harness_pins_the_camera_work_inline() -> None:
+    from plugins.tools.bench_fusion import strategy_options
+
+    # comparable across runs and machines whatever the daemon's default: in the tick
+    assert strategy_options("late")["pipeline"] == strategy_options("mid")["pipeline"] == \
+        "inline"
+
+
 def test_check_config_names_bad_late_references(tmp_path: Any) -> None:
     bad = problems(config(tmp_path, {"cameras": ["eo", "bow_cam"], "thermal": "eo",
                                      "detector": {"plugin": "yolo9000"}}))
@@ -387,7 +396,7 @@ def test_pipelined_ticks_hand_the_workers_load_to_the_frame_budget(scene) -> Non
     inline = strategy(scene)
     t = scene["t"]
     loads = []
-    for k in range(3):
+    for k in range(5):
         img = ImageFrame("eo", t + k * 100_000_000, scene["image"].image, "bgr8", frame_id=k)
         b = Bundle(img.t_ns, {"lidar_bow": scene["cloud"]}, None, images={"eo": img})
         clock = StageClock()
@@ -396,9 +405,9 @@ def test_pipelined_ticks_hand_the_workers_load_to_the_frame_budget(scene) -> Non
         clock = StageClock()
         inline.process(b, inline.select_level(b), clock)
         assert clock.background is None  # no work off the tick
-    # none until a job finished with the camera's interval known, then the worker's load
-    assert loads[0] is None
-    assert loads[2] is not None
-    assert loads[2] > 0
-    assert loads[2] == s.camera_worker.load(["boxes:eo"])
+    # none until three jobs finished with the camera's interval known, then the worker's load
+    assert loads[:4] == [None] * 4
+    assert loads[4] is not None
+    assert loads[4] > 0
+    assert loads[4] == s.camera_worker.load(["boxes:eo"])
     s.camera_worker.close()

@@ -28,7 +28,8 @@ def scene() -> dict:
 @pytest.fixture(scope="module")
 def strategy() -> MidStrategy:
     rig = _rig()
-    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False),
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False,
+                                          pipeline="inline"),
                         PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
                         cameras={"stereo_bow": rig}, detectors={"detector": make_detector({})})
     return MidStrategy(spec)
@@ -147,7 +148,8 @@ def _with_mono(scene: dict, threads: int) -> tuple[MidStrategy, Bundle]:
     pair = _rig()
     mono = mono_rig("eo_bow", CAM_MOUNT, pair.model)
     spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", cameras=["eo_bow"],
-                                          classify=False, threads=threads),
+                                          classify=False, threads=threads,
+                                          pipeline="inline"),
                         PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
                         cameras={"stereo_bow": pair, "eo_bow": mono},
                         detectors={"detector": make_detector({})})
@@ -227,7 +229,7 @@ def test_past_the_stereo_floor_a_box_without_lidar_is_camera_only() -> None:
     # camera-only ranges at 150 m from 3.4 m up are +-50 m even with the attitude measured:
     # allowed here, where the point is what mid does past its stereo floor
     spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False,
-                                          camera_only_max_error=1.0),
+                                          camera_only_max_error=1.0, pipeline="inline"),
                         PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
                         cameras={"stereo_bow": rig}, detectors={"detector": make_detector({})})
     strategy = MidStrategy(spec)

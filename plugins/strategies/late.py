@@ -15,9 +15,13 @@ With ``pipeline: threaded`` (or ``previous``) the detector is off the tick altog
 (:mod:`edge.camera_worker`): each image's boxes are found on a worker thread from the tick
 that first holds the image, and a tick fuses its LiDAR frame with the freshest finished boxes,
 the points projected at that image's own time, camera-only positions levelled with the nav of
-the image's own tick and moved to the bundle's time. ``inline`` (the default) detects in the
-tick as above. The ``camera`` level (no LiDAR) always detects in the tick: there is nothing to
-overlap with, and its ticks are the camera's own frames. A pipelined tick reports the level
+the image's own tick and moved to the bundle's time. ``inline`` (the default) detects in
+the tick as above: on a loaded two-core box (the simulators beside the daemon, ticks 300 to
+600 ms apart) half of ``mid``'s pipelined ticks found only results older than
+``camera_max_age`` and ran LiDAR-only, which ``inline`` ticks do not. The harness pins
+``inline`` whatever the default.
+The ``camera`` level (no LiDAR) always detects in the tick: there is nothing to overlap
+with, and its ticks are the camera's own frames. A pipelined tick reports the level
 that ran: ``late`` only when it fused some camera's fresh result, ``lidar`` when none was
 fresh (its detections are the LiDAR's alone); the load of the worker
 (:meth:`edge.camera_worker.CameraWorker.load`) goes to the frame budget on the tick's clock.
@@ -130,8 +134,9 @@ class LateOptions(LidarStrategyOptions):
     pipeline: CameraMode = Field(
         "inline", description="where the camera work runs: inline (in the tick, which waits "
         "for it), threaded (on a worker thread from the tick that first holds the image; a "
-        "tick fuses the freshest finished result and never waits) or previous (the result "
-        "of the frame an earlier tick started, waited for: deterministic)")
+        "tick fuses the freshest finished result and never waits, and its load counts in "
+        "the frame budget) or previous (the result of the frame an earlier tick started, "
+        "waited for: deterministic)")
     camera_max_age: float = Field(
         1.5, gt=0.0, description="a pipelined camera result older than this many camera "
                                  "frame intervals is not used")

@@ -69,9 +69,10 @@ def strategy_options(name: str) -> dict[str, Any]:
     """What each built-in strategy is pointed at: the bow camera, the stereo pair, the
     shipped detector."""
     if name == "late":
-        return {"cameras": [fs.CAMERA], "detector": DETECTOR}
+        return {"cameras": [fs.CAMERA], "detector": DETECTOR, "pipeline": "inline"}
     if name == "mid":
-        return {"cameras": [fs.CAMERA], "stereo": fs.STEREO, "detector": DETECTOR}
+        return {"cameras": [fs.CAMERA], "stereo": fs.STEREO, "detector": DETECTOR,
+                "pipeline": "inline"}
     return {}
 
 
