@@ -25,7 +25,7 @@ from simulators.clock import NS, SimClock
 from simulators.device import SimDeviceSpec
 from simulators.hesai_xt32 import HesaiXt32Sim, Xt32SimOptions
 from simulators.runner import parse_scenario
-from simulators.world import World
+from simulators.world import World, attitude_matrix
 
 LIDAR_MOUNT = Mount(x=2.0, z=-2.5)
 VISUAL_MOUNT = Mount(x=2.2, z=-3.2)  # the harbour's bow camera
@@ -269,3 +269,57 @@ def test_parallax_table_shape_and_values(scene):
     # a lateral baseline b: f b |1/z - 1/plane|
     for z, e in zip((10.0, 50.0, 200.0), err[:, 0], strict=True):
         assert e == pytest.approx(FX * 0.3 * abs(1 / z - 1 / 50.0), rel=0.02, abs=0.01)
+
+
+def test_own_ship_turn_between_the_exposures_is_compensated():
+    """The own ship turns 8 deg/s and the thermal frame is 80 ms after the visual one: 0.64 deg,
+    about 5.6 reference px. With the nav poses the warp folds that in."""
+    scenario = {**SCENARIO, "own_ship": {"speed_mps": 0.0, "heading_deg": 0.0,
+                                         "turn_rate_deg_s": 8.0},
+                "targets": [{"id": "yacht", "class": "sailing_boat",
+                             "position": {"north": 35.0, "east": 0.0}, "course_deg": 90.0}]}
+    clock = SimClock(1_750_000_000 * NS, speed=0)
+    world = World(parse_scenario(scenario), clock.start_ns)
+    t_vis = clock.start_ns + NS
+    t_ir = t_vis + 80_000_000
+    vis_view = CameraSim(SimDeviceSpec("eo", "camera", VISUAL_MOUNT, None, CameraSimOptions(
+        width=W, height=H, fx=FX, fy=FX, glare=False)), world, clock).render(t_vis)[0]
+    lens = dict(zip(("k1", "k2", "p1", "p2", "k3"), TDIST, strict=True))
+    ir_view = CameraSim(SimDeviceSpec("ir", "camera", THERMAL_MOUNT, None, CameraSimOptions(
+        mode="thermal16", **lens)), world, clock).render(t_ir)[0]
+
+    def poses(t_ns):
+        st = world.own_state(np.asarray(t_ns, np.int64))
+        rot = np.stack([attitude_matrix(h, p, r) for h, p, r in
+                        zip(st["heading"], st["pitch"], st["roll"], strict=True)])
+        return rot, st["ned"]
+
+    yacht = vis_view.mask == 0
+    depth = float(np.median(vis_view.depth[yacht]))
+    ref = mono_rig("eo", VISUAL_MOUNT, CameraModel(
+        [[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1]], np.zeros(5), W, H, "eo"))
+    ir = mono_rig("ir", THERMAL_MOUNT, CameraModel(
+        [[TFX, 0, TW / 2], [0, TFX, TH / 2], [0, 0, 1]], np.array(TDIST), TW, TH, "ir"),
+        kind="thermal")
+    b = CompositeBuilder(ref, ir, CompositeOptions(plane_m=depth))  # no parallax left
+    vis = ImageFrame("eo", t_vis, vis_view.image, "bgr8")
+    th = ImageFrame("ir", t_ir, ir_view.image, "mono16", radiometric=(0.01, 0.0))
+    still = b(vis, thermal=th).channel("thermal")
+    moved = b(vis, thermal=th, poses=poses).channel("thermal")
+    assert (moved[yacht] > 0).mean() > 0.6
+    assert abs(_shift_px(moved, vis_view.mask, 0)) <= 1
+    turn_px = FX * np.radians(8.0 * 0.08)
+    assert _shift_px(still, vis_view.mask, 0) == pytest.approx(-turn_px, abs=1.5)
+
+
+def test_malformed_points_are_a_reported_blank(scene):
+    vis, th = frames(scene)
+    comp = CompositeBuilder(scene["ref"], scene["ir"])(
+        vis, thermal=th, points_body=np.zeros((10, 4), np.float32), points_t_ns=scene["t"])
+    assert comp.present == ("thermal", "visual")
+    assert "(N, 3)" in comp.problems["lidar"]
+    nan = np.full((5, 3), np.nan, np.float32)
+    comp = CompositeBuilder(scene["ref"], scene["ir"])(vis, points_body=nan)
+    assert "lidar" in comp.present
+    assert not comp.channel("lidar").any()
+    assert comp.notes["lidar"] == "5 points, 0 in view"
