@@ -12,9 +12,12 @@ Prints and writes (bench/out/composite.json):
 - the registration error in reference pixels that the plane ``z = plane`` leaves on a
   thermal image of an object truly at 10, 50 and 200 m (``parallax_px``: the image centre),
   for planes at 10, 50 and 200 m, and where the LiDAR gives the depth (its error 5 cm);
-- how far the bilinear plane map (exact every 8 px) is from the exact map;
-- the composite's build time at 640x480 on one pinned core: all channels, and each one's
-  share (only LiDAR, only thermal, only visual); the goal is under 5 ms.
+- how far the builder's warp (the plane's map exact every 8 px, bilinear between, plus the
+  inverse depth times its secant) is from the exact reprojection, for this rig and for a
+  distorted thermal lens, also mounted 0.2 m ahead;
+- the composite's build time at 640x480 on one pinned core with OpenCV on one thread: all
+  channels, and each one alone (only LiDAR, only thermal, only visual), wall and thread CPU
+  time; the goal is under 5 ms.
 
 Run: ``python bench/bench_composite.py [--seconds 3]``.
 """
@@ -27,8 +30,10 @@ import os
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
@@ -139,10 +144,21 @@ def main() -> None:
             f"{row[f'true_{z:g}m_px']:10.3f}" for z in DEPTHS_M))
 
     core = pin_one_core()
+    cv2.setNumThreads(1)  # OpenCV's own threads would share the one core
     builder = CompositeBuilder(ref, ir)
-    map_err = warp_error(builder, ref, ir)
-    print("warp vs exact reprojection, largest error (thermal px) by object depth: "
-          + ", ".join(f"{k} {v:.3f}" for k, v in map_err.items()))
+    # the harbour's rig, then the same with a barrel-distorted thermal lens, then that lens
+    # also 0.2 m ahead of the bow camera (the warp is exactly linear in inverse depth only
+    # for a sideways offset between undistorted cameras)
+    barrel = CameraModel(ir.model.K, np.array([-0.1, 0.02, 0.0, 0.0, 0.0]), ir.model.width,
+                         ir.model.height, "thermal_bow")
+    ahead = Mount(**{**ir.mount.model_dump(), "x": ir.mount.x + 0.2})
+    variants = {"harbour": ir, "barrel_lens": replace(ir, model=barrel),
+                "barrel_lens_0.2m_ahead": replace(ir, model=barrel, mount=ahead)}
+    map_err = {}
+    print("warp vs exact reprojection, largest error (thermal px) by object depth:")
+    for name, rig in variants.items():
+        map_err[name] = warp_error(CompositeBuilder(ref, rig), ref, rig)
+        print(f"  {name:24s} " + ", ".join(f"{k} {v:.3f}" for k, v in map_err[name].items()))
     cases = {
         "all": lambda: builder(visual, thermal=thermal, points_body=xyz, points_t_ns=t),
         "lidar_only": lambda: builder(None, points_body=xyz, points_t_ns=t, t_ns=t),
