@@ -247,9 +247,10 @@ def test_radiometric_without_mapping_is_a_reported_blank(scene):
     assert comp.present == ("visual",)
     assert "kelvin mapping" in comp.problems["thermal"]
     assert "ir" in comp.problems["thermal"]
-    nonsense = ImageFrame("ir", th.t_ns, th.image, "mono16", radiometric=(0.0, 0.0))
-    assert "thermal" in CompositeBuilder(scene["ref"], scene["ir"])(
-        vis, thermal=nonsense).problems
+    for mapping in ((0.0, 0.0), (float("nan"), 0.0), (0.01,), ("x", 0.0)):
+        nonsense = ImageFrame("ir", th.t_ns, th.image, "mono16", radiometric=mapping)
+        assert "not usable" in CompositeBuilder(scene["ref"], scene["ir"])(
+            vis, thermal=nonsense).problems["thermal"]
 
 
 def test_radiometric_threshold_follows_the_water_temperature(scene):

@@ -233,7 +233,10 @@ class CompositeBuilder:
     def _lidar(self, points_body: npt.ArrayLike, points_t_ns: int | None, t_ref: int | None,
                poses: PoseFn | None) -> tuple[Projection | None, np.ndarray | None, str]:
         """The points in the reference image and their sparse depth image (nearest wins)."""
-        pts = np.asarray(points_body)
+        try:
+            pts = np.asarray(points_body)
+        except ValueError as exc:  # ragged
+            return None, None, f"points must be (N, 3) numbers ({exc})"
         if pts.ndim != 2 or pts.shape[1] != 3 or not np.issubdtype(pts.dtype, np.number):
             return None, None, f"points must be (N, 3) numbers, got {pts.shape} {pts.dtype}"
         note = ""
@@ -285,7 +288,10 @@ class CompositeBuilder:
         if frame.radiometric is None:
             return None, 0.0, (f"camera {name}: 16-bit frames without a kelvin mapping "
                                "(radiometric: true, kelvin_gain, kelvin_offset)")
-        gain, offset = (float(v) for v in frame.radiometric)
+        try:
+            gain, offset = (float(v) for v in frame.radiometric)
+        except (TypeError, ValueError):
+            gain = offset = math.nan
         if not (math.isfinite(gain) and math.isfinite(offset)) or gain <= 0:
             return None, 0.0, f"camera {name}: kelvin mapping {frame.radiometric} is not usable"
         img = frame.image
