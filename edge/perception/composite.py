@@ -11,9 +11,10 @@ Everything is registered into one reference camera (the visual one) as its image
   radiometric ones (the water temperature given, or the median of the frame's lower half:
   a camera near level sees mostly sea there).
   The thermal camera has its own mount and lens, so every reference pixel is back-projected
-  at a depth and projected into the thermal image, which is sampled there (``cv2.remap``):
-  at the LiDAR's depth where it has one (dilated further, to cover the parallax of an object
-  ``near_m`` away), on the plane ``z = plane_m`` of the reference frame elsewhere. The map
+  at a depth, projected into the thermal image and given the binarised pixel there
+  (``cv2.remap``, nearest). The depth is the LiDAR's where it has one (dilated further, to
+  cover the parallax of an object ``near_m`` away), the plane ``z = plane_m`` of the
+  reference frame elsewhere. The map
   is the plane's plus the inverse depth times its secant slope (both smooth, built on a
   coarse grid and kept while the cameras' relative pose holds), so a tick costs a few
   whole-image operations. The own ship's motion between the two exposures is folded in when
@@ -270,11 +271,13 @@ class CompositeBuilder:
             except ValueError as exc:
                 why += f", not moved to its exposure ({exc})"
         map_x, map_y = self._maps(reference_to_thermal(self.reference, rig, motion), depth, lin)
-        warped = cv2.remap(values, map_x, map_y, cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        hot = np.greater(warped, thr).view(np.uint8)
+        # binarised in the thermal image, then sampled nearest: an edge moves by at most half
+        # a thermal pixel, and it costs a third of interpolating the values first
+        hot = np.greater(values, thr).view(np.uint8)
         hot *= 255
-        return hot, why
+        out = cv2.remap(hot, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
+        return np.asarray(out, np.uint8), why
 
     def _thermal_values(self, frame: ImageFrame
                         ) -> tuple[np.ndarray | None, float, str]:
