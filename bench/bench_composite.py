@@ -16,8 +16,10 @@ Prints and writes (bench/out/composite.json):
   inverse depth times its secant) is from the exact reprojection, for this rig and for a
   distorted thermal lens, also mounted 0.2 m ahead;
 - the composite's build time at 640x480 on one pinned core with OpenCV on one thread: all
-  channels, and each one alone (only LiDAR, only thermal, only visual), wall and thread CPU
-  time; the goal is under 5 ms.
+  channels with the raw cloud (its sea returns spread the depth-aware warp over the lower
+  image) and with the obstacle points alone (what the water filter leaves, here taken by
+  the simulator's labels), and each channel alone (only LiDAR, only thermal, only visual),
+  wall and thread CPU time; the goal is under 5 ms.
 
 Run: ``python bench/bench_composite.py [--seconds 3]``.
 """
@@ -123,7 +125,8 @@ def main() -> None:
     lidar = HesaiXt32Sim(SimDeviceSpec("lidar_bow", "hesai_xt32", lidar_mount, None,
                                        Xt32SimOptions(rpm=600)), world, clock)
     rev = 10  # one second in
-    xyz, _, _ = lidar.labelled_points(lidar.render_frame(rev))
+    xyz, _, label = lidar.labelled_points(lidar.render_frame(rev))
+    obstacles = xyz[label >= 0]  # what the water filter leaves (here by the sim's labels)
     t = lidar.rev_start_ns(rev)
     cam = devices["camera_bow"]
     vis_sim = CameraSim(SimDeviceSpec("camera_bow", "camera", ref.mount, None, CameraSimOptions(
@@ -161,6 +164,8 @@ def main() -> None:
         print(f"  {name:24s} " + ", ".join(f"{k} {v:.3f}" for k, v in map_err[name].items()))
     cases = {
         "all": lambda: builder(visual, thermal=thermal, points_body=xyz, points_t_ns=t),
+        "all_obstacles": lambda: builder(visual, thermal=thermal, points_body=obstacles,
+                                         points_t_ns=t),
         "lidar_only": lambda: builder(None, points_body=xyz, points_t_ns=t, t_ns=t),
         "thermal_only": lambda: builder(None, thermal=thermal, t_ns=t),
         "visual_only": lambda: builder(visual),
@@ -191,7 +196,7 @@ def main() -> None:
                          "fx": ref.model.fx},
            "thermal": {"width": ir.model.width, "height": ir.model.height, "fx": ir.model.fx},
            "warp_kernel_px": builder.warp_kernel_px, "kernel_px": builder.kernel_px,
-           "parallax": table, "warp_max_error_px": map_err, "lidar_points": len(xyz),
+           "parallax": table, "warp_max_error_px": map_err, "lidar_points": len(xyz), "obstacle_points": len(obstacles),
            "timing": timing, "goal_ms": 5.0, "load_average": load, "notes": comp.notes}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
