@@ -158,12 +158,12 @@ class CompositeBuilder:
         self._plane_key = b""
         self.warp_kernel_px = self.kernel_px
         if thermal is not None:
-            gy, gx = np.mgrid[0:m.height, 0:m.width].astype(np.float32)
-            self._grid_xy = np.stack([gx / GRID_STEP_PX, gy / GRID_STEP_PX], -1)
-            nu = -(-(m.width - 1) // GRID_STEP_PX) + 1
-            nv = -(-(m.height - 1) // GRID_STEP_PX) + 1
-            cu, cv = np.meshgrid(np.arange(nu) * float(GRID_STEP_PX),
-                                 np.arange(nv) * float(GRID_STEP_PX))
+            # nodes where cv2.resize's bilinear samples (its pixel centres: node i at u =
+            # s i - s/2 - 1/2), one step beyond the image on each side, cropped after
+            st = GRID_STEP_PX
+            nu, nv = -(-m.width // st) + 2, -(-m.height // st) + 2
+            cu, cv = np.meshgrid(np.arange(nu) * st - (st / 2 + 0.5),
+                                 np.arange(nv) * st - (st / 2 + 0.5))
             self._coarse_rays = _rays(m, cu.ravel(), cv.ravel())
             self._coarse_shape = (nv, nu)
             self._th_radius = _max_normalised_radius(thermal.model)
@@ -326,19 +326,22 @@ class CompositeBuilder:
         p1, seen1 = _to_pixels(m @ (self._coarse_rays / w1) + c[:, None], th, self._th_radius)
         slope = np.where((seen0 & seen1)[:, None], (p1 - p0) / np.float32(w1 - w0),
                          np.float32(0.0)).astype(np.float32)
-        nv, nu = self._coarse_shape
-        coarse = np.ascontiguousarray(np.concatenate([p0, slope], 1).reshape(nv, nu, 4))
-        fine = cv2.remap(coarse, self._grid_xy, None, cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
-        planes = tuple(np.ascontiguousarray(fine[:, :, i]) for i in range(4))
+        planes = tuple(self._upsample(a) for a in (p0[:, 0], p0[:, 1], slope[:, 0], slope[:, 1]))
         if not seen0.all():  # pixels next to a node the thermal camera cannot see see nothing
-            valid = seen0.astype(np.float32).reshape(nv, nu)
-            near_bad = cv2.remap(valid, self._grid_xy, None, cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_REPLICATE) < 0.999
-            for i, v in enumerate((OUTSIDE, OUTSIDE, 0.0, 0.0)):
-                planes[i][near_bad] = v
+            # (an x at OUTSIDE is enough: the slopes there are bounded, the nodes' are 0)
+            planes[0][self._upsample(seen0.astype(np.float32)) < 0.999] = OUTSIDE
         self._plane, self._plane_key = planes, key
         return planes
+
+    def _upsample(self, nodes: np.ndarray) -> np.ndarray:
+        """(H, W) float32 bilinear between the grid's node values (flat, row-major): a view
+        into the resized grid (OpenCV takes its row stride)."""
+        nv, nu = self._coarse_shape
+        st, (h, w) = GRID_STEP_PX, self.size
+        fine = cv2.resize(np.ascontiguousarray(nodes, np.float32).reshape(nv, nu),
+                          (nu * st, nv * st), interpolation=cv2.INTER_LINEAR)
+        out: np.ndarray = fine[st:st + h, st:st + w]
+        return out
 
     def _maps(self, mc: tuple[np.ndarray, np.ndarray], depth: np.ndarray | None = None,
               lin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
