@@ -20,6 +20,7 @@ from edge.perception.composite import (
     composite_image,
     parallax_px,
 )
+from edge.perception.projection import body_to_optical, project_points
 from simulators.camera import CameraSim, CameraSimOptions
 from simulators.clock import NS, SimClock
 from simulators.device import SimDeviceSpec
@@ -324,3 +325,20 @@ def test_malformed_points_are_a_reported_blank(scene):
     assert "lidar" in comp.present
     assert not comp.channel("lidar").any()
     assert comp.notes["lidar"] == "5 points, 0 in view"
+
+
+def test_thermal_field_of_view_in_the_reference_image(scene):
+    """With every thermal pixel hot, G is set exactly where a reference pixel's ray meets the
+    thermal image (the narrower 44 deg thermal view inside the 65 deg visual one): checked
+    with project_points through the thermal rig's mount and lens."""
+    vis, th = frames(scene)
+    comp = CompositeBuilder(scene["ref"], scene["ir"], CompositeOptions(
+        water_k=100.0, warm_margin_k=0.0))(vis, thermal=th)
+    g = comp.channel("thermal") > 0
+    v, u = np.mgrid[0:H, 0:W]
+    ray = np.stack([(u.ravel() - W / 2) / FX, (v.ravel() - H / 2) / FX, np.ones(H * W)], 1)
+    r, t = body_to_optical(VISUAL_MOUNT)
+    body = (ray * 50.0 - t) @ r  # R^T (p - t), row-wise
+    seen = project_points(body, scene["ir"].model, THERMAL_MOUNT).mask.reshape(H, W)
+    assert 0.4 < seen.mean() < 0.8  # the thermal view covers part of the visual one
+    assert (g != seen).mean() < 0.005
