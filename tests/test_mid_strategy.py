@@ -327,3 +327,30 @@ def test_a_pipelined_mid_tick_names_what_its_fresh_results_allow() -> None:
     assert s.level_ran("mid", [(rig, "stereo", None), (rig, "boxes", None)]) == "lidar"
     assert s.level_ran("late", [(rig, "boxes", None)]) == "lidar"
     s.camera_worker.close()
+
+
+def test_a_box_past_the_stereo_floor_keeps_the_lidars_error_not_the_stereos(
+        scene: dict) -> None:
+    """With the stereo floor at 12.5 px (2 % at sigma_d 0.25 px: none past 45 m on this
+    pair) the 60 m and 100 m boats' boxes have no stereo depth: their positions are the
+    LiDAR's, so is their error (LiDAR-grade, 0), not the stereo model's. The tracker widens
+    its gate and fragment reach by 3 sigma: a stereo sigma of metres on them (5 m at
+    100 m in the harness's fog) made a boat beside one a "fragment" with no track of its
+    own."""
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", classify=False,
+                                          stereo_max_error=0.02, pipeline="inline"),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": _rig()},
+                        detectors={"detector": make_detector({})})
+    strategy = MidStrategy(spec)
+    bundle = _bundle(scene)
+    q = strategy.select_level(bundle)
+    assert strategy.levels[q].name == "mid"
+    found = _match(strategy.process(bundle, q, StageClock()), scene["centres"])
+    assert {1, 2} <= set(found)
+    for i in (1, 2):
+        d = found[i]
+        assert d.source == "fused", (TARGETS[i]["id"], d)
+        assert d.sigma_m == 0.0, (TARGETS[i]["id"], d.sigma_m)
+    # the near boat, inside the floor, keeps its stereo share of the error
+    assert 0.0 < found[0].sigma_m < 0.05 * 30.0

@@ -366,8 +366,12 @@ class MidStrategy(LateStrategy):
                              cloud.weights)
         sigma = float(macf.stereo_sigma_m(z, rig.focal_px, rig.baseline_m,
                                           self.options.stereo_sigma_px))
-        if ld.n_filtered:  # Eq. 8 gives the stereo's error the weight 1 - alpha
-            sigma *= 1.0 - alpha
+        if ld.n_filtered or mine:
+            # Eq. 8 gives the stereo's error the weight 1 - alpha; a stereo depth unused
+            # (past the floor) leaves the LiDAR's alone: LiDAR-grade. The tracker widens its
+            # gate and fragment reach by 3 sigma, so a stereo sigma on a LiDAR position makes
+            # a neighbouring target at 100 m a "fragment" that never gets its own track.
+            sigma *= 1.0 - alpha if np.isfinite(sd.depth).any() else 0.0
         lidar = [frame.detections[i] for i in mine]
         if lidar:
             ref = max(lidar, key=lambda d: d.n_points)
