@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from edge.config import PerceptionConfig, StrategySpec, VesselConfig, validate_config
+from edge.config import Mount, PerceptionConfig, StrategySpec, VesselConfig, validate_config
 from edge.errors import ConfigError
 from edge.messages import Bundle, ImageFrame, NavState, PointCloud
 from edge.perception.detection2d import Box2D
@@ -159,13 +159,15 @@ def _with_mono(scene: dict, threads: int) -> tuple[MidStrategy, Bundle]:
     return MidStrategy(spec), bundle
 
 
-def test_mid_level_detects_the_stereo_left_image_only(scene: dict) -> None:
+def test_a_mono_camera_seeing_what_the_pair_sees_adds_nothing_at_mid(scene: dict) -> None:
     strategy, bundle = _with_mono(scene, threads=1)
     q = strategy.select_level(bundle)
     assert strategy.levels[q].name == "mid"
     dets = strategy.process(bundle, q, StageClock())
-    assert set(strategy._box_cache) == {"stereo_bow/left"}
+    assert set(strategy._box_cache) == {"stereo_bow/left", "eo_bow"}
+    # its boxes all lie inside the pair's view: the stereo boxes have those boats
     assert {d.camera for d in dets} == {"stereo_bow"}
+    assert len(dets) == 3, dets
     # without the pair the mono camera serves the late level
     del bundle.images["stereo_bow/right"]
     q = strategy.select_level(bundle)
@@ -179,8 +181,11 @@ def test_threads_run_the_detector_beside_the_lidar_with_the_same_result(scene: d
     serial, bundle = _with_mono(scene, threads=1)
     pooled, _ = _with_mono(scene, threads=2)
     for name in ("mid", "late"):
-        if name == "late":
+        if name == "late":  # a new mono frame: mid detected (and cached) the last one
             del bundle.images["stereo_bow/right"]
+            mono = bundle.images["eo_bow"]
+            bundle.images["eo_bow"] = ImageFrame("eo_bow", mono.t_ns, mono.image, "bgr8",
+                                                 frame_id=2)
         got = {}
         for s in (serial, pooled):
             q = s.select_level(bundle)
@@ -354,3 +359,82 @@ def test_a_box_past_the_stereo_floor_keeps_the_lidars_error_not_the_stereos(
         assert d.sigma_m == 0.0, (TARGETS[i]["id"], d.sigma_m)
     # the near boat, inside the floor, keeps its stereo share of the error
     assert 0.0 < found[0].sigma_m < 0.05 * 30.0
+
+
+WIDE = [{"id": "beside", "class": "motor_boat", "position": {"range": 35.0, "bearing_deg": 32},
+         "course_deg": 0.0},
+        {"id": "ahead", "class": "motor_boat", "position": {"range": 45.0, "bearing_deg": -3},
+         "course_deg": 90.0}]
+WIDE_FX = 400.0  # the mono camera's: 77 deg across, the pair's 46
+MONO_MOUNT = Mount(x=2.2, z=-3.2)
+
+
+def _mono_view(targets: list[dict], t_ns: int) -> Any:
+    """The mono bow camera's view of ``render_scene``'s world at ``t_ns``."""
+    from simulators.camera import CameraSim, CameraSimOptions
+    from simulators.clock import NS, SimClock
+    from simulators.device import SimDeviceSpec
+    from simulators.runner import parse_scenario
+    from simulators.world import World
+
+    scenario = {"origin": {"lat": 54.0, "lon": 10.0},
+                "own_ship": {"speed_mps": 0.0, "heading_deg": 0.0},
+                "water": {"wave_height_m": 0.0}, "targets": targets}
+    clock = SimClock(1_750_000_000 * NS, speed=0)
+    world = World(parse_scenario(scenario), clock.start_ns)
+    cam = CameraSim(SimDeviceSpec("eo_bow", "camera", MONO_MOUNT, None, CameraSimOptions(
+        width=640, height=480, fx=WIDE_FX, fy=WIDE_FX, glare=False)), world, clock)
+    return cam.render(t_ns)[0]
+
+
+def test_at_mid_a_wider_mono_camera_fuses_the_boat_the_pair_does_not_see() -> None:
+    """A boat at 32 deg to starboard is inside the 77 deg bow camera but outside the 46 deg
+    pair: at level mid its box is fused late with the LiDAR (as the late strategy does; a
+    fog boat whose few returns make no cluster is found by nothing else: the harness's
+    06_harbour_fog lost one for 50 ticks). The boat ahead, inside both, is the pair's alone
+    (the mono box on it adds nothing)."""
+    from edge.perception.camera_model import CameraModel
+    from edge.perception.camera_rig import mono_rig
+
+    scene = render_scene(WIDE)
+    mono_img = _mono_view(WIDE, scene["t_ns"])
+    K = np.array([[WIDE_FX, 0, 320], [0, WIDE_FX, 240], [0, 0, 1]])
+    mono = mono_rig("eo_bow", MONO_MOUNT, CameraModel(K, np.zeros(5), 640, 480, "eo"))
+    pair = _rig()
+    spec = StrategySpec("mid", MidOptions(stereo="stereo_bow", cameras=["eo_bow"],
+                                          classify=False, pipeline="inline"),
+                        PerceptionConfig(), VesselConfig(), {"lidar_bow": LIDAR_MOUNT},
+                        cameras={"stereo_bow": pair, "eo_bow": mono},
+                        detectors={"detector": make_detector({})})
+    strategy = MidStrategy(spec)
+    bundle = _bundle(scene)
+    bundle.images["eo_bow"] = ImageFrame("eo_bow", bundle.t_ns, mono_img.image, "bgr8",
+                                         frame_id=1)
+    q = strategy.select_level(bundle)
+    assert strategy.levels[q].name == "mid"
+    assert len(strategy.boxes(bundle, mono, StageClock())) == 2  # both in the wide view
+    dets = strategy.process(bundle, q, StageClock())
+    found = _match(dets, scene["centres"])
+    assert set(found) == {0, 1}, dets
+    assert (found[0].source, found[0].camera) == ("fused", "eo_bow"), found[0]
+    assert (found[1].source, found[1].camera) == ("fused", "stereo_bow"), found[1]
+    assert len(dets) == 2, dets  # no second report of the boat ahead
+
+
+def test_outside_view_keeps_the_mono_boxes_past_the_pairs_image() -> None:
+    """The 77 deg camera's boxes at 0 deg and 20 deg off its axis are inside the 46 deg
+    pair's image, one at 30 deg is not (nor one far above the horizon)."""
+    from edge.perception.camera_model import CameraModel
+    from edge.perception.camera_rig import mono_rig
+    from plugins.strategies.mid import outside_view
+
+    K = np.array([[WIDE_FX, 0, 320], [0, WIDE_FX, 240], [0, 0, 1]])
+    mono = mono_rig("eo_bow", MONO_MOUNT, CameraModel(K, np.zeros(5), 640, 480, "eo"))
+
+    def box(deg: float, v: float = 240.0) -> Box2D:
+        u = 320 + WIDE_FX * np.tan(np.radians(deg))
+        return Box2D(u - 5, v - 5, u + 5, v + 5, 0.9, 0, "motor_boat")
+
+    boxes = [box(0), box(20), box(-20), box(30), box(-30), box(0, 5.0)]
+    assert outside_view(boxes, mono, _rig()) == [boxes[3], boxes[4], boxes[5]]
+    assert outside_view([], mono, _rig()) == []

@@ -8,10 +8,12 @@ its crop its depth is the stereo's alone and ``sigma_m`` is the stereo error mod
 ``Z^2 sigma_d / (f B)``. LiDAR clusters no box claims keep the LiDAR-only path; boxes with no
 depth at all become camera-only detections (the late strategy's).
 
-At level ``mid`` the visual detector runs on the stereo left image only: the mono detection
-cameras (``cameras``) serve the ``late`` level, when the stereo pair is missing (their
-boxes beside the stereo ones would cost a second detection per tick for views the stereo
-pair already covers). A thermal camera's hot spots are still fused late beside it. The
+At level ``mid`` the visual detector runs on the stereo left image and on the mono
+detection cameras (``cameras``), whose boxes are fused late beside the stereo ones only
+where the stereo image does not see (:func:`outside_view`): a bow camera is often wider
+than the pair (the harness's: 65 deg against 49), and a fog boat past the pair's edge whose
+few returns make no LiDAR cluster is found only by a box (late fusion keeps it; without the
+mono boxes mid lost it). A thermal camera's hot spots are still fused late beside them. The
 detector runs on the tick's thread pool (``threads``) while this thread does the LiDAR stage
 and the stereo matching (``detect`` is timed in its thread, ``detect_wait`` is what the
 tick waited for it).
@@ -21,7 +23,7 @@ leaves the tick (:mod:`edge.camera_worker`): the detector on the left image and 
 SGBM depths run on a worker thread from the tick that first holds the pair, and a tick fuses
 its LiDAR frame with the freshest finished crops, the LiDAR projected at that left image's
 own time. Such a tick reports the level that ran: ``mid`` with the pair's fresh crops, else
-``late`` when a thermal camera's fresh hot spots were fused, else ``lidar``.
+``late`` when a mono or thermal camera's fresh boxes were fused, else ``lidar``.
 
 Levels, best first: ``mid`` (the master LiDAR and the stereo pair), then the late strategy's
 ``late``, ``lidar`` and ``camera``. With ``cameras`` empty the stereo left eye is the late
@@ -43,7 +45,13 @@ from edge.perception import macf
 from edge.perception.camera_rig import CameraRig
 from edge.perception.detection2d import Box2D
 from edge.perception.late_fusion import fuse_class, nearest_dense_mode
-from edge.perception.projection import Projection, box_point_indices, project_points_at
+from edge.perception.projection import (
+    Projection,
+    body_to_optical,
+    box_point_indices,
+    project_points,
+    project_points_at,
+)
 from edge.perception.stereo import PROFILES, StereoMatcher
 from edge.strategy import Level, StageClock
 from plugins.strategies.late import (
@@ -58,6 +66,9 @@ from plugins.strategies.late import (
 
 # the object's depths reach this share of its LiDAR depth beyond the LiDAR mode's span
 SPAN_SHARE = 0.1
+# how far out a mono box's centre ray is put to ask whether the stereo pair sees it: the
+# cameras sit decimetres apart, so past tens of metres their parallax is a few pixels
+VIEW_RANGE_M = 50.0
 # boxes of an earlier tick's image: its time and that tick's nav state (None: the bundle's)
 ImageAt = tuple[int, NavState | None] | None
 
@@ -142,36 +153,46 @@ class MidStrategy(LateStrategy):
             return super().process(bundle, max(quality, 1), clock)
         if self.camera_worker is not None:
             return super().process(bundle, quality, clock)
-        have = self.present(bundle)
-        thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
-        jobs = self.start_boxes(bundle, [rig, *thermal])
+        others = self._beside(bundle)
+        jobs = self.start_boxes(bundle, [rig, *others])
         try:
-            return self._mid(bundle, rig, thermal, clock, jobs)
+            return self._mid(bundle, rig, others, clock, jobs)
         finally:
             self.finish_boxes(jobs)
 
-    def _mid(self, bundle: Bundle, rig: CameraRig, thermal: list[CameraRig],
+    def _beside(self, bundle: Bundle) -> list[CameraRig]:
+        """The bundle's cameras fused late beside the pair at level mid: the mono detection
+        cameras, then the thermal ones."""
+        have = self.present(bundle)
+        return [r for r in self.rigs if r.name in have and r.name != self.options.stereo]
+
+    def _late_boxes(self, rig: CameraRig, boxes: list[Box2D]) -> list[Box2D]:
+        """A camera's boxes fused late beside the pair: a thermal camera's all, a visual
+        one's those outside the stereo image (the pair's own box covers the rest)."""
+        if rig.kind == "thermal" or self.stereo is None:
+            return boxes
+        return outside_view(boxes, rig, self.stereo)
+
+    def _mid(self, bundle: Bundle, rig: CameraRig, others: list[CameraRig],
              clock: StageClock, jobs: Detections) -> list[Detection]:
         frame = self.lidar_frame(bundle, clock)
         boxes = self.collect_boxes(bundle, rig, clock, jobs)
         fused, used, unsupported = self.fuse_stereo(bundle, frame, rig, boxes, clock)
-        hot = [(other, self.collect_boxes(bundle, other, clock, jobs), None)
-               for other in thermal]
+        hot = [(other, self._late_boxes(other, self.collect_boxes(bundle, other, clock, jobs)),
+                None) for other in others]
         return self._finish(bundle, frame, fused, used, [(c, b, None) for c, b in unsupported],
                             hot, clock)
 
     def take_results(self, bundle: Bundle, level: str) -> Taken:
-        """At ``mid``: the pair's crops, then each thermal camera's boxes."""
+        """At ``mid``: the pair's crops, then each mono and thermal camera's boxes."""
         if level != "mid" or self.stereo is None:
             return super().take_results(bundle, level)
-        have = self.present(bundle)
-        thermal = [r for r in self.rigs if r.kind == "thermal" and r.name in have]
         return [(self.stereo, "stereo", self.pipelined(bundle, self.stereo, "stereo")),
-                *((r, "boxes", self.pipelined(bundle, r)) for r in thermal)]
+                *((r, "boxes", self.pipelined(bundle, r)) for r in self._beside(bundle))]
 
     def level_ran(self, level: str, taken: Taken) -> str:
-        """``mid`` with the pair's fresh crops; without them ``late`` when a thermal camera's
-        fresh boxes are fused beside the LiDAR, else the LiDAR alone."""
+        """``mid`` with the pair's fresh crops; without them ``late`` when a mono or thermal
+        camera's fresh boxes are fused beside the LiDAR, else the LiDAR alone."""
         if level != "mid":
             return super().level_ran(level, taken)
         if taken and taken[0][2] is not None:
@@ -198,23 +219,28 @@ class MidStrategy(LateStrategy):
             crops: StereoCrops = res.value
             fused, used, none = self.fuse_crops(bundle, frame, rig, crops, res.t_ns, clock)
             rest = [(rig, b, (res.t_ns, crops.nav)) for _, b in none]
-        hot = [(other, r.value.boxes, (r.t_ns, r.value.nav)) for other, r in hot_res
-               if r is not None]
+        hot = [(other, self._late_boxes(other, r.value.boxes), (r.t_ns, r.value.nav))
+               for other, r in hot_res if r is not None]
         return self._finish(bundle, frame, fused, used, rest, hot, clock)
 
     def _finish(self, bundle: Bundle, frame: LidarFrame, fused: list[Detection],
                 used: set[int], unsupported: list[tuple[CameraRig, Box2D, ImageAt]],
                 hot: list[tuple[CameraRig, list[Box2D], ImageAt]], clock: StageClock
                 ) -> list[Detection]:
-        """The thermal hot spots fused late beside the stereo boxes, the boxes with no depth
-        camera-only, and the LiDAR clusters no box claimed."""
+        """The other cameras' boxes (the mono ones' outside the pair's view, the thermal
+        hot spots) fused late beside the stereo boxes, the boxes with no depth camera-only,
+        and the LiDAR clusters no box claimed. A mono box past the pair's view with no LiDAR
+        point is dropped, not camera-only: its range from where the box meets the sea is
+        tens of metres out past 100 m (the harness's 00_harbour_clear: a false track for
+        every one it kept), and what mid adds there is the LiDAR's sub-cluster returns."""
         alone: list[Detection] = []
         for other, boxes, at in hot:
             got, claimed, left = self.fuse_boxes(bundle, frame, other, boxes, clock, used,
                                                  at[0] if at is not None else None)
             fused += got
             used |= claimed
-            unsupported += [(other, b, at) for b in left]
+            if other.kind == "thermal":  # a mono box past the pair's view needs the LiDAR
+                unsupported += [(other, b, at) for b in left]
         if self.options.camera_only:
             with clock.stage("camera_only"):
                 for cam, box, at in unsupported:
@@ -387,6 +413,22 @@ class MidStrategy(LateStrategy):
                          orientation_rad=shape.heading_rad,
                          extremity=np.asarray(pk.extremity, np.float64), source="fused",
                          sigma_m=sigma, camera=rig.name)
+
+
+def outside_view(boxes: list[Box2D], camera: CameraRig, stereo: CameraRig) -> list[Box2D]:
+    """The boxes of ``camera`` whose centre, put :data:`VIEW_RANGE_M` out along its ray,
+    falls outside the ``stereo`` pair's (left, rectified) image."""
+    if not boxes:
+        return []
+    uv = np.array([[(b.x0 + b.x1) / 2, (b.y0 + b.y1) / 2] for b in boxes], np.float64)
+    model = camera.model
+    ideal = model.undistort_pixels(uv) if np.any(model.D) else uv
+    ray = np.column_stack([(ideal - [model.cx, model.cy]) / [model.fx, model.fy],
+                           np.ones(len(uv))])
+    r, t = body_to_optical(camera.pose)
+    body = (VIEW_RANGE_M * ray - t) @ r  # optical -> body: R^T (p - t)
+    seen = project_points(body, stereo.model, stereo.pose).mask
+    return [b for b, s in zip(boxes, seen, strict=True) if not s]
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
