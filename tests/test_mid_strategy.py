@@ -159,13 +159,14 @@ def _with_mono(scene: dict, threads: int) -> tuple[MidStrategy, Bundle]:
     return MidStrategy(spec), bundle
 
 
-def test_a_mono_camera_seeing_what_the_pair_sees_adds_nothing_at_mid(scene: dict) -> None:
+def test_a_mono_camera_seeing_what_the_pair_sees_is_not_detected_at_mid(scene: dict) -> None:
+    """The mono camera has the left eye's view: no LiDAR point lies in it outside the pair's
+    image, so a box of it could add nothing and its detector does not run."""
     strategy, bundle = _with_mono(scene, threads=1)
     q = strategy.select_level(bundle)
     assert strategy.levels[q].name == "mid"
     dets = strategy.process(bundle, q, StageClock())
-    assert set(strategy._box_cache) == {"stereo_bow/left", "eo_bow"}
-    # its boxes all lie inside the pair's view: the stereo boxes have those boats
+    assert set(strategy._box_cache) == {"stereo_bow/left"}
     assert {d.camera for d in dets} == {"stereo_bow"}
     assert len(dets) == 3, dets
     # without the pair the mono camera serves the late level
@@ -181,11 +182,8 @@ def test_threads_run_the_detector_beside_the_lidar_with_the_same_result(scene: d
     serial, bundle = _with_mono(scene, threads=1)
     pooled, _ = _with_mono(scene, threads=2)
     for name in ("mid", "late"):
-        if name == "late":  # a new mono frame: mid detected (and cached) the last one
+        if name == "late":
             del bundle.images["stereo_bow/right"]
-            mono = bundle.images["eo_bow"]
-            bundle.images["eo_bow"] = ImageFrame("eo_bow", mono.t_ns, mono.image, "bgr8",
-                                                 frame_id=2)
         got = {}
         for s in (serial, pooled):
             q = s.select_level(bundle)
@@ -389,14 +387,20 @@ def _mono_view(targets: list[dict], t_ns: int) -> Any:
 
 def test_at_mid_a_wider_mono_camera_fuses_the_boat_the_pair_does_not_see() -> None:
     """A boat at 32 deg to starboard is inside the 77 deg bow camera but outside the 46 deg
-    pair: at level mid its box is fused late with the LiDAR (as the late strategy does; a
-    fog boat whose few returns make no cluster is found by nothing else: the harness's
-    06_harbour_fog lost one for 50 ticks). The boat ahead, inside both, is the pair's alone
-    (the mono box on it adds nothing)."""
+    pair, and (as fog leaves a boat in the harness's 06_harbour_fog) only 4 of its returns
+    reach the LiDAR: too few for a cluster, enough for a box. At level mid its box is fused
+    late with them (as the late strategy does); before, nothing found it for 50 ticks. The
+    boat ahead, inside both views, is the pair's alone (the mono box on it adds nothing)."""
     from edge.perception.camera_model import CameraModel
     from edge.perception.camera_rig import mono_rig
 
     scene = render_scene(WIDE)
+    beside = np.flatnonzero(scene["label"] == 0)
+    assert len(beside) > 20
+    keep = np.ones(len(scene["xyz"]), bool)
+    keep[beside] = False
+    keep[beside[len(beside) // 2:len(beside) // 2 + 4]] = True  # 4 adjacent returns
+    scene = {**scene, "xyz": scene["xyz"][keep], "refl": np.asarray(scene["refl"])[keep]}
     mono_img = _mono_view(WIDE, scene["t_ns"])
     K = np.array([[WIDE_FX, 0, 320], [0, WIDE_FX, 240], [0, 0, 1]])
     mono = mono_rig("eo_bow", MONO_MOUNT, CameraModel(K, np.zeros(5), 640, 480, "eo"))

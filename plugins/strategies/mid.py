@@ -154,7 +154,7 @@ class MidStrategy(LateStrategy):
         if self.camera_worker is not None:
             return super().process(bundle, quality, clock)
         others = self._beside(bundle)
-        jobs = self.start_boxes(bundle, [rig, *others])
+        jobs = self.start_boxes(bundle, [rig, *(r for r in others if r.kind == "thermal")])
         try:
             return self._mid(bundle, rig, others, clock, jobs)
         finally:
@@ -166,6 +166,21 @@ class MidStrategy(LateStrategy):
         have = self.present(bundle)
         return [r for r in self.rigs if r.name in have and r.name != self.options.stereo]
 
+    def _lidar_beside(self, bundle: Bundle, frame: LidarFrame, rig: CameraRig,
+                      mono: CameraRig) -> bool:
+        """Whether the frame has the points of a box (``min_box_points``) in no LiDAR
+        cluster, inside the mono camera's image and outside the pair's. A mono box is fused
+        beside the pair only with LiDAR points, and a cluster there is reported by the LiDAR
+        path anyway: what the box adds is the returns too few for a cluster (a fog boat's).
+        Without them its detection (as costly as the pair's) adds nothing."""
+        if frame.empty:
+            return False
+        seen = [self._points_in(bundle, frame, r, bundle.images[s].t_ns).mask
+                for r, s in ((mono, mono.image_stream), (rig, f"{rig.name}/left"))]
+        beside = np.flatnonzero(seen[0] & ~seen[1])
+        loose = np.count_nonzero(frame.cluster_of(beside) < 0) if beside.size else 0
+        return int(loose) >= self.options.min_box_points
+
     def _late_boxes(self, rig: CameraRig, boxes: list[Box2D]) -> list[Box2D]:
         """A camera's boxes fused late beside the pair: a thermal camera's all, a visual
         one's those outside the stereo image (the pair's own box covers the rest)."""
@@ -176,6 +191,9 @@ class MidStrategy(LateStrategy):
     def _mid(self, bundle: Bundle, rig: CameraRig, others: list[CameraRig],
              clock: StageClock, jobs: Detections) -> list[Detection]:
         frame = self.lidar_frame(bundle, clock)
+        others = [r for r in others if r.kind == "thermal" or self._lidar_beside(bundle, frame,
+                                                                                 rig, r)]
+        jobs.update(self.start_boxes(bundle, [r for r in others if r.kind != "thermal"]))
         boxes = self.collect_boxes(bundle, rig, clock, jobs)
         fused, used, unsupported = self.fuse_stereo(bundle, frame, rig, boxes, clock)
         hot = [(other, self._late_boxes(other, self.collect_boxes(bundle, other, clock, jobs)),
