@@ -63,6 +63,7 @@ class _Track:
     first: list[tuple[int, float, float]] = field(default_factory=list)  # (t, lat, lon) seen
     frames: int = 1  # tracker updates since it was born, that one included
     source: str = "lidar"  # of the latest detection
+    sigma_m: float = 0.0  # 1-sigma position error of the latest detection (0: LiDAR-grade)
 
 
 class NearestTracker:
@@ -113,9 +114,12 @@ class NearestTracker:
             # a camera-only detection's range is metres uncertain: its gate widens with it;
             # and it never moves a track a LiDAR-supported
             # detection placed moments ago (it is that obstacle's fragment, below)
+            # a track a camera-only range placed is as uncertain: a precise detection of that
+            # obstacle may lie its 3 sigma away
             slack = self._slack(detections, det_ne)
-            gate = np.maximum(self.cfg.gate_m, slack)
-            cost = np.where(cost <= gate[None, :], cost, _BIG)
+            track_slack = 3.0 * np.array([t.sigma_m for t in self._tracks])
+            gate = np.maximum(np.maximum(self.cfg.gate_m, slack)[None, :], track_slack[:, None])
+            cost = np.where(cost <= gate, cost, _BIG)
             cam = np.array([d.source == "camera" for d in detections])
             held = np.array([t.source != "camera" and (t_ns - t.t_ns) * _NS < LIDAR_HOLD_S
                              for t in self._tracks])
@@ -137,7 +141,7 @@ class NearestTracker:
         # where the two objects' widths overlap (a buoy 10 m beside a boat at 90 m is a
         # second target, however uncertain both ranges are).
         occupied = [*pred_ne]
-        reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
+        reach = [self.cfg.fragment_m + t.length_m / 2 + 3.0 * t.sigma_m for t in self._tracks]
         half = [t.length_m / 2 for t in self._tracks]
         slack = self._slack(detections, det_ne)
         for i, det in enumerate(detections):
@@ -153,11 +157,12 @@ class NearestTracker:
                 if np.any(near):
                     continue
             occupied.append(det_ne[i])
-            reach.append(self.cfg.fragment_m + det.length_m / 2)
+            reach.append(self.cfg.fragment_m + det.length_m / 2 + 3.0 * det.sigma_m)
             half.append(det.length_m / 2)
             track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
                            np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
-                           first=[(t_ns, det.lat_deg, det.lon_deg)], source=det.source)
+                           first=[(t_ns, det.lat_deg, det.lon_deg)], source=det.source,
+                           sigma_m=det.sigma_m)
             self._vote(track, det)
             self._tracks.append(track)
             self._next_id += 1
@@ -212,6 +217,12 @@ class NearestTracker:
         dt = (t_ns - tr.t_ns) * _NS
         resid = ne - pred
         norm = float(np.hypot(*resid))
+        if tr.sigma_m > 3.0 * max(det.sigma_m, self.huber_m) and norm <= 3.0 * tr.sigma_m:
+            # a track only a camera's range placed, seen by a detection far more precise
+            # (the LiDAR has reached it): that detection is where it is; its velocity, drawn
+            # from uncertain ranges, is not fed the jump
+            self._take_over(tr, t_ns, ne, det, lat0, lon0)
+            return
         huber = max(self.huber_m, det.sigma_m)
         if norm > huber:  # bounded influence: one split cluster cannot yank a track
             resid = resid * (huber / norm)
@@ -232,9 +243,21 @@ class NearestTracker:
                 tr.vel_ne = tr.vel_ne + self.beta * resid / dt
         la, lo, _ = ned_to_geodetic(np.array([[est[0], est[1], 0.0]]), lat0, lon0, 0.0)
         tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
+        self._took(tr, det)
+
+    def _take_over(self, tr: _Track, t_ns: int, ne: np.ndarray, det: GeoDetection,
+                   lat0: float, lon0: float) -> None:
+        la, lo, _ = ned_to_geodetic(np.array([[ne[0], ne[1], 0.0]]), lat0, lon0, 0.0)
+        tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
+        tr.first = [(t_ns, det.lat_deg, det.lon_deg)]  # its motion learnt afresh from here
+        self._took(tr, det)
+
+    def _took(self, tr: _Track, det: GeoDetection) -> None:
+        """What every matched detection gives its track besides the position."""
         tr.hits += 1
         tr.n_points = det.n_points
         tr.source = det.source
+        tr.sigma_m = det.sigma_m
         self._vote(tr, det)
         if tr.class_name in STATIC_CLASSES:
             tr.vel_ne = np.zeros(2)

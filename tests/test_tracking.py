@@ -180,3 +180,22 @@ def test_camera_only_targets_side_by_side_are_two_however_uncertain_their_ranges
     for k in range(6):
         out = tr2.update(k * 100_000_000, OWN, [cam_det(90, 0, 12.0), buoy(110, 1, 12.0)])
     assert [t.class_name for t in out] == ["motor_boat"]
+
+
+def test_a_track_a_camera_placed_is_taken_over_by_the_lidar_when_it_reaches_it():
+    """A boat at 125 m first seen by the camera alone, its range 10 m long (sigma 8 m): when
+    the LiDAR's detections arrive at its true place they are that target (same number, now
+    LiDAR-grade at the LiDAR's position), not a second one beside a phantom."""
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    for k in range(5):
+        out = tr.update(k * 100_000_000, OWN, [cam_det(135, 0, 8.0)])
+    assert [t.source for t in out] == ["camera"]
+    number = out[0].number
+    for k in range(5, 9):
+        out = tr.update(k * 100_000_000, OWN, [det(125, 0)])
+        assert [(t.number, t.source) for t in out] == [(number, "lidar")]
+    assert math.isclose(out[0].range_m, 125.0, abs_tol=0.5)
+    # once LiDAR-grade, the track is not as loose: a LiDAR detection 20 m on is another target
+    for k in range(9, 13):
+        out = tr.update(k * 100_000_000, OWN, [det(125, 0), det(145, 0)])
+    assert len(out) == 2
