@@ -80,10 +80,7 @@ def time_ticks(scene: Any, contenders: dict[str, Any], case_bundle: Any, threads
     totals: dict[str, list[float]] = {}
     levels: dict[str, dict[str, int]] = {}
     for name, c in contenders.items():
-        spec = c.spec
-        if "threads" in type(spec.options).model_fields:
-            spec = dataclasses.replace(spec, options=spec.options.model_copy(
-                update={"threads": threads}))
+        spec = _with_option(c.spec, "threads", threads)
 
         def make(spec: Any = spec, c: Any = c) -> Pipeline:
             return Pipeline(c.config, c.entry.factory(spec))
@@ -131,14 +128,18 @@ def time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipelin
         cv2.setNumThreads(saved)
 
 
+def _with_option(spec: Any, key: str, value: Any) -> Any:
+    """``spec`` with its strategy option ``key`` set, where the strategy has that option."""
+    if key not in type(spec.options).model_fields:
+        return spec
+    return dataclasses.replace(spec, options=spec.options.model_copy(update={key: value}))
+
+
 def _time_paced(scene: Any, contenders: dict[str, Any], case_bundle: Any, pipeline: str
                 ) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name, c in contenders.items():
-        spec = c.spec
-        if "pipeline" in type(spec.options).model_fields:
-            spec = dataclasses.replace(spec, options=spec.options.model_copy(
-                update={"pipeline": pipeline}))
+        spec = _with_option(c.spec, "pipeline", pipeline)
         pipe = Pipeline(c.config, c.entry.factory(spec))
         streams = tuple(pipe.strategy.tick_streams)
         bundles = [b for t in scene.ticks if (b := case_bundle(scene, t, "all", streams))]
