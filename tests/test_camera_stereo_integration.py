@@ -49,7 +49,7 @@ def test_stereo_depth_of_the_target_from_the_real_stream():
         sim = make_sim()
         st = asyncio.create_task(sim.run())
         try:
-            frames = await frames_from_driver(sim, 2)
+            frames = await frames_from_driver(sim, 4)
         finally:
             st.cancel()
             sim.close()
@@ -78,8 +78,19 @@ def test_stereo_depth_of_the_target_from_the_real_stream():
     d_px = FX * BASELINE / expected
     band = (int(rows[0]), int(cols[0] - d_px), int(rows[-1]), int(cols[0]) - 1)
     inside = (int(rows[0]), int(cols[0] + 10), int(rows[-1]), int(cols[-1] - 10))
-    assert stereo_confidence(res.inconsistent, band) < stereo_confidence(res.inconsistent,
-                                                                         inside)
+    # judged over every pair (the scene is static, only the sensor noise differs): one pair's
+    # 1.5 DN of noise on a plain hull can leave its interior as inconsistent as the 12 px band
+    conf = []
+    for f in frames:
+        if f.sensor.endswith("/left"):
+            r = next((g for g in frames if g.sensor.endswith("/right")
+                      and g.frame_id == f.frame_id), None)
+            if r is not None:
+                inc = matcher.compute(f.image, r.image).inconsistent
+                conf.append((stereo_confidence(inc, band), stereo_confidence(inc, inside)))
+    assert len(conf) >= 2
+    band_c, inside_c = np.median(np.array(conf), axis=0)
+    assert band_c < inside_c, conf
 
 
 DIST = np.array([-0.32, 0.11, 0.0006, -0.0004, 0.0])  # a wide-angle lens
