@@ -44,9 +44,9 @@ from edge.perception.camera_rig import CameraRig
 from edge.perception.motion import relative_motion
 from edge.perception.projection import (
     Projection,
-    _max_normalised_radius,
     body_to_optical,
     depth_channel_u8,
+    max_normalised_radius,
     project_points,
     project_points_at,
     sparse_depth_image,
@@ -166,7 +166,7 @@ class CompositeBuilder:
                                  np.arange(nv) * st - (st / 2 + 0.5))
             self._coarse_rays = _rays(m, cu.ravel(), cv.ravel())
             self._coarse_shape = (nv, nu)
-            self._th_radius = _max_normalised_radius(thermal.model)
+            self._th_radius = max_normalised_radius(thermal.model)
             m0, c0 = reference_to_thermal(reference, thermal)
             centre = -m0.T @ c0  # the thermal camera's centre in the reference frame
             lateral = float(np.hypot(centre[0], centre[1]))

@@ -8,6 +8,7 @@ z forward, so optical = ``FRD_TO_OPTICAL @ frd`` (a fixed axis permutation).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -48,23 +49,31 @@ class Projection:
     height: int
 
 
-def _max_normalised_radius(camera: CameraModel) -> float:
+def max_normalised_radius(camera: CameraModel) -> float:
     """Largest undistorted radius ``|(x/z, y/z)|`` seen by the image, with a 20 % margin.
 
     Distortion polynomials fold back far outside the field of view, which would put points
     from behind the lens' edge into the image; anything beyond this radius is masked.
+    Computed once per lens (every projection of every tick asks for it).
     """
-    w, h = camera.width, camera.height
+    return _radius(camera.K.astype(np.float64).tobytes(),
+                   camera.D.astype(np.float64).tobytes(), camera.width, camera.height)
+
+
+@functools.lru_cache(maxsize=64)
+def _radius(k: bytes, d: bytes, w: int, h: int) -> float:
+    K = np.frombuffer(k, np.float64).reshape(3, 3)
+    D = np.frombuffer(d, np.float64)
     xs, ys = np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 13)
     border = np.concatenate([np.stack([xs, np.zeros_like(xs)], 1),
                              np.stack([xs, np.full_like(xs, h - 1)], 1),
                              np.stack([np.zeros_like(ys), ys], 1),
                              np.stack([np.full_like(ys, w - 1), ys], 1)])
     n: np.ndarray
-    if not np.any(camera.D):
-        n = (border - [camera.cx, camera.cy]) / [camera.fx, camera.fy]
+    if not np.any(D):
+        n = (border - [K[0, 2], K[1, 2]]) / [K[0, 0], K[1, 1]]
     else:
-        n = cv2.undistortPoints(border.reshape(-1, 1, 2), camera.K, camera.D).reshape(-1, 2)
+        n = cv2.undistortPoints(border.reshape(-1, 1, 2), K, D).reshape(-1, 2)
     return float(np.max(np.hypot(n[:, 0], n[:, 1])) * 1.2)
 
 
@@ -81,7 +90,7 @@ def project_points(points_body: npt.ArrayLike, camera: CameraModel,
     idx = np.flatnonzero(front)
     if idx.size:
         n = p[idx, :2] / z[idx, None]
-        ok = np.hypot(n[:, 0], n[:, 1]) <= _max_normalised_radius(camera)
+        ok = np.hypot(n[:, 0], n[:, 1]) <= max_normalised_radius(camera)
         front[idx[~ok]] = False
         idx, n = idx[ok], n[ok]
     if idx.size:
