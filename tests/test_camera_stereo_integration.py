@@ -56,39 +56,38 @@ def test_stereo_depth_of_the_target_from_the_real_stream():
         return frames, sim.last
 
     frames, truth = asyncio.run(main())
-    left = next(f for f in reversed(frames) if f.sensor.endswith("/left"))
-    right = next(f for f in reversed(frames)
-                 if f.sensor.endswith("/right") and f.frame_id == left.frame_id)
     t_left = truth[0]
     matcher = StereoMatcher(SgbmParams(num_disparities=64, block_size=5), focal_px=FX,
                             baseline_m=BASELINE)
-    res = matcher.compute(left.image, right.image)
     target = (t_left.mask == 0) & np.isfinite(t_left.depth)
     # the hull's interior (away from its outline, where block matching smears)
     inner = cv2.erode(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-    ok = inner & res.valid & np.isfinite(res.depth)
-    assert ok.sum() > 0.3 * inner.sum()
-    measured = float(np.median(res.depth[ok]))
     expected = float(np.median(t_left.depth[inner]))
-    assert abs(measured - expected) / expected < 0.05, (measured, expected)
+    pairs = [(f, next((g for g in frames if g.sensor.endswith("/right")
+                       and g.frame_id == f.frame_id), None))
+             for f in frames if f.sensor.endswith("/left")]
+    results = [matcher.compute(f.image, r.image) for f, r in pairs if r is not None]
+    assert len(results) >= 2
+    # judged over every pair (the scene is static, only the sensor noise differs): one pair's
+    # median over a plain hull wanders by up to ~0.6 px of its 12.8 px disparity
+    measured_each = []
+    for res in results:
+        ok = inner & res.valid & np.isfinite(res.depth)
+        assert ok.sum() > 0.3 * inner.sum()
+        measured_each.append(float(np.median(res.depth[ok])))
+    measured = float(np.median(measured_each))
+    assert abs(measured - expected) / expected < 0.05, (measured_each, expected)
     # the occluded band: background just left of the hull is seen by the left camera only
-    assert res.inconsistent is not None
     cols = np.flatnonzero(target.any(axis=0))
     rows = np.flatnonzero(target.any(axis=1))
     d_px = FX * BASELINE / expected
     band = (int(rows[0]), int(cols[0] - d_px), int(rows[-1]), int(cols[0]) - 1)
     inside = (int(rows[0]), int(cols[0] + 10), int(rows[-1]), int(cols[-1] - 10))
-    # judged over every pair (the scene is static, only the sensor noise differs): one pair's
-    # 1.5 DN of noise on a plain hull can leave its interior as inconsistent as the 12 px band
-    conf = []
-    for f in frames:
-        if f.sensor.endswith("/left"):
-            r = next((g for g in frames if g.sensor.endswith("/right")
-                      and g.frame_id == f.frame_id), None)
-            if r is not None:
-                inc = matcher.compute(f.image, r.image).inconsistent
-                conf.append((stereo_confidence(inc, band), stereo_confidence(inc, inside)))
-    assert len(conf) >= 2
+    # one pair's 1.5 DN of noise on a plain hull can leave its interior as inconsistent as the
+    # 12 px band: the median over the pairs again
+    assert all(res.inconsistent is not None for res in results)
+    conf = [(stereo_confidence(res.inconsistent, band), stereo_confidence(res.inconsistent, inside))
+            for res in results]
     band_c, inside_c = np.median(np.array(conf), axis=0)
     assert band_c < inside_c, conf
 
