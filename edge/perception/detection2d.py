@@ -23,6 +23,8 @@ import numpy as np
 
 # the camera detector trained on simulated renders by `edge train-detector` (YOLOv8 layout)
 DEFAULT_DETECTOR_MODEL = Path(__file__).resolve().parent / "models" / "camera_yolo.onnx"
+# the early strategy's: the same network on paper 003's composite (edge train-detector --input early)
+DEFAULT_EARLY_MODEL = DEFAULT_DETECTOR_MODEL.with_name("camera_yolo_early.onnx")
 LAYOUTS = ("yolov8", "yolov8_nms", "yolov7_e2e", "yolov7_raw", "efficient_nms")
 PAD_VALUE = 114
 MAX_WH = 7680.0  # class offset for class-aware NMS (Ultralytics' max_wh)

@@ -190,7 +190,9 @@ def mask_boxes(mask: np.ndarray, n_targets: int) -> tuple[np.ndarray, np.ndarray
 def render_frame(spec: dict[str, Any], min_pixels: int = MIN_PIXELS,
                  max_truncation: float = MAX_TRUNCATION,
                  max_occlusion: float = MAX_OCCLUSION) -> DetFrame:
-    """Render one spec (from :func:`random_spec`) and label it from the ground-truth mask."""
+    """Render one spec (from :func:`random_spec`) and label it from the ground-truth mask.
+    Optional keys ``light`` (day, dusk, night), ``glare`` and ``deck_lights`` are the
+    camera simulator's (absent: daylight, no glare)."""
     from edge.config import Mount
     from simulators.camera import Intrinsics, camera_pose, render_view
     from simulators.runner import parse_scenario
@@ -203,7 +205,9 @@ def render_frame(spec: dict[str, Any], min_pixels: int = MIN_PIXELS,
     k = Intrinsics(**spec["camera"])
     centre, rot = camera_pose(world, t_ns, mount.rotation(), mount.translation())
     view = render_view(world, t_ns, centre, rot, k, spec.get("fog_m"),
-                       spec.get("sun_az_deg", 150.0), spec.get("sun_el_deg", 25.0))
+                       spec.get("sun_az_deg", 150.0), spec.get("sun_el_deg", 25.0),
+                       light=spec.get("light", "day"), glare=bool(spec.get("glare", False)),
+                       deck_lights=bool(spec.get("deck_lights", False)))
     n = len(sc.targets)
     boxes, pixels = mask_boxes(view.mask, n)
     alone, proj, behind = silhouettes(world, t_ns, centre, rot, k)
@@ -231,21 +235,24 @@ def _identity(frame: DetFrame) -> DetFrame:
     return frame
 
 
-def _job(spec: dict[str, Any], transform: Callable[[DetFrame], T]) -> T:
-    return transform(render_frame(spec))
+def _job(spec: dict[str, Any], transform: Callable[[Any], T],
+         render: Callable[[dict[str, Any]], Any]) -> T:
+    return transform(render(spec))
 
 
 def render_set(specs: Sequence[dict[str, Any]], jobs: int = 1,
-               transform: Callable[[DetFrame], Any] = _identity,
-               progress: bool | Callable[[int, int, float, str], None] = True) -> list[Any]:
+               transform: Callable[[Any], Any] = _identity,
+               progress: bool | Callable[[int, int, float, str], None] = True,
+               render: Callable[[dict[str, Any]], Any] = render_frame) -> list[Any]:
     """Render every spec (``jobs`` worker processes), in order; ``transform`` runs in the
-    worker on each frame (e.g. to compress it) and must be picklable when ``jobs`` > 1."""
+    worker on each frame (e.g. to compress it) and must be picklable when ``jobs`` > 1, as
+    ``render`` (default :func:`render_frame`; the early composites have their own)."""
     from functools import partial
 
     report = Progress() if progress is True else progress
     out: list[Any] = []
     t0 = time.monotonic()
-    job = partial(_job, transform=transform)
+    job = partial(_job, transform=transform, render=render)
     if jobs > 1 and len(specs) > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             for res in pool.map(job, specs, chunksize=8):

@@ -160,13 +160,15 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
         seed: int = 0, input_hw: tuple[int, int] = INPUT_HW, threads: int = 1,
         time_limit_s: float | None = None, bf16: bool | None = None,
         gains: tuple[float, float] = (5.0, 1.0),
-        log: Callable[[str], None] = print) -> tuple[Any, dict[str, Any]]:
+        log: Callable[[str], None] = print,
+        make: Callable[..., dict[str, Any]] | None = None) -> tuple[Any, dict[str, Any]]:
     """Train from scratch (AdamW, warm-up then cosine, EMA); returns the EMA net and a log.
 
     ``bf16`` (default: when the CPU has native bfloat16) runs the convolutions under
     autocast; weights, loss and the exported model stay float32. The next batch is decoded
     in a thread while the current one trains; each batch has its own seeded generator, so
-    the run is reproducible.
+    the run is reproducible. ``make`` turns samples into a batch (default
+    :func:`make_batch`; the early composites have their own).
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -196,7 +198,8 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
     def load(k: int) -> dict[str, Any]:
         e, i = plan[k]
         idx = orders[e][i * batch:(i + 1) * batch]
-        return make_batch([samples[j] for j in idx], np.random.default_rng([seed, e, i, 7]))
+        return (make or make_batch)([samples[j] for j in idx],
+                                    np.random.default_rng([seed, e, i, 7]))
 
     history: list[dict[str, float]] = []
     sums = {"loss": 0.0, "box": 0.0, "cls": 0.0}
@@ -256,14 +259,20 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
 def detect_all(model: Path, frames: Sequence[DetFrame], threads: int = 1,
                score_threshold: float = EVAL_SCORE_THRESHOLD) -> list[FrameDetections]:
     """Run the exported model through the "onnx" plugin on each frame's original image."""
+    return detect_images(model, [f.image for f in frames], threads, score_threshold)
+
+
+def detect_images(model: Path, images: Sequence[np.ndarray], threads: int = 1,
+                  score_threshold: float = EVAL_SCORE_THRESHOLD) -> list[FrameDetections]:
+    """The model through the "onnx" plugin on each image, as on the boat."""
     from plugins.detectors.onnx_detector import make_detector
 
     det = make_detector({"model": model, "providers": ["CPUExecutionProvider"],
                          "score_threshold": score_threshold, "max_det": 100,
                          "intra_op_threads": threads})
     out = []
-    for f in frames:
-        boxes = det.detect(f.image)
+    for image in images:
+        boxes = det.detect(image)
         out.append(FrameDetections(np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes]).reshape(
             -1, 4), np.array([b.score for b in boxes]), np.array([b.class_id for b in boxes])))
     return out
@@ -334,15 +343,27 @@ def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
         "train-detector",
         help="render labelled camera frames from random scenarios, train the small YOLO-style "
              "detector on the CPU, export ONNX (YOLOv8 layout), report held-out mAP@0.5")
-    p.add_argument("--frames", type=int, default=5600, help="training frames to render")
-    p.add_argument("--val-frames", type=int, default=300, help="held-out frames (clear weather)")
+    p.add_argument("--input", choices=("visual", "early"), default="visual",
+                   help="visual: the camera image (camera_yolo.onnx); early: paper 003's "
+                        "composite of LiDAR depth, thermal and visual with sensor-failure "
+                        "augmentation (camera_yolo_early.onnx, the early strategy's model)")
+    p.add_argument("--frames", type=int, default=None,
+                   help="training frames to render (default 5600; early 3000)")
+    p.add_argument("--val-frames", type=int, default=None,
+                   help="held-out frames (default 300 in clear weather; early 400 in all four "
+                        "conditions)")
     p.add_argument("--epochs", type=int, default=6)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=1, help="seed of the training frames")
     p.add_argument("--val-seed", type=int, default=1001, help="seed of the held-out frames")
     p.add_argument("--fog", type=float, default=0.25, help="share of training frames with fog")
-    p.add_argument("--out", type=Path, default=DEFAULT_DETECTOR_MODEL, help="model file")
+    p.add_argument("--out", type=Path, default=None,
+                   help="model file (default: the shipped one of the --input)")
+    p.add_argument("--blank-p", type=float, default=0.15,
+                   help="early: probability that a training composite's channel is blanked")
+    p.add_argument("--frozen-p", type=float, default=0.05,
+                   help="early: probability that a channel is frozen (another frame's plane)")
     p.add_argument("--report-dir", type=Path, default=REPORT_DIR,
                    help="where the JSON report and the PNGs go")
     p.add_argument("--jobs", type=int, default=cores, help="rendering worker processes")
@@ -356,6 +377,13 @@ def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    if getattr(args, "input", "visual") == "early":
+        from plugins.tools.train_early import run_train_early
+
+        return run_train_early(args)
+    args.frames = 5600 if args.frames is None else args.frames
+    args.val_frames = 300 if args.val_frames is None else args.val_frames
+    args.out = DEFAULT_DETECTOR_MODEL if args.out is None else args.out
     log = partial(print, flush=True)
     t_start = time.monotonic()
     log(f"rendering {args.frames} training frames (seed {args.seed}) and {args.val_frames} "
