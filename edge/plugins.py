@@ -31,6 +31,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "plugins.strategies.lidar",
     "plugins.strategies.late",
     "plugins.strategies.mid",
+    "plugins.strategies.early",
     "plugins.tools.bench_command",
     "plugins.sinks.nmea_udp",
     "plugins.tools.feed_score",

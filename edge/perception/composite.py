@@ -219,6 +219,22 @@ class CompositeBuilder:
         present.sort(key=CHANNELS.index)
         return Composite(cv2.merge(planes), tuple(present), notes, problems, proj)
 
+    def visual_problem(self, frame: ImageFrame) -> str | None:
+        """Why ``frame`` cannot be the visual channel (None: it can)."""
+        plane, why = self._grey(frame)
+        return why if plane is None else None
+
+    def thermal_problem(self, frame: ImageFrame) -> str | None:
+        """Why ``frame`` cannot be the thermal channel (None: it can): no thermal camera,
+        another size than its calibration, 16-bit counts without a usable kelvin mapping."""
+        if self.thermal is None:
+            return "no thermal camera is configured"
+        why = self.thermal.size_problem(frame.width, frame.height)
+        if why is not None:
+            return why
+        values, _, why = self._thermal_values(frame)
+        return why if values is None else None
+
     # -- channels ------------------------------------------------------------------------
 
     def _grey(self, frame: ImageFrame) -> tuple[np.ndarray | None, str]:

@@ -222,6 +222,9 @@ class LateStrategy(LidarStrategy):
         self.refused: dict[str, int] = {}  # images refused per camera (size vs calibration)
         self._last_refused: dict[str, tuple[str, int, int]] = {}
         self.detector_failures: dict[str, int] = {}
+        # per camera, the latest image the detector ran on: its time and the boxes found
+        # (what the fusion harness scores the detector by)
+        self.detected: dict[str, tuple[int, list[Box2D]]] = {}
         self._box_cache: dict[str, tuple[tuple[int, int], list[Box2D]]] = {}
         self._pool: ThreadPoolExecutor | None = None
         self.counters: Counter[str] = Counter()
@@ -308,16 +311,30 @@ class LateStrategy(LidarStrategy):
 
     # -- the LiDAR side -----------------------------------------------------------------------
 
-    def lidar_frame(self, bundle: Bundle, clock: StageClock) -> LidarFrame:
+    def obstacle_points(self, bundle: Bundle, clock: StageClock
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bundle's cloud in the body frame at ``bundle.t_ns`` (deskewed when it has
+        poses), its intensity and its :func:`obstacle_mask`; empty without a cloud."""
+        if not bundle.clouds:
+            return np.empty((0, 3), np.float32), np.empty(0, np.float32), np.empty(0, bool)
+        xyz, intensity = self._to_body(bundle, clock)
+        with clock.stage("obstacle_points"):
+            keep = obstacle_mask(xyz, intensity, self.spec.perception.lidar, self.spec.vessel,
+                                 bundle.nav)
+        return xyz, intensity, keep
+
+    def lidar_frame(self, bundle: Bundle, clock: StageClock,
+                    obstacle: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                    ) -> LidarFrame:
         """The bundle's LiDAR in the body frame at ``bundle.t_ns`` (deskewed when it has
-        poses): obstacle points, clusters and their LiDAR-only detections."""
+        poses): obstacle points, clusters and their LiDAR-only detections; ``obstacle`` is
+        :meth:`obstacle_points` when the caller has it already."""
         if not bundle.clouds:
             return LidarFrame(bundle.t_ns, np.empty((0, 3), np.float32),
                               np.empty(0, np.float32))
-        xyz, intensity = self._to_body(bundle, clock)
+        xyz, intensity, keep = obstacle if obstacle is not None else \
+            self.obstacle_points(bundle, clock)
         cfg, vessel = self.spec.perception.lidar, self.spec.vessel
-        with clock.stage("obstacle_points"):
-            keep = obstacle_mask(xyz, intensity, cfg, vessel, bundle.nav)
         clusters = segment(xyz, intensity, cfg, vessel, bundle.nav, clock, keep=keep)
         sensor = "+".join(sorted(bundle.clouds))
         with clock.stage("measure"):
@@ -359,7 +376,7 @@ class LateStrategy(LidarStrategy):
             return []
         with clock.stage("detect"):
             try:
-                return list(detector.detect(self._detector_input(frame)))
+                found = list(detector.detect(self._detector_input(frame)))
             except Exception as exc:  # noqa: BLE001 - a detector must not stop the tick
                 n = self.detector_failures.get(rig.name, 0) + 1
                 self.detector_failures[rig.name] = n
@@ -367,6 +384,8 @@ class LateStrategy(LidarStrategy):
                     _LOG.error("camera %s: the %s failed (%d times so far): %s: %s",
                                rig.name, key, n, type(exc).__name__, exc)
                 return []
+        self.detected[rig.name] = (frame.t_ns, found)
+        return found
 
     # -- the camera side, pipelined (pipeline: threaded | previous) -----------------------------
 
