@@ -51,10 +51,14 @@ def add_bench_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
                    help="revolutions kept per scenario (default: the report's)")
     p.add_argument("--seed", type=int, default=None, help="seed of the random scenarios")
     p.add_argument("--jobs", type=int, default=None, help="worker processes")
-    p.add_argument("--strategies", default=None,
-                   help="fusion: strategies to run, comma-separated (default lidar,late,mid)")
+    p.add_argument("--strategies", default=None, help="fusion: strategies to run, "
+                   "comma-separated (default lidar,late,mid,early)")
     p.add_argument("--cases", default=None, help="fusion: cases to run, comma-separated "
-                   "(default all,no_lidar,no_camera,no_stereo)")
+                   "(default all,no_lidar,no_camera,no_stereo,no_visual,no_thermal)")
+    p.add_argument("--failures", action="store_true",
+                   help="fusion: the failure and condition table (cases all, no_lidar, "
+                        "no_visual, no_thermal, and night, fog, glare from the all run) with "
+                        "detector mAP, and its heat map fusion_failures.png")
     p.add_argument("--trees", type=_int_list, default=None,
                    help="rfe: forest sizes to score, comma-separated (default 64,128)")
     p.add_argument("--model", type=Path, default=None,

@@ -51,8 +51,12 @@ from plugins.tools.fusion_score import Reported, Samples, TickReport
 from plugins.tools.fusion_view import configured_rigs, in_view
 
 _LOG = logging.getLogger(__name__)
-STRATEGIES: tuple[str, ...] = ("lidar", "late", "mid")
-CASES: tuple[str, ...] = ("all", "no_lidar", "no_camera", "no_stereo")
+STRATEGIES: tuple[str, ...] = ("lidar", "late", "mid", "early")
+CASES: tuple[str, ...] = ("all", "no_lidar", "no_camera", "no_stereo", "no_visual", "no_thermal")
+# cases of the failure table (--failures), and the conditions it adds, each scored on the
+# scenes of that condition with every sensor alive (the "all" run)
+FAILURE_CASES: tuple[str, ...] = ("all", "no_lidar", "no_visual", "no_thermal")
+CONDITION_CASES: tuple[str, ...] = ("night", "fog", "glare")
 KEYS: tuple[str, ...] = ("recall_50", "recall_100", "recall_200", "recall_100_in_view",
                          "by_condition", "precision",
                          "position_p95_m", "position_p95_pct", "bearing_p95_deg",
@@ -69,10 +73,13 @@ def strategy_options(name: str) -> dict[str, Any]:
     """What each built-in strategy is pointed at: the bow camera, the stereo pair, the
     shipped detector."""
     if name == "late":
-        return {"cameras": [fs.CAMERA], "detector": DETECTOR, "pipeline": "inline"}
-    if name == "mid":
-        return {"cameras": [fs.CAMERA], "stereo": fs.STEREO, "detector": DETECTOR,
+        return {"cameras": [fs.CAMERA], "thermal": fs.THERMAL, "detector": DETECTOR,
                 "pipeline": "inline"}
+    if name == "mid":
+        return {"cameras": [fs.CAMERA], "stereo": fs.STEREO, "thermal": fs.THERMAL,
+                "detector": DETECTOR, "pipeline": "inline"}
+    if name == "early":  # its own detector: the shipped camera_yolo_early.onnx
+        return {"cameras": [fs.CAMERA], "thermal": fs.THERMAL}
     return {}
 
 
@@ -125,6 +132,13 @@ def case_bundle(scene: fs.RenderedScene, tick: fs.Tick, case: str,
         for s in (f"{fs.STEREO}/left", f"{fs.STEREO}/right"):
             images.pop(s, None)
         missing.append(fs.STEREO)
+    elif case == "no_visual":  # every visual camera: the bow camera and the stereo pair
+        for s in (fs.CAMERA, f"{fs.STEREO}/left", f"{fs.STEREO}/right"):
+            images.pop(s, None)
+        missing += [fs.CAMERA, fs.STEREO]
+    elif case == "no_thermal":
+        images.pop(fs.THERMAL, None)
+        missing.append(fs.THERMAL)
     if not clouds and case != "no_lidar":
         return None  # a rotation the decoder did not complete: no master frame, no tick
     return Bundle(t_ns=t, clouds=clouds, nav=fs.nav_at(scene.world, t),
@@ -146,6 +160,20 @@ class RunResult:
         self.by_condition: dict[str, Samples] = {}
         self.errors = 0
         self.stages: dict[str, list[float]] = {}
+        # the boxes the strategy's detector found in the bow camera's geometry, per tick,
+        # with that tick's true boxes and condition (detector mAP where a detector runs)
+        self.boxes: list[tuple[Any, Any, str]] = []
+
+    def detector_map(self, condition: str | None = None) -> float | None:
+        """mAP@0.5 of those boxes (at the detector's own score threshold), or None."""
+        from edge.perception.detection_metrics import evaluate
+        from plugins.tools.detector_dataset import CLASSES
+
+        rows = [(d, t) for d, t, c in self.boxes if condition is None or c == condition]
+        if not rows:
+            return None
+        rep = evaluate([d for d, _ in rows], [t for _, t in rows], CLASSES)
+        return None if np.isnan(rep.mean_ap) else round(float(rep.mean_ap), 4)
 
 
 def viewed_truth(scene: fs.RenderedScene, t_ns: int, rigs: Sequence[CameraRig]
@@ -188,8 +216,30 @@ def run_case(contender: Contender, scene: fs.RenderedScene, case: str,
             result.stages.setdefault(stage, []).append(cost * 1e3)
         truth.append(viewed_truth(scene, report.t_ns, rigs))
         reports.append(TickReport(report.t_ns, _reported(scene, report), ms, report.level))
+        found = _bow_boxes(pipe.strategy, tick, bundle)
+        if found is not None:
+            result.boxes.append((*found, scene.condition))
     result.samples.add_run(truth, reports)
     result.by_condition.setdefault(scene.condition, Samples()).add_run(truth, reports)
+
+
+def _bow_boxes(strategy: Any, tick: fs.Tick, bundle: Bundle) -> tuple[Any, Any] | None:
+    """The detections the strategy's detector made this tick in the bow camera's geometry
+    (its image, or early's composite built in it) beside the tick's true boxes; None when
+    no detector ran there this tick."""
+    from edge.perception.detection_metrics import FrameDetections, FrameTruth
+
+    got = getattr(strategy, "detected", {}).get(fs.CAMERA)
+    if got is None or tick.camera_boxes is None:
+        return None
+    t_ns, boxes = got
+    image = bundle.images.get(fs.CAMERA)
+    if t_ns != (image.t_ns if image is not None else bundle.t_ns):
+        return None
+    dets = FrameDetections(np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes]).reshape(-1, 4),
+                           np.array([b.score for b in boxes]),
+                           np.array([b.class_id for b in boxes]))
+    return dets, FrameTruth(*tick.camera_boxes)
 
 
 @contextlib.contextmanager
@@ -240,6 +290,9 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"fusion: {err}", file=sys.stderr)
         return 2
+    failures = bool(getattr(args, "failures", False))
+    if failures and not getattr(args, "cases", None):
+        cases = FAILURE_CASES
     quick = bool(getattr(args, "quick", False))
     out = Path(_opt(args, "out", "bench/out"))
     n_sc = int(_opt(args, "scenarios", 2 if quick else 8))
@@ -283,10 +336,14 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "fusion.json").write_text(json.dumps(report, indent=1))
     print(format_table(report))
+    if failures:
+        print(failure_table(report))
     plot_errors(results, out / "fusion_error_vs_range.png")
     plot_recall(report, out / "fusion_recall.png")
-    print(f"wrote {out / 'fusion.json'}, {out / 'fusion_error_vs_range.png'} and "
-          f"{out / 'fusion_recall.png'} in {time.monotonic() - t_start:.0f} s")
+    plot_heat_map(report, out / "fusion_failures.png")
+    print(f"wrote {out / 'fusion.json'}, {out / 'fusion_error_vs_range.png'}, "
+          f"{out / 'fusion_recall.png'} and {out / 'fusion_failures.png'} in "
+          f"{time.monotonic() - t_start:.0f} s")
     return 0
 
 
@@ -299,6 +356,7 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
         summ: dict[str, Any] = dict(res.samples.summary())
         ms = np.array(res.samples.tick_ms)
         summ.update(errors=res.errors, levels=dict(res.samples.levels),
+                    detector_map50=res.detector_map(),
                     ticks_over_budget=int(np.count_nonzero(ms > BUDGET.budget_ms)),
                     stages_ms_p50={k: round(float(np.median(v)), 3)
                                    for k, v in sorted(res.stages.items())},
@@ -306,6 +364,12 @@ def build_report(results: dict[tuple[str, str], RunResult], skipped: dict[str, s
                                   for c in (*fs.CONDITIONS, "unknown")
                                   if c in res.by_condition})
         strategies.setdefault(name, {})[case] = summ
+        if case == "all":  # the conditions: the same run on each condition's scenes
+            for cond in CONDITION_CASES:
+                if cond in res.by_condition:
+                    c_summ: dict[str, Any] = dict(res.by_condition[cond].summary())
+                    c_summ.update(detector_map50=res.detector_map(cond), condition=cond)
+                    strategies[name][cond] = c_summ
     for name, why in skipped.items():
         strategies[name] = {"skipped": why}
     table = depth.table()
@@ -432,6 +496,60 @@ def plot_recall(report: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_title("recall per case")
     ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def failure_table(report: dict[str, Any]) -> str:
+    """Paper 003's table, our way: per strategy and case (a sensor dead, or a condition
+    with every sensor alive) recall within 100 m, precision, detector mAP@0.5, position p95."""
+    cases = [*FAILURE_CASES, *CONDITION_CASES]
+    lines = ["failures and conditions: R100 / precision / mAP@0.5 / p95 m",
+             f"{'strategy':<9}" + "".join(f"{c:>26}" for c in cases)]
+    for name, rows in report["strategies"].items():
+        if "skipped" in rows:
+            continue
+        cells = []
+        for c in cases:
+            r = rows.get(c)
+            if not r or not r.get("ticks"):
+                cells.append("-")
+                continue
+            cells.append(" / ".join(_fmt(r.get(k)) for k in (
+                "recall_100", "precision", "detector_map50", "position_p95_m")))
+        lines.append(f"{name:<9}" + "".join(f"{v:>26}" for v in cells))
+    return "\n".join(lines)
+
+
+def plot_heat_map(report: dict[str, Any], path: Path) -> None:
+    """Recall within 100 m, strategy x case (failures, then conditions), as a heat map."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n, c in report["strategies"].items() if "skipped" not in c]
+    cases = [c for c in (*CASES, *CONDITION_CASES)
+             if any(c in report["strategies"][n] for n in names)]
+    if not names or not cases:
+        return
+    grid = np.full((len(names), len(cases)), np.nan)
+    for i, n in enumerate(names):
+        for j, c in enumerate(cases):
+            row = report["strategies"][n].get(c) or {}
+            if row.get("ticks") and row.get("recall_100") is not None:
+                grid[i, j] = row["recall_100"]
+    fig, ax = plt.subplots(figsize=(1.3 * len(cases) + 2, 0.7 * len(names) + 1.8))
+    im = ax.imshow(grid, vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
+    for i in range(len(names)):
+        for j in range(len(cases)):
+            ax.text(j, i, "-" if np.isnan(grid[i, j]) else f"{grid[i, j]:.2f}", ha="center",
+                    va="center", fontsize=9)
+    ax.set_xticks(range(len(cases)), cases, rotation=30, ha="right")
+    ax.set_yticks(range(len(names)), names)
+    ax.set_title("recall within 100 m: a sensor dead, or a condition (all sensors)")
+    fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -9,8 +9,9 @@ conditions: ``clear``, ``fog`` (visibility 250-800 m), ``night`` (moonless, deck
 :func:`render` turns one into ticks with no socket: the simulated Hesai XT32's packets go
 through the ``hesai_xt32`` driver's decoder, the simulated cameras' JPEG parts (with their
 ``X-Timestamp``) through the ``camera`` driver's decoder, which splits the side-by-side stereo
-stream and rectifies it with the calibration file written from the simulated lenses. Both
-decoders come from the driver registry, as replay gets them. The camera and stereo frames are
+stream and rectifies it with the calibration file written from the simulated lenses, and
+the thermal camera's 16-bit radiometric PNG parts. The decoders come from the driver
+registry, as replay gets them. The camera and stereo frames are
 triggered on the LiDAR's rotation starts (10 Hz, PPS-locked, as a hardware trigger does).
 
 The navigation is the world's truth (NavState and the pose function both from the scenario's
@@ -38,11 +39,16 @@ KINDS: tuple[str, ...] = ("harbour", "open_water")
 LIDAR = "lidar_bow"
 CAMERA = "eo_bow"
 STEREO = "stereo_bow"
+THERMAL = "ir_bow"
 LIDAR_MOUNT = {"x": 2.0, "z": -2.5}
 CAMERA_MOUNT = {"x": 2.2, "z": -3.2}
 STEREO_MOUNT = {"x": 2.0, "y": -0.2, "z": -3.0}
+THERMAL_MOUNT = {"x": 2.2, "y": 0.3, "z": -3.2}
 CAMERA_LENS = {"width": 640, "height": 480, "fx": 500.0, "fy": 500.0}
 STEREO_LENS = {"width": 640, "height": 480, "fx": 700.0, "fy": 700.0}
+# a 640 x 512 radiometric core (12 um) behind a 6.8 mm lens: ~60 deg across
+THERMAL_LENS = {"width": 640, "height": 512, "fx": 560.0, "fy": 560.0}
+THERMAL_NETD_K = 0.05  # real cores' noise: without it a still scene's frames repeat exactly
 STEREO_BASELINE_M = 0.4
 CAMERA_VIEW_DEG = 30.0  # most targets are drawn within this of the bow (the cameras' view)
 LATENCY_NS = 30_000_000  # exposure to receipt, as the simulated camera's default
@@ -161,6 +167,9 @@ def random_scenario(rng: np.random.Generator, kind: str, condition: str,
             {"name": STEREO, "sim": "camera", "listen": "127.0.0.1:18081", "mount": STEREO_MOUNT,
              "fps": 10, "trigger_aligned": True, "side_by_side": True,
              "baseline_m": STEREO_BASELINE_M, **STEREO_LENS, **cam},
+            {"name": THERMAL, "sim": "camera", "listen": "127.0.0.1:18082",
+             "mount": THERMAL_MOUNT, "fps": 10, "trigger_aligned": True, "mode": "thermal16",
+             "netd_k": THERMAL_NETD_K, **THERMAL_LENS, **cam},
         ],
     }
 
@@ -183,14 +192,14 @@ def write_calibrations(directory: Path) -> dict[str, Path]:
     """OpenCV calibration files of the simulated lenses (pinhole, no distortion; the stereo
     right eye ``STEREO_BASELINE_M`` to starboard), as a calibration would give them."""
     directory.mkdir(parents=True, exist_ok=True)
-    paths = {CAMERA: directory / f"{CAMERA}.yaml", STEREO: directory / f"{STEREO}.yaml"}
-    for name, lens in ((CAMERA, CAMERA_LENS), (STEREO, STEREO_LENS)):
+    paths = {n: directory / f"{n}.yaml" for n in (CAMERA, STEREO, THERMAL)}
+    for name, lens in ((CAMERA, CAMERA_LENS), (STEREO, STEREO_LENS), (THERMAL, THERMAL_LENS)):
         K = np.array([[lens["fx"], 0.0, lens["width"] / 2], [0.0, lens["fy"], lens["height"] / 2],
                       [0.0, 0.0, 1.0]])
         fs = cv2.FileStorage(str(paths[name]), cv2.FILE_STORAGE_WRITE)
         fs.write("image_width", int(lens["width"]))
         fs.write("image_height", int(lens["height"]))
-        if name == CAMERA:
+        if name != STEREO:
             fs.write("camera_matrix", K)
             fs.write("distortion_coefficients", np.zeros(5))
         else:
@@ -213,6 +222,9 @@ def sensor_blocks(calibrations: dict[str, Path]) -> dict[str, Any]:
         STEREO: {"driver": "camera", "url": "http://127.0.0.1:18081/stream", "fps": 10,
                  "timestamps": "header", "side_by_side": True,
                  "calibration": str(calibrations[STEREO]), "mount": STEREO_MOUNT},
+        THERMAL: {"driver": "camera", "url": "http://127.0.0.1:18082/stream", "fps": 10,
+                  "timestamps": "header", "mode": "thermal16",
+                  "calibration": str(calibrations[THERMAL]), "mount": THERMAL_MOUNT},
     }
 
 
@@ -256,6 +268,9 @@ class Tick:
     nav: NavState
     truth: TickTruth
     seen: tuple[SeenObject, ...] = ()
+    # the bow camera's true boxes (x0, y0, x1, y1), class indices into the detector's
+    # classes and which are too small to ask for, from the renderer's mask (detector mAP)
+    camera_boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(eq=False)
@@ -361,15 +376,18 @@ def render(scenario: dict[str, Any], ticks: int, calibrations: dict[str, Path],
     for k in range(ticks):
         cloud = by_rev.get(k + 1)  # rotation 0 is the first, maybe partial: start at 1
         t = lidar.rev_start_ns(k + 1)
-        images, _ = _camera_frames(sims[CAMERA], decoders[CAMERA], t)
+        images, cam_views = _camera_frames(sims[CAMERA], decoders[CAMERA], t)
         pair, views = _camera_frames(sims[STEREO], decoders[STEREO], t)
         images.update(pair)
+        if THERMAL in sims:  # (a scenario written before the thermal camera has none)
+            images.update(_camera_frames(sims[THERMAL], decoders[THERMAL], t)[0])
         if cloud is None:
             scene.counters["lidar_frames_missing"] = scene.counters.get(
                 "lidar_frames_missing", 0) + 1
         scene.ticks.append(Tick(t if cloud is None else cloud.stamp_ns, cloud, images,
                                 nav_at(world, t), truth_at(world, t),
-                                seen_objects(views[0], len(world.targets)) if views else ()))
+                                seen_objects(views[0], len(world.targets)) if views else (),
+                                camera_boxes(cam_views[0], world) if cam_views else None))
         if progress is not None and (k + 1) % 10 == 0:
             progress(f"{scene.name}: rendered {k + 1}/{ticks} ticks")
     return scene
@@ -386,6 +404,19 @@ def _camera_frames(sim: Any, decoder: Any, t_ns: int) -> tuple[dict[str, ImageFr
     decoder.feed("stamps", str(t_ns).encode(), rx)
     out = decoder.feed("frames", enc[0], rx)
     return {f.sensor: f for f in out if isinstance(f, ImageFrame)}, views
+
+
+def camera_boxes(view: Any, world: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true boxes of a rendered view, as the detector's training labels them: each
+    target's tight box of visible pixels, its class, ignored under ``MIN_PIXELS``."""
+    from plugins.tools.detector_dataset import CLASSES, MIN_PIXELS, mask_boxes
+
+    boxes, pixels = mask_boxes(view.mask, len(world.targets))
+    seen = np.flatnonzero(pixels > 0)
+    cls = np.array([CLASSES.index(t.cls) if t.cls in CLASSES else -1 for t in world.targets],
+                   np.int64)
+    keep = seen[cls[seen] >= 0]
+    return (boxes[keep].astype(np.float32), cls[keep], pixels[keep] < MIN_PIXELS)
 
 
 def seen_objects(view: Any, n_targets: int, min_pixels: int = 30,
