@@ -233,16 +233,18 @@ def to_early_sample(ef: EarlyFrame, input_hw: tuple[int, int] = (480, 640)) -> E
         planes.append(buf.tobytes())
     f = ef.frame
     xyxy = f.boxes * lb.scale + np.array([lb.pad_x, lb.pad_y] * 2, np.float32)
-    return EarlySample(*planes, xyxy[~f.ignore].astype(np.float32), f.classes[~f.ignore],
-                       xyxy[f.ignore].astype(np.float32))
+    return EarlySample(planes[0], planes[1], planes[2], xyxy[~f.ignore].astype(np.float32),
+                       f.classes[~f.ignore], xyxy[f.ignore].astype(np.float32))
 
 
 def decode_sample(s: EarlySample) -> np.ndarray:
     """The letterboxed composite (BGR order) of a sample."""
-    planes = [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE)
-              for b in (s.visual, s.thermal, s.lidar)]
-    if any(p is None for p in planes):
-        raise ValueError("a training sample's plane does not decode")
+    planes = []
+    for b in (s.visual, s.thermal, s.lidar):
+        p = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE)
+        if p is None:
+            raise ValueError("a training sample's plane does not decode")
+        planes.append(p)
     return cv2.merge(planes)
 
 
