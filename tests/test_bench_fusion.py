@@ -143,9 +143,17 @@ def test_rendered_ticks_come_through_the_decoders(scene):
     tick = scene.ticks[0]
     assert tick.cloud is not None
     assert len(tick.cloud) > 100
-    assert set(tick.images) == {fs.CAMERA, f"{fs.STEREO}/left", f"{fs.STEREO}/right"}
+    assert set(tick.images) == {fs.CAMERA, f"{fs.STEREO}/left", f"{fs.STEREO}/right",
+                                fs.THERMAL}
     assert all(f.t_ns == tick.images[fs.CAMERA].t_ns for f in tick.images.values())
     assert tick.images[fs.CAMERA].image.shape == (480, 640, 3)
+    ir = tick.images[fs.THERMAL]  # radiometric: 0.01 K counts, the water near 10-20 C
+    assert ir.image.shape == (512, 640)
+    assert ir.image.dtype == np.uint16
+    assert ir.radiometric == (0.01, 0.0)
+    assert 270.0 < float(np.median(ir.kelvin())) < 300.0
+    boxes, classes, ignore = tick.camera_boxes
+    assert len(boxes) == len(classes) == len(ignore) > 0
     assert abs(tick.t_ns - tick.images[fs.CAMERA].t_ns) < 1_000_000
     R, ned = scene.poses(np.array([tick.t_ns]))
     assert R.shape == (1, 3, 3)
@@ -171,8 +179,16 @@ def test_each_case_kills_one_sensor(scene):
     assert cam.missing == (fs.CAMERA,)
     st = bf.case_bundle(scene, tick, "no_stereo", streams)
     assert st is not None
-    assert set(st.images) == {fs.CAMERA}
+    assert set(st.images) == {fs.CAMERA, fs.THERMAL}
     assert st.missing == (fs.STEREO,)
+    vis = bf.case_bundle(scene, tick, "no_visual", streams)
+    assert vis is not None
+    assert set(vis.images) == {fs.THERMAL}
+    assert vis.missing == tuple(sorted((fs.CAMERA, fs.STEREO)))
+    th = bf.case_bundle(scene, tick, "no_thermal", streams)
+    assert th is not None
+    assert fs.THERMAL not in th.images
+    assert th.missing == (fs.THERMAL,)
 
 
 def test_a_tiny_run_writes_every_key_for_every_registered_strategy(tmp_path, registry):
@@ -275,3 +291,22 @@ def test_a_part_of_the_matrix_runs_and_each_row_has_its_conditions(tmp_path, reg
     assert "by condition" in table
     bad = argparse.Namespace(**{**vars(args), "cases": "no_radar"})
     assert bf.main(bad) == 2
+
+
+def test_the_failure_table_has_every_failure_and_the_conditions(tmp_path, registry):
+    args = argparse.Namespace(quick=True, out=tmp_path, scenarios=2, frames_per_scenario=3,
+                              seed=2, strategies="lidar,early", failures=True)
+    assert bf.main(args) == 0
+    report = json.loads((tmp_path / "fusion.json").read_text())
+    for name in ("lidar", "early"):
+        rows = report["strategies"][name]
+        # scenario 1 of random_scenarios is in fog: its condition row comes from "all"
+        assert list(rows) == [*bf.FAILURE_CASES[:1], "fog", *bf.FAILURE_CASES[1:]], name
+        assert rows["fog"]["condition"] == "fog"
+        assert rows["fog"]["samples_100"] < rows["all"]["samples_100"]
+        assert "detector_map50" in rows["all"]
+    assert report["strategies"]["lidar"]["all"]["detector_map50"] is None  # no detector
+    table = bf.failure_table(report)
+    assert "no_thermal" in table
+    assert "fog" in table
+    assert (tmp_path / "fusion_failures.png").stat().st_size > 1000
