@@ -136,20 +136,22 @@ class NearestTracker:
         # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target:
         # "near" is within fragment_m of the obstacle's hull, so half its length counts, and
         # a camera-only detection's range error too (3 sigma: its range comes from where the
-        # box meets the sea, tens of metres uncertain far out) -- along its line of sight.
+        # box meets the sea, tens of metres uncertain far out) -- along its line of sight;
+        # when both are uncertain, their errors add as independent ones (root sum square).
         # Across it a box is a whole silhouette at a sharp bearing: it is a fragment only
         # where the two objects' widths overlap (a buoy 10 m beside a boat at 90 m is a
         # second target, however uncertain both ranges are).
         occupied = [*pred_ne]
-        reach = [self.cfg.fragment_m + t.length_m / 2 + 3.0 * t.sigma_m for t in self._tracks]
+        reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
+        sigma = [t.sigma_m for t in self._tracks]
         half = [t.length_m / 2 for t in self._tracks]
-        slack = self._slack(detections, det_ne)
         for i, det in enumerate(detections):
             if i in matched_det:
                 continue
             if occupied:
                 occ = np.array(occupied)
-                near = np.linalg.norm(occ - det_ne[i], axis=1) < np.array(reach) + slack[i]
+                both = 3.0 * np.hypot(np.array(sigma), det.sigma_m)
+                near = np.linalg.norm(occ - det_ne[i], axis=1) < np.array(reach) + both
                 if det.source == "camera":
                     near &= self._across(occ, det_ne[i:i + 1])[:, 0] < (
                         np.array(half) + det.length_m / 2
@@ -157,7 +159,8 @@ class NearestTracker:
                 if np.any(near):
                     continue
             occupied.append(det_ne[i])
-            reach.append(self.cfg.fragment_m + det.length_m / 2 + 3.0 * det.sigma_m)
+            reach.append(self.cfg.fragment_m + det.length_m / 2)
+            sigma.append(det.sigma_m)
             half.append(det.length_m / 2)
             track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
                            np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
