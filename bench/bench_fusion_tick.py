@@ -1,4 +1,4 @@
-"""ms per tick of the `lidar`, `late` and `mid` strategies on the same frames, stage by stage,
+"""ms per tick of the `lidar`, `late`, `mid` and `early` strategies on the same frames, stage by stage,
 on one core (serial, ``threads: 1``), against the `generic_x86` frame budget; then the tick
 on both cores with the 2D detector on its own thread (``threads: 2``, as the daemon runs it).
 
@@ -50,7 +50,7 @@ from edge.pipeline import Pipeline  # noqa: E402
 from edge.scheduler import PROFILES  # noqa: E402
 from edge.strategy import StageClock  # noqa: E402
 
-STRATEGIES = ("lidar", "late", "mid")
+STRATEGIES = ("lidar", "late", "mid", "early")  # early has no camera worker: inline when paced
 PERIOD_S = 0.1  # the 10 Hz master LiDAR
 OUT = REPO / "bench" / "out" / "fusion_tick.json"
 
