@@ -181,7 +181,7 @@ class CompositeBuilder:
         instant ``points_t_ns`` (the bundle's time); they are projected at the visual image's
         time, or at ``t_ns`` without one. A missing argument is a dead channel."""
         h, w = self.size
-        planes = [np.zeros((h, w), np.uint8) for _ in range(3)]
+        planes: list[np.ndarray | None] = [None, None, None]
         notes: dict[str, str] = {}
         problems: dict[str, str] = {}
         present: list[str] = []
@@ -199,11 +199,14 @@ class CompositeBuilder:
             put("visual", *self._grey(visual))
         else:
             notes["visual"] = "no image"
-        proj, depth = None, None
+        proj, depth, lin = None, None, None
         if points_body is not None:
             proj, depth, why = self._lidar(points_body, points_t_ns, t_ref, poses)
+            if proj is not None:  # the pixels the points fell on, as sparse_depth_image has
+                uv = proj.uv[proj.mask].astype(np.int64)
+                lin = uv[:, 1] * w + uv[:, 0]
             put("lidar", None if depth is None else depth_channel_u8(
-                depth, self.options.d_max_m, self.kernel_px), why)
+                depth, self.options.d_max_m, self.kernel_px, lin), why)
         else:
             notes["lidar"] = "no points"
         if self.thermal is None:
@@ -211,13 +214,11 @@ class CompositeBuilder:
         elif thermal is None:
             notes["thermal"] = "no image"
         else:
-            lin = None
-            if proj is not None:  # the pixels the points fell on, as sparse_depth_image has
-                uv = proj.uv[proj.mask].astype(np.int64)
-                lin = uv[:, 1] * w + uv[:, 0]
             put("thermal", *self._thermal(thermal, depth, lin, t_ref, poses))
         present.sort(key=CHANNELS.index)
-        return Composite(cv2.merge(planes), tuple(present), notes, problems, proj)
+        blank = np.zeros((h, w), np.uint8) if any(p is None for p in planes) else None
+        image = cv2.merge([blank if p is None else p for p in planes])
+        return Composite(image, tuple(present), notes, problems, proj)
 
     def visual_problem(self, frame: ImageFrame) -> str | None:
         """Why ``frame`` cannot be the visual channel (None: it can)."""
@@ -286,14 +287,14 @@ class CompositeBuilder:
                 motion = (a[0], b[0])
             except ValueError as exc:
                 why += f", not moved to its exposure ({exc})"
-        map_x, map_y = self._maps(reference_to_thermal(self.reference, rig, motion), depth, lin)
         # binarised in the thermal image, then sampled nearest: an edge moves by at most half
         # a thermal pixel, and it costs a third of interpolating the values first
-        hot = np.greater(values, thr).view(np.uint8)
-        hot *= 255
-        out = cv2.remap(hot, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                        borderValue=0)
-        return np.asarray(out, np.uint8), why
+        if values.dtype == np.uint8 or values.dtype == np.uint16:
+            hot = cv2.compare(values, float(thr), cv2.CMP_GT)  # 0 / 255, uint8
+        else:
+            hot = np.greater(values, thr).view(np.uint8) * np.uint8(255)
+        return self._warp(hot, reference_to_thermal(self.reference, rig, motion), depth,
+                          lin), why
 
     def _thermal_values(self, frame: ImageFrame
                         ) -> tuple[np.ndarray | None, float, str]:
@@ -359,37 +360,68 @@ class CompositeBuilder:
         out: np.ndarray = fine[st:st + h, st:st + w]
         return out
 
+    def _band(self, depth: np.ndarray | None, lin: np.ndarray | None
+              ) -> tuple[int, int, np.ndarray] | None:
+        """(r0, r1, the inverse depth of rows r0..r1 minus the plane's, dilated): every row
+        a LiDAR depth reaches lies in [r0, r1), so dilating that band alone is exact; None
+        without depth. ``lin``: the flat indices of the depth image's pixels, when known."""
+        if depth is None:
+            return None
+        if lin is None:
+            lin = np.flatnonzero(depth)
+        if lin.size == 0:
+            return None
+        h, w = self.size
+        k = self.warp_kernel_px
+        r0 = max(int(lin.min()) // w - k // 2, 0)
+        r1 = min(int(lin.max()) // w + k // 2 + 1, h)
+        # inverse depth, dilated: the largest (the nearest) wins, empty stays 0
+        inv = np.zeros((r1 - r0, w), np.float32)
+        inv.ravel()[lin - r0 * w] = np.float32(1.0) / depth.ravel()[lin]
+        band = cv2.dilate(inv, np.ones((k, k), np.uint8))
+        band -= np.float32(1.0 / self.options.plane_m) * (band > 0)
+        return r0, r1, band
+
     def _maps(self, mc: tuple[np.ndarray, np.ndarray], depth: np.ndarray | None = None,
               lin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(map_x, map_y), (H, W) float32: the thermal pixel of every reference pixel on the
         plane, moved along the secant by the inverse depth the LiDAR gives in the sparse
-        ``depth`` image (its pixels ``lin``, flat indices, when known), dilated to cover the
-        parallax of an object ``near_m`` away. A sideways offset between undistorted cameras
-        makes the pixel linear in inverse depth; distortion and an offset along the axis
-        bend it a little (bench_composite measures how little)."""
+        ``depth`` image, dilated to cover the parallax of an object ``near_m`` away. A
+        sideways offset between undistorted cameras makes the pixel linear in inverse depth;
+        distortion and an offset along the axis bend it a little (bench_composite measures
+        how little). :meth:`_warp` samples with it without building it whole."""
         px, py, sx, sy = self._plane_and_slope(mc)
-        if depth is None:
+        got = self._band(depth, lin)
+        if got is None:
             return px, py
-        h, w = depth.shape
-        if lin is None:
-            lin = np.flatnonzero(depth)
-        if lin.size == 0:
-            return px, py
-        # inverse depth, dilated: the largest (the nearest) wins, empty stays 0
-        inv = np.zeros_like(depth)
-        inv.ravel()[lin] = np.float32(1.0) / depth.ravel()[lin]
-        k = self.warp_kernel_px
-        r0 = max(int(lin.min()) // w - k // 2, 0)
-        r1 = min(int(lin.max()) // w + k // 2 + 1, h)
-        # every row a point reaches lies in [r0, r1): dilating that band alone is exact
-        band = cv2.dilate(inv[r0:r1], np.ones((k, k), np.uint8))
-        band -= np.float32(1.0 / self.options.plane_m) * (band > 0)
-        maps = []
-        for p, sl in ((px, sx), (py, sy)):
-            out = p.copy()
-            out[r0:r1] += band * sl[r0:r1]
-            maps.append(out)
-        return maps[0], maps[1]
+        r0, r1, band = got
+        mx, my = px.copy(), py.copy()
+        mx[r0:r1] += band * sx[r0:r1]
+        my[r0:r1] += band * sy[r0:r1]
+        return mx, my
+
+    def _warp(self, hot: np.ndarray, mc: tuple[np.ndarray, np.ndarray],
+              depth: np.ndarray | None = None, lin: np.ndarray | None = None) -> np.ndarray:
+        """The binarised thermal image ``hot`` sampled (nearest) at :meth:`_maps`: rows no
+        LiDAR depth reaches straight on the cached plane map, the band's on the moved one."""
+        px, py, sx, sy = self._plane_and_slope(mc)
+        h, w = self.size
+        out = np.empty((h, w), np.uint8)
+
+        def sample(r0: int, r1: int, mx: np.ndarray, my: np.ndarray) -> None:
+            if r1 > r0:
+                cv2.remap(hot, mx, my, cv2.INTER_NEAREST, dst=out[r0:r1],
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+        got = self._band(depth, lin)
+        if got is None:
+            sample(0, h, px, py)
+            return out
+        r0, r1, band = got
+        sample(0, r0, px[:r0], py[:r0])
+        sample(r0, r1, px[r0:r1] + band * sx[r0:r1], py[r0:r1] + band * sy[r0:r1])
+        sample(r1, h, px[r1:], py[r1:])
+        return out
 
 
 def composite_image(reference: CameraRig, visual: ImageFrame | None, *,

@@ -141,18 +141,27 @@ def sparse_depth_image(proj: Projection) -> np.ndarray:
     return img
 
 
-def depth_channel_u8(depth_image: np.ndarray, d_max: float, kernel_px: int = 30) -> np.ndarray:
+def depth_channel_u8(depth_image: np.ndarray, d_max: float, kernel_px: int = 30,
+                     pixels: np.ndarray | None = None) -> np.ndarray:
     """Paper 003's channel ``255 (1 - d / d_max)`` (uint8), dilated with a square kernel.
 
     Empty pixels (depth 0) and depths at or beyond ``d_max`` are 0. Grey dilation takes the
     maximum, so where spread points overlap the nearest one wins. ``kernel_px <= 1``: none.
+    ``pixels``: the flat indices of the image's non-empty pixels when the caller knows them
+    (a sparse image is then read there only, not over the whole frame).
     """
     if d_max <= 0:
         raise ValueError("d_max must be positive")
     d = depth_image.astype(np.float32, copy=False)
-    have = (d > 0) & (d < d_max)
     c = np.zeros(d.shape, dtype=np.uint8)
-    c[have] = np.rint(255.0 * (1.0 - d[have] / np.float32(d_max))).astype(np.uint8)
+    if pixels is None:
+        have = (d > 0) & (d < d_max)
+        c[have] = np.rint(255.0 * (1.0 - d[have] / np.float32(d_max))).astype(np.uint8)
+    else:
+        v = d.ravel()[pixels]
+        ok = (v > 0) & (v < d_max)
+        c.ravel()[pixels[ok]] = np.rint(255.0 * (1.0 - v[ok] / np.float32(d_max))).astype(
+            np.uint8)
     if kernel_px > 1:
         c = np.asarray(cv2.dilate(c, np.ones((kernel_px, kernel_px), np.uint8)), np.uint8)
     return c
