@@ -290,7 +290,8 @@ class CompositeBuilder:
         # binarised in the thermal image, then sampled nearest: an edge moves by at most half
         # a thermal pixel, and it costs a third of interpolating the values first
         if values.dtype == np.uint8 or values.dtype == np.uint16:
-            hot = cv2.compare(values, float(thr), cv2.CMP_GT)  # 0 / 255, uint8
+            # (integer counts: v > thr exactly when v > floor(thr); OpenCV rounds the scalar)
+            hot = cv2.compare(values, float(math.floor(thr)), cv2.CMP_GT)  # 0 / 255, uint8
         else:
             hot = np.greater(values, thr).view(np.uint8) * np.uint8(255)
         return self._warp(hot, reference_to_thermal(self.reference, rig, motion), depth,
