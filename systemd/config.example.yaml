@@ -44,6 +44,18 @@ fusion: {strategy: lidar, master: lidar_bow}
 #     cameras: [eo_bow]      # the 2D detector's cameras
 #     stereo: stereo_bow     # OpenCV stereo YAML (K1 D1 K2 D2 R T) or two ROS camera_info
 #     detector: {plugin: onnx}   # the shipped model unless model: is given
+# Early fusion (paper 003) with a radiometric thermal camera (a FLIR Boson/A-series in
+# TLinear high resolution: 0.01 K per count) beside the visual one:
+#   sensors:
+#     ir_bow:     {driver: camera, url: "http://10.0.0.21/stream", fps: 9, mode: thermal16,
+#                  calibration: /etc/edge/ir_bow.yaml, mount: {x: 2.2, y: 0.3, z: -3.2}}
+# fusion:
+#   strategy: early          # early -> early_no_<channel> with a channel dead -> lidar
+#   master: lidar_bow
+#   options:
+#     cameras: [eo_bow]      # the composite's reference (visual) camera
+#     thermal: ir_bow
+#     composite: {water_k: 285.0}   # the sea temperature, if known (else per frame)
 
 outputs:
   - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
