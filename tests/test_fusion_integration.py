@@ -40,18 +40,22 @@ NS = 1_000_000_000
 
 
 class Boat:
-    """The harbour's simulators in a thread of this process, the daemon in its own."""
+    """The harbour's simulators in a thread of this process, the daemon in its own; the
+    stereo pair and the thermal camera only for the strategies that read them (mid, early)."""
 
     def __init__(self, tmp: Path, strategy: str) -> None:
         self.tmp = tmp
         self.stereo = strategy == "mid"
+        self.thermal = strategy == "early"
         lidar, gps, gnss, nmea, mav = (free_udp_port() for _ in range(5))
-        cam, st = free_udp_port(), free_udp_port()  # free numbers for the cameras' HTTP
+        # free numbers for the cameras' HTTP
+        cam, st, th = free_udp_port(), free_udp_port(), free_udp_port()
         scen = read_yaml(DEMO_SCENARIO)
         # the autopilot's attitude levels the camera-only ranges (without it they are dropped
         # past ~30 m: a degree of pitch is tens of metres at 100 m)
         keep = {"lidar_bow", "gnss", "camera_bow", "autopilot"} | \
-            ({"stereo_bow"} if self.stereo else set())
+            ({"stereo_bow"} if self.stereo else set()) | \
+            ({"thermal_bow"} if self.thermal else set())
         scen["devices"] = [d for d in scen["devices"] if d["name"] in keep]
         for d in scen["devices"]:
             d.update({"lidar_bow": {"target": f"127.0.0.1:{lidar}",
@@ -59,6 +63,7 @@ class Boat:
                       "gnss": {"target": f"127.0.0.1:{gnss}"},
                       "autopilot": {"target": f"127.0.0.1:{mav}"},
                       "camera_bow": {"listen": f"127.0.0.1:{cam}"},
+                      "thermal_bow": {"listen": f"127.0.0.1:{th}"},
                       # 5 Hz, not 10: a 2-core box renders the pair and runs the daemon
                       "stereo_bow": {"listen": f"127.0.0.1:{st}", "fps": 5}}[d["name"]])
         cfg = read_yaml(DEMO_CONFIG)
@@ -73,6 +78,10 @@ class Boat:
             sensors["stereo_bow"].update(url=f"http://127.0.0.1:{st}/stream", fps=5,
                                          trigger={"rate_hz": 5, "latency_ms": 30,
                                                   "max_error_ms": 80})
+        if not self.thermal:
+            sensors.pop("thermal_bow")
+        else:
+            sensors["thermal_bow"]["url"] = f"http://127.0.0.1:{th}/stream"
         sensors["lidar_bow"].update(listen=f"127.0.0.1:{lidar}", gps_listen=f"127.0.0.1:{gps}")
         sensors["gnss"]["listen"] = f"127.0.0.1:{gnss}"
         sensors["camera_bow"]["url"] = f"http://127.0.0.1:{cam}/stream"

@@ -81,6 +81,7 @@ class Harness:
         # The sensor block is the only thing that differs between LiDAR models.
         cfg["sensors"]["lidar_bow"] = {**block, "mount": mount, "max_range_m": 200.0}
         cfg["sensors"].pop("stereo_bow", None)  # nothing here reads the stereo pair
+        cfg["sensors"].pop("thermal_bow", None)  # nor the thermal camera
         cfg["sensors"].pop("autopilot", None)  # the four-target boat has none (see
         # tests/test_attitude_sources.py for the attitude sources end to end)
         cfg["sensors"]["gnss"]["listen"] = f"127.0.0.1:{self.gnss_port}"

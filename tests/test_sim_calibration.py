@@ -36,7 +36,7 @@ def rigs(registry):
     try:
         cfg = validate_config(read_yaml(CONFIG), registry, source=str(CONFIG))
         return {n: cfg.sensors[n].options.camera_rig(n, cfg.sensors[n].mount)  # type: ignore
-                for n in ("camera_bow", "stereo_bow")}
+                for n in ("camera_bow", "thermal_bow", "stereo_bow")}
     finally:
         mp.undo()
 
@@ -87,6 +87,17 @@ def test_each_calibration_file_holds_its_sim_lens(registry, rigs):
     assert not np.any(mono.model.D)
     assert mono.model.size == (lens.width, lens.height) == (640, 480)
 
+    thermal = rigs["thermal_bow"]
+    o = specs["thermal_bow"].options
+    assert (o.mode, cfg["thermal_bow"]["mode"]) == ("thermal16", "thermal16")
+    assert thermal.kind == "thermal"
+    np.testing.assert_allclose(thermal.model.K, o.intrinsics().matrix)
+    assert not np.any(thermal.model.D)
+    assert thermal.model.size == (o.width, o.height) == (640, 512)
+    assert o.netd_k > 0  # a still scene's frames must not repeat bit for bit (frozen)
+    assert cfg["thermal_bow"]["trigger"]["rate_hz"] == o.fps == specs["camera_bow"].options.fps
+    assert o.trigger_aligned
+
     stereo = rigs["stereo_bow"]
     o = specs["stereo_bow"].options
     assert o.side_by_side
@@ -102,7 +113,7 @@ def test_each_calibration_file_holds_its_sim_lens(registry, rigs):
     assert stereo.focal_px == pytest.approx(o.fx, rel=1e-6)
     assert stereo.streams == ("stereo_bow/left", "stereo_bow/right")
     # the daemon's mounts are the simulator's (the left eye for the pair)
-    for name in ("camera_bow", "stereo_bow"):
+    for name in ("camera_bow", "thermal_bow", "stereo_bow"):
         np.testing.assert_allclose(rigs[name].mount.translation(),
                                    specs[name].mount.translation(), atol=1e-9)
     assert cfg["stereo_bow"]["trigger"]["rate_hz"] == o.fps == 10
@@ -119,6 +130,12 @@ def test_a_rendered_target_lands_where_the_calibration_projects_it(registry, rig
     mono = rigs["camera_bow"]
     view = sims["camera_bow"].render(T0)[0]
     proj = project_points(top, mono.model, mono.pose)
+    assert proj.mask.all()
+    assert np.abs(np.array(_extent(view.mask)) - _expected(proj.uv)).max() <= 1
+
+    thermal = rigs["thermal_bow"]  # its own lens and mount, 0.3 m to starboard
+    view = sims["thermal_bow"].render(T0)[0]
+    proj = project_points(top, thermal.model, thermal.pose)
     assert proj.mask.all()
     assert np.abs(np.array(_extent(view.mask)) - _expected(proj.uv)).max() <= 1
 

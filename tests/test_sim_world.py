@@ -147,9 +147,11 @@ def test_builtin_harbour_scenario() -> None:
     assert [(s.sim, s.target) for s in specs] == [("hesai_xt32", "127.0.0.1:2368"),
                                                   ("nmea_gnss", "127.0.0.1:10111"),
                                                   ("camera", None),
+                                                  ("camera", None),  # thermal_bow
                                                   ("mavlink_autopilot", "127.0.0.1:14550"),
                                                   ("camera", None)]  # stereo_bow
     assert specs[2].options.listen == "127.0.0.1:18080"  # type: ignore[attr-defined]
+    assert specs[3].options.mode == "thermal16"  # type: ignore[attr-defined]
     assert specs[0].mount.x == 2.0
     assert specs[0].mount.z == -2.5
     recs = World(sc, T0).truth_records(T0)

@@ -22,6 +22,18 @@ sensors:
     # root here; `edge demo` makes its own configuration's paths absolute)
     calibration: simulators/scenarios/calibration/camera_bow.yaml
     mount: {x: 2.2, y: 0.0, z: -3.2}
+  thermal_bow:              # radiometric 640x512 (FLIR TLinear: 16-bit PNG parts, 0.01 K a count)
+    driver: camera
+    url: "http://127.0.0.1:18082/stream"
+    mode: thermal16
+    kelvin_gain: 0.01       # K per count ...
+    kelvin_offset: 0.0      # ... and K at count 0
+    radiometric: true
+    fps: 5
+    timestamps: trigger     # the bow camera's trigger
+    trigger: {rate_hz: 5, latency_ms: 30, max_error_ms: 80}
+    calibration: simulators/scenarios/calibration/thermal_bow.yaml
+    mount: {x: 2.2, y: 0.3, z: -3.2}
   stereo_bow:               # side-by-side 1280x480, rectified to stereo_bow/left and /right
     driver: camera
     url: "http://127.0.0.1:18081/stream"

@@ -65,6 +65,20 @@ devices:
     fy: 500
     trigger_aligned: true      # frames at whole multiples of 0.2 s of UTC, as a PPS trigger
     latency_ms: 30
+  - name: thermal_bow          # a thermal core beside the bow camera (the early strategy's G)
+    sim: camera
+    listen: "127.0.0.1:18082"
+    mode: thermal16            # FLIR TLinear radiometric: 0.01 K counts, 16-bit PNG parts
+    mount: {x: 2.2, y: 0.3, z: -3.2}   # 0.3 m to starboard of camera_bow
+    fps: 5
+    width: 640
+    height: 512
+    fx: 560                    # a 6.8 mm lens on a 12 um core: ~60 deg across
+    fy: 560
+    netd_k: 0.05               # the core's noise: without it a still scene repeats bit for
+                               # bit and the early strategy judges the stream frozen
+    trigger_aligned: true      # the bow camera's 5 Hz trigger
+    latency_ms: 30
   - name: autopilot
     sim: mavlink_autopilot
     target: "127.0.0.1:14550"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry

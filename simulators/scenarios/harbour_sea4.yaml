@@ -67,6 +67,19 @@ devices:
     fy: 500
     trigger_aligned: true      # frames at whole multiples of 0.2 s of UTC, as a PPS trigger
     latency_ms: 30
+  - name: thermal_bow          # the harbour's thermal core beside the bow camera (harbour.yaml)
+    sim: camera
+    listen: "127.0.0.1:18082"
+    mode: thermal16
+    mount: {x: 2.2, y: 0.3, z: -3.2}
+    fps: 5
+    width: 640
+    height: 512
+    fx: 560
+    fy: 560
+    netd_k: 0.05
+    trigger_aligned: true
+    latency_ms: 30
   - name: autopilot
     sim: mavlink_autopilot
     target: "127.0.0.1:14550"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry
