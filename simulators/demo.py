@@ -18,7 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,12 @@ STRATEGY_OPTIONS: dict[str, dict[str, Any]] = {
     "lidar": {},
     "late": {"cameras": ["camera_bow"]},
     "mid": {"cameras": ["camera_bow"], "stereo": "stereo_bow"},
+    "early": {"cameras": ["camera_bow"], "thermal": "thermal_bow"},
 }
+# `--night`: every camera simulator's light (as plugins/tools/fusion_scenes.py makes night):
+# no sun, the targets' navigation lights (simulators/camera_lights.py), deck floods; thermal
+# cameras see the hulls' own warmth and no solar gain
+NIGHT: dict[str, Any] = {"light": "night", "deck_lights": True, "sun_elevation_deg": -5.0}
 START_WAIT_S = 30.0  # --seconds count from the first target report, or from this long after start
 
 
@@ -70,7 +75,11 @@ def add_demo_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
                         "e.g. run without the attitude source")
     p.add_argument("--strategy", default=None, metavar="NAME",
                    help="the fusion strategy: lidar, late (the bow camera's detections), mid "
-                        "(with the stereo pair) or another registered one")
+                        "(with the stereo pair), early (one detector on the LiDAR, thermal "
+                        "and bow camera composite) or another registered one")
+    p.add_argument("--night", action="store_true",
+                   help="the scenario at night: no sun, navigation and deck lights in the "
+                        "cameras, warm hulls without solar gain in the thermal camera")
     return run_demo
 
 
@@ -102,13 +111,15 @@ def named_cameras(fusion: dict[str, Any]) -> set[str]:
     return names
 
 
-def unread_stereo(data: dict[str, Any]) -> list[str]:
-    """The stereo cameras no fusion option names: nothing would read them, and simulating one
-    (two rendered views a frame) costs more CPU than the LiDAR."""
+def unread_cameras(data: dict[str, Any]) -> list[str]:
+    """The stereo and thermal cameras no fusion option names: nothing would read them, and
+    simulating one (two rendered views a frame; a thermal render and its 16-bit PNG) costs
+    as much CPU as the LiDAR. A visual mono camera stays (the status shows it streaming)."""
     named = named_cameras(data.get("fusion", {}))
     return [n for n, s in data.get("sensors", {}).items()
             if isinstance(s, dict) and s.get("driver") == "camera" and n not in named
-            and (s.get("side_by_side") or s.get("right"))]
+            and (s.get("side_by_side") or s.get("right")
+                 or str(s.get("mode", "visual")).startswith("thermal"))]
 
 
 def absolute_calibrations(data: dict[str, Any], base: Path) -> None:
@@ -123,14 +134,29 @@ def absolute_calibrations(data: dict[str, Any], base: Path) -> None:
                 sensor[key] = str(base / value)
 
 
-def scenario_without(path: Path, devices: list[str], directory: Path) -> Path:
-    """The scenario file, or a copy in ``directory`` without the named devices."""
-    if not devices:
+def at_night(scen: dict[str, Any], source: str = "scenario") -> dict[str, Any]:
+    """The scenario with every camera simulator at night (:data:`NIGHT`); ConfigError when
+    it has no camera (nothing would show the night)."""
+    devices = scen.get("devices") or []
+    cameras = [d for d in devices if isinstance(d, dict) and d.get("sim") == "camera"]
+    if not cameras:
+        raise ConfigError([ConfigProblem("--night", source, "a scenario with a camera "
+                                         "device (sim: camera)")], "edge demo")
+    return {**scen, "devices": [{**d, **NIGHT} if d in cameras else d for d in devices]}
+
+
+def scenario_for(path: Path, directory: Path, drop: Sequence[str] = (),
+                 night: bool = False) -> Path:
+    """The scenario file, or a copy in ``directory`` without the devices ``drop`` names and,
+    with ``night``, at night."""
+    if not drop and not night:
         return path
     from edge.config import read_yaml
 
     scen = read_yaml(path)
-    scen["devices"] = [d for d in scen.get("devices", []) if d.get("name") not in devices]
+    scen["devices"] = [d for d in scen.get("devices", []) if d.get("name") not in drop]
+    if night:
+        scen = at_night(scen, str(path))
     out = directory / path.name
     out.write_text(yaml.safe_dump(scen, sort_keys=False))
     return out
@@ -216,7 +242,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         absolute_calibrations(data, ROOT)
     if getattr(args, "strategy", None) is not None:
         data = with_strategy(data, args.strategy, registry.strategies.names())
-    unread = unread_stereo(data) if args.config is None else []
+    unread = unread_cameras(data) if args.config is None else []
     for name in unread:
         del data["sensors"][name]
     for name in args.drop_sensor:
@@ -233,7 +259,13 @@ def _run_demo(args: argparse.Namespace) -> int:
     config = validate_config(data, registry, source=str(args.config or DEMO_CONFIG))
     scenario = resolve_scenario(args.scenario) if args.scenario else DEMO_SCENARIO
     scratch = tempfile.TemporaryDirectory(prefix="edge-demo-")
-    sim = _start_simulator(args.truth, scenario_without(scenario, unread, Path(scratch.name)))
+    try:
+        written = scenario_for(scenario, Path(scratch.name), unread,
+                               night=getattr(args, "night", False))
+    except BaseException:
+        scratch.cleanup()
+        raise
+    sim = _start_simulator(args.truth, written)
     last_print = [0.0]
 
     def on_report(report: TargetReport) -> None:

@@ -80,11 +80,12 @@ def test_demo_at_sea_state_4_shows_no_phantom_targets(tmp_path):
 
 
 @pytest.mark.parametrize(("strategy", "cameras"), [("late", {"camera_bow"}),
-                                                   ("mid", {"camera_bow", "stereo_bow"})])
+                                                   ("mid", {"camera_bow", "stereo_bow"}),
+                                                   ("early", {"camera_bow", "thermal_bow"})])
 def test_demo_strategy_sets_the_fusion_block_and_its_cameras_calibrate_anywhere(
         tmp_path, monkeypatch, strategy, cameras):
-    """`--strategy late|mid` names the harbour's cameras; their calibration files are found
-    with the demo run from any directory (the camera driver reads paths from the cwd)."""
+    """`--strategy late|mid|early` names the harbour's cameras; their calibration files are
+    found with the demo run from any directory (the camera driver reads paths from the cwd)."""
     from edge.config import read_yaml, validate_config
     from edge.equip import equip
     from edge.plugins import build_registry
@@ -92,7 +93,7 @@ def test_demo_strategy_sets_the_fusion_block_and_its_cameras_calibrate_anywhere(
         DEMO_CONFIG,
         ROOT,
         absolute_calibrations,
-        unread_stereo,
+        unread_cameras,
         with_strategy,
     )
 
@@ -102,24 +103,29 @@ def test_demo_strategy_sets_the_fusion_block_and_its_cameras_calibrate_anywhere(
     data = with_strategy(data, strategy, registry.strategies.names())
     assert data["fusion"]["strategy"] == strategy
     assert data["fusion"]["master"] == "lidar_bow"
-    # the stereo pair is simulated and read only when the strategy names it
-    assert unread_stereo(data) == ([] if "stereo_bow" in cameras else ["stereo_bow"])
+    # the stereo pair and the thermal camera are simulated and read only when the strategy
+    # names them; the visual bow camera always is
+    assert set(unread_cameras(data)) == {"stereo_bow", "thermal_bow"} - cameras
     monkeypatch.chdir(tmp_path)
     spec = equip(validate_config(data, registry), registry)
     assert set(spec.cameras) == cameras
     if "stereo_bow" in cameras:
         assert spec.cameras["stereo_bow"].baseline_m == pytest.approx(0.75)
+    if "thermal_bow" in cameras:
+        rig = spec.cameras["thermal_bow"]
+        assert rig.kind == "thermal"
+        assert rig.model.size == (640, 512)
 
 
 def test_demo_refuses_an_unknown_strategy_naming_the_known_ones(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "edge.cli", "demo", "--strategy", "early",
+    res = subprocess.run([sys.executable, "-m", "edge.cli", "demo", "--strategy", "sideways",
                           "--seconds", "1", "--quiet"], cwd=tmp_path, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 2, res.stderr[-2000:]
     assert "--strategy" in res.stderr
-    assert "'early'" in res.stderr
-    assert "lidar" in res.stderr
-    assert "late" in res.stderr
+    assert "'sideways'" in res.stderr
+    for known in ("lidar", "late", "mid", "early"):
+        assert known in res.stderr
 
 
 def test_demo_late_from_elsewhere_shows_the_level_and_feeds_targets(tmp_path):
@@ -148,3 +154,58 @@ def test_demo_late_from_elsewhere_shows_the_level_and_feeds_targets(tmp_path):
     assert set(levels) <= {"late", "lidar", "camera"}, levels
     assert "late" in levels, levels  # the bow camera streams: its boxes fuse
     assert any(",T," in line and "TLL" in line for line in feed.read_text().splitlines())
+
+
+def test_demo_night_writes_every_camera_at_night_with_lights_and_warm_hulls(tmp_path):
+    """`--night`: the written scenario sets every camera simulator's night (the harness's:
+    no sun, deck lights); the bow camera then sees dark water with the targets' navigation
+    lights, the thermal camera the hulls above the sea as by day."""
+    import cv2
+
+    from edge.config import read_yaml
+    from edge.plugins import build_registry
+    from simulators.clock import SimClock
+    from simulators.demo import DEMO_SCENARIO, NIGHT, scenario_for
+    from simulators.runner import device_specs, parse_scenario
+    from simulators.world import World
+
+    assert scenario_for(DEMO_SCENARIO, tmp_path) == DEMO_SCENARIO  # nothing to rewrite
+    written = scenario_for(DEMO_SCENARIO, tmp_path, ["stereo_bow"], night=True)
+    assert written.parent == tmp_path
+    scen = read_yaml(written)
+    assert [d["name"] for d in scen["devices"]] == [
+        d["name"] for d in read_yaml(DEMO_SCENARIO)["devices"] if d["name"] != "stereo_bow"]
+    cams = [d for d in scen["devices"] if d["sim"] == "camera"]
+    assert {d["name"] for d in cams} == {"camera_bow", "thermal_bow"}
+    assert all(d.items() >= NIGHT.items() for d in cams)
+
+    registry = build_registry(load_entry_points=False)
+    views = {}
+    for night in (False, True):
+        sc = parse_scenario(read_yaml(scenario_for(DEMO_SCENARIO, tmp_path, night=night)))
+        clock = SimClock(1_750_000_000 * 1_000_000_000)
+        world = World(sc, clock.start_ns)
+        views[night] = {s.name: registry.simulators.get(s.sim).factory(s, world, clock)
+                        .render(clock.start_ns)[0]
+                        for s in device_specs(sc, registry.simulators)
+                        if s.name in ("camera_bow", "thermal_bow")}
+    day, dark = views[False]["camera_bow"], views[True]["camera_bow"]
+    assert dark.image.mean() < 0.25 * day.image.mean()
+    lights = dark.image.max(axis=2) > 200  # the ship's and the sailing boat's lights
+    n, _ = cv2.connectedComponents(lights.astype(np.uint8))
+    assert n - 1 >= 2
+    th = views[True]["thermal_bow"]
+    low = slice(th.mask.shape[0] // 2, None)  # the sea below the horizon
+    water = np.median(th.kelvin[low][th.mask[low] < 0])
+    hulls = [np.median(th.kelvin[th.mask == t]) for t in np.unique(th.mask[th.mask >= 0])]
+    assert hulls
+    assert min(hulls) > water + 3.0  # above the composite's radiometric threshold
+
+
+def test_demo_night_refuses_a_scenario_without_a_camera(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "edge.cli", "demo", "--night", "--scenario",
+                          "harbour_ouster", "--seconds", "1", "--quiet"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "--night" in res.stderr
+    assert "camera" in res.stderr
