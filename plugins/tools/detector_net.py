@@ -312,3 +312,100 @@ class ModelEma:
                 v.mul_(d).add_(src[k].detach(), alpha=1.0 - d)
             else:
                 v.copy_(src[k])
+
+
+def load_onnx_weights(net: DetectorNet, path: str | Path, grey_channel: int | None = None
+                      ) -> None:
+    """Start ``net`` from an exported model (:func:`export_onnx`): its convolutions in the
+    order they run, matched by shape; the exporter folded each batch norm into its
+    convolution, so each norm is left as the identity with the folded bias (the network
+    computes exactly what the file does: checked against onnxruntime) until
+    :func:`calibrate_norms` gives it statistics to train from. ``grey_channel``: the input
+    channel that carries the grey image the file's RGB input saw in colour; the first
+    layer's RGB weights are summed onto it and the other two start at zero (a warm start
+    for a new input, such as the early composite's B = visual grey)."""
+    import onnx
+    from onnx import numpy_helper
+
+    model = onnx.load(str(path))
+    init = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    nodes = [n for n in model.graph.node if n.op_type == "Conv"]
+    order: list[nn.Conv2d] = []
+    hooks = [m.register_forward_hook(lambda mod, _i, _o: order.append(mod))
+             for m in net.modules() if isinstance(m, nn.Conv2d)]
+    try:
+        with torch.no_grad():
+            net.eval()(torch.zeros(1, 3, *INPUT_HW))
+    finally:
+        for h in hooks:
+            h.remove()
+    shapes = [tuple(init[n.input[1]].shape) for n in nodes]
+    if len(order) != len(nodes) or any(tuple(c.weight.shape) != s
+                                       for c, s in zip(order, shapes, strict=False)):
+        raise ValueError(f"{path}: its convolutions do not match this network's")
+    norms = {id(seq[0]): seq[1] for seq in net.modules()
+             if isinstance(seq, nn.Sequential) and len(seq) >= 2
+             and isinstance(seq[0], nn.Conv2d) and isinstance(seq[1], nn.BatchNorm2d)}
+    with torch.no_grad():
+        for conv_mod, node in zip(order, nodes, strict=True):
+            w = torch.from_numpy(init[node.input[1]].copy())
+            b = torch.from_numpy(init[node.input[2]].copy()) if len(node.input) > 2 else \
+                torch.zeros(w.shape[0])
+            conv_mod.weight.copy_(w)
+            bn = norms.get(id(conv_mod))
+            if bn is None:
+                assert conv_mod.bias is not None
+                conv_mod.bias.copy_(b)
+                continue
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(b)
+        _check_against(net, path, model)
+        if grey_channel is not None:
+            first = order[0].weight
+            summed = first.sum(dim=1)
+            first.zero_()
+            first[:, grey_channel] = summed
+
+
+def _check_against(net: DetectorNet, path: str | Path, model: Any) -> None:
+    """The loaded net's exported form against onnxruntime on a random image."""
+    import onnxruntime as ort
+
+    x = torch.rand(1, 3, *INPUT_HW)
+    ours = YoloV8Export(net.eval(), INPUT_HW)(x).numpy()
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    theirs = sess.run(None, {sess.get_inputs()[0].name: x.numpy()})[0]
+    err = float(abs(ours - theirs).max())
+    if err > 1e-3 * max(1.0, float(abs(theirs).max())):
+        raise ValueError(f"{path}: loaded weights differ from the file's outputs by {err:g}")
+
+
+def calibrate_norms(net: DetectorNet, images: Tensor) -> None:
+    """Give each identity batch norm (after :func:`load_onnx_weights`) the statistics of its
+    convolution's outputs on ``images``, with the scale and shift that keep the network's
+    function: (y - mu) / sigma * sigma + mu + b. Training then normalises from there."""
+    stats: dict[int, tuple[Tensor, Tensor]] = {}
+    pairs = [(seq[0], seq[1]) for seq in net.modules()
+             if isinstance(seq, nn.Sequential) and len(seq) >= 2
+             and isinstance(seq[0], nn.Conv2d) and isinstance(seq[1], nn.BatchNorm2d)]
+
+    def record(mod: nn.Module, _i: Any, out: Tensor) -> None:
+        stats[id(mod)] = (out.mean(dim=(0, 2, 3)), out.var(dim=(0, 2, 3), unbiased=False))
+
+    hooks = [c.register_forward_hook(record) for c, _ in pairs]
+    try:
+        with torch.no_grad():
+            net.eval()(images)
+    finally:
+        for h in hooks:
+            h.remove()
+    with torch.no_grad():
+        for c, bn in pairs:
+            mu, var = stats[id(c)]
+            var = var.clamp_min(1e-6)
+            bn.running_mean.copy_(mu)
+            bn.running_var.copy_(var)
+            bn.bias.add_(mu)
+            bn.weight.copy_(torch.sqrt(var + bn.eps))

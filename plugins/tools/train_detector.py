@@ -161,26 +161,41 @@ def fit(samples: Sequence[Sample], epochs: int, batch: int = 16, lr: float = 2e-
         time_limit_s: float | None = None, bf16: bool | None = None,
         gains: tuple[float, float] = (5.0, 1.0),
         log: Callable[[str], None] = print,
-        make: Callable[..., dict[str, Any]] | None = None) -> tuple[Any, dict[str, Any]]:
+        make: Callable[..., dict[str, Any]] | None = None, init: Path | None = None,
+        grey_channel: int | None = None) -> tuple[Any, dict[str, Any]]:
     """Train from scratch (AdamW, warm-up then cosine, EMA); returns the EMA net and a log.
 
     ``bf16`` (default: when the CPU has native bfloat16) runs the convolutions under
     autocast; weights, loss and the exported model stay float32. The next batch is decoded
     in a thread while the current one trains; each batch has its own seeded generator, so
     the run is reproducible. ``make`` turns samples into a batch (default
-    :func:`make_batch`; the early composites have their own).
+    :func:`make_batch`; the early composites have their own). ``init``: an exported model to
+    start from (:func:`plugins.tools.detector_net.load_onnx_weights`, ``grey_channel`` as
+    there), its norms calibrated on the first batch.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     import torch
 
-    from plugins.tools.detector_net import DetectionLoss, DetectorNet, ModelEma
+    from plugins.tools.detector_net import (
+        DetectionLoss,
+        DetectorNet,
+        ModelEma,
+        calibrate_norms,
+        load_onnx_weights,
+    )
 
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, threads))
     use_bf16 = bf16_supported() if bf16 is None else bf16
-    net = DetectorNet(len(CLASSES)).to(
-        memory_format=torch.channels_last)  # type: ignore[call-overload]
+    net = DetectorNet(len(CLASSES))
+    if init is not None:
+        load_onnx_weights(net, init, grey_channel)
+        first = (make or make_batch)(list(samples[:32]), np.random.default_rng([seed, 99]),
+                                     augment=False)
+        calibrate_norms(net, first["images"])
+        log(f"started from {init} (its norms calibrated on 32 training frames)")
+    net = net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     decay: list[torch.nn.Parameter] = []
     no_decay: list[torch.nn.Parameter] = []
     for p in net.parameters():
@@ -360,6 +375,9 @@ def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
     p.add_argument("--fog", type=float, default=0.25, help="share of training frames with fog")
     p.add_argument("--out", type=Path, default=None,
                    help="model file (default: the shipped one of the --input)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from this exported model (e.g. the shipped visual detector: "
+                        "for --input early its RGB weights go to the composite's visual grey)")
     p.add_argument("--blank-p", type=float, default=0.15,
                    help="early: probability that a training composite's channel is blanked")
     p.add_argument("--frozen-p", type=float, default=0.05,

@@ -109,16 +109,20 @@ def run_train_early(args: argparse.Namespace) -> int:
     render_s = time.monotonic() - t_start
     log(f"{n_boxes} training boxes, rendered in {render_s:.0f} s")
     make = partial(make_early_batch, blank_p=args.blank_p, frozen_p=args.frozen_p)
+    init = getattr(args, "init", None)
+    # the visual detector's weights see the composite's B plane (visual grey, RGB input
+    # channel 2): LiDAR and thermal start at zero
     net, train_log = fit(samples, args.epochs, args.batch, args.lr, args.seed,
                          threads=args.threads, time_limit_s=args.time_limit_min * 60,
                          bf16=None if args.precision == "auto" else args.precision == "bf16",
-                         log=log, make=make)
+                         log=log, make=make, init=init, grey_channel=2 if init else None)
     summary: dict[str, Any] = {
         "input": "early", "channels": "R LiDAR depth 255(1-d/200 m), G thermal binarised, "
                                       "B visual grey (paper 003)",
         "classes": list(CLASSES), "input_hw": list(INPUT_HW), "frames": n_train,
         "seed": args.seed, "epochs": args.epochs, "boxes": n_boxes,
         "blank_p": args.blank_p, "frozen_p": args.frozen_p, "render_s": round(render_s, 1),
+        "init": None if init is None else Path(init).name,
         **{k: v for k, v in train_log.items() if k != "history"}}
     from plugins.tools.detector_net import export_onnx
 
