@@ -207,7 +207,11 @@ class EarlyStrategy(LateStrategy):
         if job is None:
             boxes = self._composite_boxes(bundle, visual, thermal, points, clock)
         rig = self.reference
-        fused, used, unsupported = self.fuse_boxes(bundle, frame, rig, boxes, clock)
+        # the composite is in the reference's geometry at its image's time (the bundle's
+        # without a usable image), where the boxes are
+        t_img = visual.t_ns if visual is not None else bundle.t_ns
+        fused, used, unsupported = self.fuse_boxes(bundle, frame, rig, boxes, clock,
+                                                   image_t_ns=t_img)
         alone: list[Detection] = []
         if self.options.camera_only and unsupported:
             with clock.stage("camera_only"):

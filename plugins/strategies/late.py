@@ -503,6 +503,7 @@ class LateStrategy(LidarStrategy):
                         if c >= opts.min_cluster_share * len(sel)]
                 if mine:  # parts of the same object the range mode cut off (a mast)
                     far = float(proj.depth[sel].max())
+                    front = float(proj.depth[sel].min())
                     cidx = box_point_indices(cproj, (box.x0, box.y0, box.x1, box.y1))
                     whole = contained_clusters(c_label[cidx], c_seen, len(frame.clusters))
                     near = np.zeros(len(frame.clusters), bool)
@@ -510,8 +511,12 @@ class LateStrategy(LidarStrategy):
                         order = np.argsort(c_label[cidx], kind="stable")
                         lab, d = c_label[cidx][order], cproj.depth[cidx][order]
                         starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
-                        near[lab[starts]] = np.minimum.reduceat(d, starts) <= far + max(
-                            CONTAINED_SLACK_M, CONTAINED_SLACK_SHARE * far)
+                        # a part the range mode cut off starts within the slack of the
+                        # mode, behind or in front: a boat passing in front of a ship's box
+                        # is another object, not the ship's
+                        first = np.minimum.reduceat(d, starts)
+                        slack = max(CONTAINED_SLACK_M, CONTAINED_SLACK_SHARE * far)
+                        near[lab[starts]] = (first <= far + slack) & (first >= front - slack)
                     mine = sorted(set(mine) | {int(i) for i in np.flatnonzero(whole & near)})
                 if mine and set(mine) <= claimed:
                     continue  # another box (a mast, another camera) already has it
