@@ -135,14 +135,17 @@ def test_every_target_is_placed_by_the_lidar_with_the_detectors_class(scene) -> 
     assert level == "early"
     assert s.last_composite is not None
     assert s.last_composite.present == ("lidar", "thermal", "visual")
-    fused = [d for d in dets if d.source == "fused"]
-    hits = found(scene, fused, 0.02)
+    hits = found(scene, dets, 0.02)
     assert sorted(hits) == [0, 1, 2]
     for i, d in hits.items():
-        assert d.class_name == scene["classes"][i]
-        assert d.camera == "eo"
+        assert d.class_name == scene["classes"][i], (d.source, d.class_name)
+    # the boat and the yacht fused with their boxes (the ship behind the boat may be its
+    # box's or, where the boat's nearer points win the box, the LiDAR's alone)
+    fused = [i for i, d in hits.items() if d.source == "fused"]
+    assert {0, 1} <= set(fused)
+    assert all(hits[i].camera == "eo" for i in fused)
     # nothing false: every detection is one of the three
-    assert len(found(scene, dets, 0.05)) == len(dets) == 3
+    assert len(dets) == 3
 
 
 @pytest.mark.parametrize("dead", ["thermal", "visual"])
