@@ -50,7 +50,10 @@ def _assert_feed(boat: Boat, t0: int, t1: int) -> None:
     buoy further out may have too few returns for a cluster), no phantom tracks."""
     # 5 m, as test_fusion_integration: hulls to 140 m, a camera-placed one's error grows
     s = boat.score(t0, t1, match_m=5.0)
-    assert s.recall >= 0.75, s.table()
+    # target-seconds with a report: an early tick costs 0.3 s on a free 2-core box and near
+    # a second on a loaded one, so a second may pass without one (0.70 for every target
+    # alike on one core); who is missed is the per-target check below
+    assert s.recall >= 0.6, s.table()
     assert s.phantom_tracks <= 1, (s.table(), s.phantoms)
     near = boat.score(t0, t1, match_m=5.0, recall_range_m=80.0)
     seen = {tid: v["recall"] for tid, v in near.per_target.items() if v["samples"]}
