@@ -447,7 +447,7 @@ def condition_table(report: dict[str, Any]) -> list[str]:
         if "skipped" in cases:
             continue
         for case, row in cases.items():
-            if not row.get("ticks"):
+            if not row.get("ticks") or "condition" in row:  # a condition's own row
                 continue
             by = row.get("by_condition", {})
             cells = [f"{_fmt(by[c].get('recall_100'))} / {_fmt(by[c].get('recall_100_in_view'))}"
