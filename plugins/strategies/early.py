@@ -86,6 +86,11 @@ class EarlyOptions(LateOptions):
                                         description="how the composite is built")
     frozen_s: float = Field(1.0, gt=0.0, description="a camera whose frames repeat the same "
                                                      "picture for this long is dead (stuck)")
+    camera_only_min_score: float = Field(
+        0.5, ge=0.0, le=1.0, description="a box no LiDAR point supports is reported (camera-"
+        "only) from this score up: the composite's detector fires on warm or lit clutter the "
+        "visual one never sees (harness, every sensor alive: 4.7 false targets a minute at the "
+        "detector's 0.25, 11 at night; 1.9 and 0 at 0.5, recall unchanged)")
     pipeline: Literal["inline"] = Field(
         "inline", description="early builds and detects in the tick (no camera worker yet)")
 
@@ -213,6 +218,7 @@ class EarlyStrategy(LateStrategy):
         fused, used, unsupported = self.fuse_boxes(bundle, frame, rig, boxes, clock,
                                                    image_t_ns=t_img)
         alone: list[Detection] = []
+        unsupported = [b for b in unsupported if b.score >= self.options.camera_only_min_score]
         if self.options.camera_only and unsupported:
             with clock.stage("camera_only"):
                 alone = self.camera_only(bundle, rig, unsupported)
