@@ -222,8 +222,10 @@ class CompositeBuilder:
 
     def visual_problem(self, frame: ImageFrame) -> str | None:
         """Why ``frame`` cannot be the visual channel (None: it can)."""
-        plane, why = self._grey(frame)
-        return why if plane is None else None
+        why = self.reference.size_problem(frame.width, frame.height)
+        if why is None and frame.encoding not in ("bgr8", "mono8"):
+            why = f"camera {self.reference.name}: {frame.encoding} is not a visual image"
+        return why
 
     def thermal_problem(self, frame: ImageFrame) -> str | None:
         """Why ``frame`` cannot be the thermal channel (None: it can): no thermal camera,
@@ -231,22 +233,34 @@ class CompositeBuilder:
         if self.thermal is None:
             return "no thermal camera is configured"
         why = self.thermal.size_problem(frame.width, frame.height)
-        if why is not None:
-            return why
-        values, _, why = self._thermal_values(frame)
-        return why if values is None else None
+        return why if why is not None else self._mapping_problem(frame)[1]
+
+    def _mapping_problem(self, frame: ImageFrame) -> tuple[tuple[float, float] | None, str | None]:
+        """((K per count, K at 0), None) of a 16-bit radiometric frame, (None, None) of an
+        8-bit one, (None, why) when the counts have no usable kelvin mapping."""
+        if frame.encoding in ("bgr8", "mono8"):
+            return None, None
+        name = frame.sensor or (self.thermal.name if self.thermal else "thermal")
+        if frame.radiometric is None:
+            return None, (f"camera {name}: 16-bit frames without a kelvin mapping "
+                          "(radiometric: true, kelvin_gain, kelvin_offset)")
+        try:
+            gain, offset = (float(v) for v in frame.radiometric)
+        except (TypeError, ValueError):
+            gain = offset = math.nan
+        if not (math.isfinite(gain) and math.isfinite(offset)) or gain <= 0:
+            return None, f"camera {name}: kelvin mapping {frame.radiometric} is not usable"
+        return (gain, offset), None
 
     # -- channels ------------------------------------------------------------------------
 
     def _grey(self, frame: ImageFrame) -> tuple[np.ndarray | None, str]:
-        why = self.reference.size_problem(frame.width, frame.height)
+        why = self.visual_problem(frame)
         if why is not None:
             return None, why
         if frame.encoding == "bgr8":
             return cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY), "grey of bgr8"
-        if frame.encoding == "mono8":
-            return frame.image, "mono8"
-        return None, f"camera {self.reference.name}: {frame.encoding} is not a visual image"
+        return frame.image, "mono8"
 
     def _lidar(self, points_body: npt.ArrayLike, points_t_ns: int | None, t_ref: int | None,
                poses: PoseFn | None) -> tuple[Projection | None, np.ndarray | None, str]:
@@ -300,21 +314,15 @@ class CompositeBuilder:
     def _thermal_values(self, frame: ImageFrame
                         ) -> tuple[np.ndarray | None, float, str]:
         """(the frame's values to sample, the threshold in their units, a note)."""
-        name = frame.sensor or (self.thermal.name if self.thermal else "thermal")
         o = self.options
         if frame.encoding == "bgr8":
             return cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY), o.agc_threshold, "bgr8 AGC"
         if frame.encoding == "mono8":
             return frame.image, o.agc_threshold, f"AGC, p > {o.agc_threshold}"
-        if frame.radiometric is None:
-            return None, 0.0, (f"camera {name}: 16-bit frames without a kelvin mapping "
-                               "(radiometric: true, kelvin_gain, kelvin_offset)")
-        try:
-            gain, offset = (float(v) for v in frame.radiometric)
-        except (TypeError, ValueError):
-            gain = offset = math.nan
-        if not (math.isfinite(gain) and math.isfinite(offset)) or gain <= 0:
-            return None, 0.0, f"camera {name}: kelvin mapping {frame.radiometric} is not usable"
+        mapping, why = self._mapping_problem(frame)
+        if mapping is None:
+            return None, 0.0, why or "no kelvin mapping"
+        gain, offset = mapping
         img = frame.image
         if o.water_k is not None:
             water, src = o.water_k, "given"
