@@ -287,9 +287,7 @@ def make_early_batch(samples: Sequence[EarlySample], rng: np.random.Generator,
     """:func:`plugins.tools.train_detector.make_batch` for composites: flips, the visual
     plane's jitter and the failure augmentation; channels go in as the detector plugin feeds
     them (BGR memory turned RGB: R = LiDAR, G = thermal, B = visual)."""
-    import torch
-
-    from plugins.tools.train_detector import _pad
+    from plugins.tools.train_detector import stack_batch
 
     imgs, boxes, classes, ignores = [], [], [], []
     for s in samples:
@@ -304,18 +302,11 @@ def make_early_batch(samples: Sequence[EarlySample], rng: np.random.Generator,
             img[:, :, 0] = _jitter_visual(img[:, :, 0], rng)
         imgs.append(img)
         boxes.append(b)
-        classes.append(s.classes.astype(np.float32)[:, None])
+        classes.append(s.classes)
         ignores.append(ig)
     if augment:
         fail_channels(imgs, rng, blank_p, frozen_p)
-    rgb = [cv2.cvtColor(i, cv2.COLOR_BGR2RGB) for i in imgs]
-    x = torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2)
-    gb, gv = _pad(boxes, 4)
-    gc, _ = _pad(classes, 1)
-    ib, iv = _pad(ignores, 4)
-    return {"images": x.float().mul_(1.0 / 255.0), "gt_boxes": torch.from_numpy(gb),
-            "gt_cls": torch.from_numpy(gc[..., 0]).long(), "gt_valid": torch.from_numpy(gv),
-            "ignore_boxes": torch.from_numpy(ib), "ignore_valid": torch.from_numpy(iv)}
+    return stack_batch(imgs, boxes, classes, ignores)
 
 
 def blanked(composite: np.ndarray, channel: str) -> np.ndarray:

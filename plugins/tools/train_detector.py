@@ -120,7 +120,6 @@ def make_batch(samples: Sequence[Sample], rng: np.random.Generator, augment: boo
                ) -> dict[str, Any]:
     """Decode, jitter and stack: ``images`` float32 (B, 3, H, W) RGB 0..1 (channels-last
     memory) and the targets padded to the batch's most boxes (``*_valid`` marks real rows)."""
-    import torch
 
     imgs, boxes, classes, ignores = [], [], [], []
     for s in samples:
@@ -135,13 +134,23 @@ def make_batch(samples: Sequence[Sample], rng: np.random.Generator, augment: boo
                 b[:, [0, 2]] = w - b[:, [2, 0]]
                 ig[:, [0, 2]] = w - ig[:, [2, 0]]
             img = _jitter(img, rng)
-        imgs.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        imgs.append(img)
         boxes.append(b)
-        classes.append(s.classes.astype(np.float32)[:, None])
+        classes.append(s.classes)
         ignores.append(ig)
-    x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2)  # NHWC memory = channels-last
+    return stack_batch(imgs, boxes, classes, ignores)
+
+
+def stack_batch(images_bgr: Sequence[np.ndarray], boxes: Sequence[np.ndarray],
+                classes: Sequence[np.ndarray], ignores: Sequence[np.ndarray]) -> dict[str, Any]:
+    """The batch dict of :func:`make_batch` from decoded, augmented BGR images and their
+    targets: images RGB 0..1 (channels-last memory), targets padded to the most boxes."""
+    import torch
+
+    rgb = [cv2.cvtColor(i, cv2.COLOR_BGR2RGB) for i in images_bgr]
+    x = torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2)  # NHWC memory = channels-last
     gb, gv = _pad(boxes, 4)
-    gc, _ = _pad(classes, 1)
+    gc, _ = _pad([c.astype(np.float32)[:, None] for c in classes], 1)
     ib, iv = _pad(ignores, 4)
     return {"images": x.float().mul_(1.0 / 255.0), "gt_boxes": torch.from_numpy(gb),
             "gt_cls": torch.from_numpy(gc[..., 0]).long(), "gt_valid": torch.from_numpy(gv),
