@@ -26,6 +26,7 @@ from simulators.device import SimDeviceSpec
 from simulators.hesai_xt32 import HesaiXt32Sim, Xt32SimOptions
 from simulators.runner import parse_scenario
 from simulators.world import World, attitude_matrix
+from tests.test_late_strategy import SCENARIO as LATE_SCENARIO
 
 pytestmark = pytest.mark.skipif(not DEFAULT_EARLY_MODEL.is_file(),
                                 reason="the shipped early model is not in this checkout")
@@ -35,19 +36,8 @@ CAM_MOUNT = Mount(x=2.2, z=-3.2)
 IR_MOUNT = Mount(x=2.2, y=0.3, z=-3.2)
 FX, W, H = 500.0, 640, 480
 TFX, TW, TH = 560.0, 640, 512
-SCENARIO = {
-    "origin": {"lat": 54.0, "lon": 10.0},
-    "own_ship": {"speed_mps": 0.0, "heading_deg": 0.0},
-    "water": {"wave_height_m": 0.0},
-    "targets": [
-        {"id": "boat", "class": "motor_boat", "position": {"north": 35.0, "east": -6.0},
-         "course_deg": 70.0},
-        {"id": "yacht", "class": "sailing_boat", "position": {"north": 60.0, "east": 12.0},
-         "course_deg": 200.0},
-        {"id": "ship", "class": "ship", "position": {"north": 95.0, "east": -20.0},
-         "course_deg": 100.0, "size": {"length": 40.0, "width": 7.0, "height": 12.0}},
-    ],
-}
+# the late strategy test's world: a boat at 35 m, a yacht at 60 m, a 40 m ship at 97 m
+SCENARIO = LATE_SCENARIO
 
 
 @pytest.fixture(scope="module")
@@ -171,6 +161,8 @@ def test_without_the_lidar_the_boxes_are_placed_by_the_camera(scene) -> None:
     assert all(d.source == "camera" for d in dets)
     hits = found(scene, dets, 0.15)
     assert {0, 1} <= set(hits), [d.position for d in dets]
+    # nothing false: every camera-only report lies near a true target (within its range error)
+    assert len(dets) == len(hits), [d.position for d in dets]
 
 
 def test_a_frozen_thermal_stream_is_blanked_and_counted_then_thaws(scene) -> None:
