@@ -8,6 +8,7 @@ as float32 numpy arrays. Bearings and headings are radians clockwise from north.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -249,7 +250,14 @@ DetectionSource = Literal["lidar", "fused", "camera"]
 
 @dataclass(frozen=True)
 class Target:
-    """A tracked obstacle placed in WGS84, ready for the sinks."""
+    """A tracked obstacle placed in WGS84, ready for the sinks.
+
+    ``t_ns`` is the instant the position describes (the tick's time as the tracker reports
+    it; a sink moves it to its send instant with :func:`edge.target_motion.at`);
+    ``seen_t_ns`` the time of the latest measurement that updated the track, so
+    ``t_ns - seen_t_ns`` is how far it was dead-reckoned. Covariances are north/east,
+    (nn, ne, ee), of the filter at ``t_ns``: m^2 for the position, (m/s)^2 for the velocity.
+    """
 
     track_id: int  # stable for the life of the track
     number: int  # 0..99 for NMEA TTM/TLL
@@ -264,6 +272,88 @@ class Target:
     status: str = "T"  # T tracking, Q acquiring, L lost
     n_points: int = 0
     source: DetectionSource = "lidar"  # of its latest detection ("camera": camera-only)
+    seen_t_ns: int = 0  # latest measurement (0: not known, taken as t_ns)
+    pos_cov: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (nn, ne, ee) m^2
+    vel_cov: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (nn, ne, ee) (m/s)^2
+    length_m: float = 0.0  # extent along ``orientation_rad`` (true, from north)
+    width_m: float = 0.0
+    orientation_rad: float = 0.0
+    cpa_m: float = math.nan  # closest point of approach with own ship (nan: not known)
+    tcpa_s: float = math.nan  # time to it from ``t_ns``, negative once past
+    risk: bool = False  # CPA and TCPA within the configured limits
+    mmsi: int = 0  # of the AIS report associated with it (0: none)
+    ship_name: str = ""  # AIS static name, when associated
+    ais: AisState = ""  # "matched", "dark" (an AIS receiver runs, nothing matches), "only"
+
+    @property
+    def sigma_pos_m(self) -> float:
+        """1-sigma of the position along its worst direction."""
+        return _major_sigma(self.pos_cov)
+
+    @property
+    def sigma_vel_mps(self) -> float:
+        """1-sigma of the velocity along its worst direction."""
+        return _major_sigma(self.vel_cov)
+
+
+AisState = Literal["", "matched", "dark", "only"]
+
+
+def _major_sigma(cov: tuple[float, float, float]) -> float:
+    a, b, c = cov
+    half = 0.5 * (a + c)
+    return math.sqrt(max(half + math.sqrt(max(0.25 * (a - c) ** 2 + b * b, 0.0)), 0.0))
+
+
+@dataclass(frozen=True)
+class AisVessel:
+    """One vessel as an AIS receiver last heard it (decoded by pyais).
+
+    ``t_ns`` is when its latest position report was received (AIS carries only the UTC
+    second of the report, ``second``: 60 when not available); ``sentences`` are the raw
+    ``!AIVDM`` lines of that position report and of its latest static report, unchanged,
+    for sinks that forward AIS as received.
+    """
+
+    mmsi: int
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    sog_mps: float = math.nan  # nan: not available
+    cog_rad: float = math.nan  # true; nan: not available
+    heading_rad: float = math.nan
+    name: str = ""
+    ship_type: int = 0
+    msg_type: int = 0  # of the position report: 1/2/3 class A, 18/19 class B, 27 long range
+    nav_status: int = 15
+    second: int = 60
+    length_m: float = 0.0
+    width_m: float = 0.0
+    sentences: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class AisPicture:
+    """Every vessel one AIS receiver has heard recently: published whole, so the latest
+    picture is all a consumer needs (the bundle carries it as ``extras["ais"][sensor]``)."""
+
+    sensor: str
+    t_ns: int
+    vessels: tuple[AisVessel, ...] = ()
+    time_quality: TimeQuality = TimeQuality.HOST
+
+
+@dataclass(frozen=True, eq=False)
+class SectorRanges:
+    """Nearest obstacle around the vessel, body frame: ``ranges_m[j]`` is the nearest
+    horizontal distance from the body origin in the sector centred ``j * width_deg``
+    clockwise from the bow (inf: nothing seen out to ``max_m``), at ``t_ns``."""
+
+    t_ns: int
+    ranges_m: F64
+    width_deg: float = 5.0
+    min_m: float = 0.5
+    max_m: float = 200.0
 
 
 @dataclass(frozen=True)
@@ -274,6 +364,8 @@ class TargetReport:
     own: NavState | None
     targets: tuple[Target, ...] = field(default_factory=tuple)
     level: str = ""  # the strategy level that produced it ("mid", "late", "lidar", "camera")
+    ais: tuple[AisVessel, ...] = ()  # AIS vessels no track matched, to forward as heard
+    sectors: SectorRanges | None = None  # the LiDAR's nearest obstacle per sector
 
 
 Encoding = Literal["bgr8", "mono8", "mono16"]
@@ -412,3 +504,8 @@ def kind_of(msg: object) -> MessageKind | None:
         if kind is not None:
             return kind
     return None
+
+
+# AIS pictures ride in every bundle (the latest from each receiver): the pipeline matches
+# them with the tracks after tracking.
+register_kind(AisPicture, "bundle", name="ais")

@@ -11,6 +11,7 @@ import numpy as np
 from edge.config import Config
 from edge.geo import body_to_geodetic
 from edge.messages import Bundle, TargetReport
+from edge.occupancy import sector_ranges
 from edge.strategy import StageClock, Strategy
 from edge.tracking import GeoDetection, NearestTracker
 
@@ -30,13 +31,15 @@ class Pipeline:
         level = self.strategy.select_level(bundle, quality)
         name = self.strategy.levels[level].name
         detections = self.strategy.process(bundle, level, clock)
+        cloud = self.strategy.obstacle_cloud()
+        sectors = None if cloud is None else sector_ranges(cloud, bundle.t_ns)
         nav = bundle.nav
         # Dead reckoning keeps the targets: their range and bearing (TTM) stay right even
         # when the absolute position has drifted past what TLL may carry (``valid``).
         if nav is None or not (nav.valid or nav.mode == "dead_reckoning"):
             if detections:
                 self.ungeolocated += 1
-            return TargetReport(bundle.t_ns, nav, (), level=name)
+            return TargetReport(bundle.t_ns, nav, (), level=name, sectors=sectors)
         with clock.stage("geolocate"):
             geo: list[GeoDetection] = []
             if detections:
@@ -48,4 +51,4 @@ class Pipeline:
                        for a, o, d in zip(lat, lon, detections, strict=True)]
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)
-        return TargetReport(bundle.t_ns, nav, tuple(targets), level=name)
+        return TargetReport(bundle.t_ns, nav, tuple(targets), level=name, sectors=sectors)

@@ -9,6 +9,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from time import perf_counter
 
+import numpy as np
+
 from edge.config import StrategySpec
 from edge.messages import Bundle, Detection
 
@@ -109,6 +111,13 @@ class Strategy(ABC):
             if lv.name not in self.unavailable and lv.needs <= have:
                 return i
         return len(self.levels) - 1
+
+    def obstacle_cloud(self) -> np.ndarray | None:
+        """The obstacle points (water, own vessel and clutter removed) of the latest
+        :meth:`process` call, (N, 3) body FRD metres at the bundle's time, for the
+        autopilot's proximity sectors (:func:`edge.occupancy.sector_ranges`); None when the
+        strategy has no LiDAR points (the sectors then come from the tracks alone)."""
+        return None
 
     @abstractmethod
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
