@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+import time
 from collections import Counter
+from collections.abc import Callable
 
 from edge.channel import Latest
 from edge.config import SinkSpec
@@ -22,11 +24,18 @@ class Sink(ABC):
     enabled position source (a driver whose options declare ``ROLE = "gnss"``) is refused
     by ``edge check-config`` and ``edge run``. A ``target`` (or ``*_target``) option holding
     ``host:port`` is where the sink sends UDP; validation warns when a sensor listens there.
+
+    Every output describes the world at the instant it is sent: a sink moves each target to
+    ``self.utc_now()`` (UTC ns, read just before sending) with
+    :func:`edge.target_motion.at`, and stamps its sentence or message with that instant.
+    The daemon sets ``utc_now`` to its clock model's UTC (the host clock disciplined by PPS
+    where there is one); the default is the host clock.
     """
 
     def __init__(self, spec: SinkSpec) -> None:
         self.spec = spec
         self.counters: Counter[str] = Counter()
+        self.utc_now: Callable[[], int] = time.time_ns
 
     @abstractmethod
     async def run(self, reports: Latest[TargetReport]) -> None:
