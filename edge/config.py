@@ -166,17 +166,40 @@ class SchedulerConfig(StrictModel):
 
 
 class TrackerConfig(StrictModel):
-    gate_m: float = Field(8.0, gt=0, description="association distance")
+    """The Kalman tracker's tuning (edge/tracking.py); every constant it uses is here."""
+
+    gate_m: float = Field(8.0, gt=0, description="association: the farthest a detection may "
+                          "lie from its track's prediction, beyond the detection's own 3 sigma "
+                          "(a ceiling on the Mahalanobis gate of a coasting track)")
+    gate_chi2: float = Field(13.8, gt=0, description="association: Mahalanobis gate, squared "
+                             "(2 degrees of freedom: 13.8 keeps 99.9 % of true detections)")
     max_age_s: float = Field(3.0, gt=0, description="a track unseen this long is lost")
     confirm_hits: int = Field(2, ge=1, description="M of the M-of-N confirmation: a track goes "
                               "on the outputs after this many sightings...")
     confirm_frames: int | None = Field(None, ge=1, description="...within its first N frames "
                                        "(default M + 2); a new track that cannot make it is "
                                        "dropped unseen: clutter does not persist")
-    report_coast_s: float = Field(1.0, gt=0, description="a confirmed track unseen this long "
-                                  "is not reported again until it is seen (it is kept for "
-                                  "re-association until max_age_s)")
+    hold_hits: int = Field(5, ge=1, description="ARPA's continuity rule: a confirmed track is "
+                           "reported while seen on this many...")
+    hold_scans: int = Field(10, ge=1, le=60, description="...of its last scans (tracker "
+                            "updates); it then coasts unreported until seen or max_age_s")
     fragment_m: float = Field(8.0, ge=0, description="a new detection this near a track is part of it")
+    accel_sigma_mps2: float = Field(0.3, gt=0, description="process noise: the white "
+                                    "acceleration (1 sigma) of the constant-velocity model")
+    lidar_sigma_m: float = Field(0.7, gt=0, description="1 sigma of a LiDAR-grade detection's "
+                                 "centre (cluster centres jitter as the view changes)...")
+    size_sigma_share: float = Field(0.1, ge=0, description="...or this share of its length if "
+                                    "more: which parts of a hull the beams hit changes with "
+                                    "the view, so a ship's centre is metres uncertain")
+    init_speed_sigma_mps: float = Field(5.0, gt=0, description="1 sigma of a new track's "
+                                        "velocity (it starts at rest)")
+    huber_k: float = Field(2.5, gt=0, description="an innovation beyond this many sigmas moves "
+                           "its track as if it were this far (bounded influence: a split "
+                           "cluster cannot yank a track)")
+    settled_speed_sigma_mps: float = Field(0.5, gt=0, description="status T once the velocity's "
+                                           "1 sigma is within this; Q (acquiring) before")
+    risk_cpa_m: float = Field(100.0, ge=0, description="collision risk: CPA within this...")
+    risk_tcpa_s: float = Field(300.0, ge=0, description="...reached within this many seconds")
 
     @model_validator(mode="after")
     def _m_of_n(self) -> TrackerConfig:
@@ -213,6 +236,52 @@ class NavConfig(StrictModel):
     dead_reckoning_accel_mps2: float = Field(0.1, ge=0, description="unmodelled acceleration")
     velocity_error_mps: float = Field(0.1, ge=0, description="95 % error of the last velocity")
     horizon_s: float = Field(30.0, gt=0, description="history kept per source")
+
+
+class AisConfig(StrictModel):
+    """How AIS reports (``sensors`` with the ``ais`` driver) are associated with tracks
+    (:mod:`edge.ais_match`).
+
+    Each report is moved from its report time to the tick on its SOG/COG; its position
+    uncertainty (1 sigma) is ``sigma_m + hull_fraction * length + speed_sigma_mps * age``
+    (the antenna is somewhere on the hull, not at the track's centre; an old report has
+    drifted), added to the track's own covariance (plus ``track_sigma_m``). A pair is a
+    candidate within ``gate_chi2`` (Mahalanobis squared, 2 dof); when either moves faster
+    than ``moving_mps`` their velocities must agree too (``velocity_gate_chi2``, with
+    ``velocity_sigma_mps`` on AIS and ``track_velocity_sigma_mps`` more on the track).
+    Once matched, the MMSI stays on the track while it keeps within ``keep_chi2`` and is
+    released after failing it for ``release_s``.
+    """
+
+    sigma_m: float = Field(10.0, gt=0, description="AIS position 1-sigma at report time: "
+                           "the transponder's GNSS and where its antenna sits")
+    hull_fraction: float = Field(0.3, ge=0, description="of the vessel's AIS length added "
+                                 "to sigma_m (the antenna may be anywhere along the hull)")
+    speed_sigma_mps: float = Field(0.5, ge=0, description="growth of the position sigma per "
+                                   "second of report age (speed and course error, turns)")
+    unknown_speed_mps: float = Field(5.0, ge=0, description="growth per second when the "
+                                     "report has no speed or course")
+    velocity_sigma_mps: float = Field(0.5, gt=0, description="AIS velocity 1-sigma (SOG "
+                                      "and COG errors, per axis)")
+    track_sigma_m: float = Field(2.0, gt=0, description="added to the track's position "
+                                 "sigma (its centre against the hull's; a tracker without "
+                                 "covariance reports 0)")
+    track_velocity_sigma_mps: float = Field(1.0, gt=0, description="added to the track's "
+                                            "velocity sigma (a young track's is poor)")
+    moving_mps: float = Field(1.0, ge=0, description="velocities are gated when either "
+                              "speed is above this")
+    gate_chi2: float = Field(13.8, gt=0, description="position gate, Mahalanobis squared "
+                             "(13.8: 99.9 % for 2 dof)")
+    velocity_gate_chi2: float = Field(13.8, gt=0, description="velocity gate, Mahalanobis "
+                                      "squared")
+    keep_chi2: float = Field(40.0, gt=0, description="looser position gate a matched pair "
+                             "stays within")
+    release_s: float = Field(5.0, ge=0, description="a matched pair outside keep_chi2 (or "
+                             "out of velocity agreement) this long is released")
+    max_report_age_s: float = Field(180.0, gt=0, description="older reports are not "
+                                    "matched (still forwarded as AIS-only)")
+    picture_stale_s: float = Field(10.0, gt=0, description="a receiver whose latest picture "
+                                   "is this old is taken as gone: targets unflagged")
 
 
 class SupervisorConfig(StrictModel):
@@ -277,6 +346,7 @@ class RawConfig(StrictModel):
     nav: NavConfig = NavConfig()
     status: StatusConfig = StatusConfig()
     recording: RecordingConfig = RecordingConfig()
+    ais: AisConfig = AisConfig()
 
 
 @dataclass(frozen=True)

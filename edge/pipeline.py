@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from edge.ais_match import AisMatcher
 from edge.config import Config
 from edge.geo import body_to_geodetic
-from edge.messages import Bundle, TargetReport
+from edge.messages import Bundle, Detection, TargetReport
 from edge.occupancy import sector_ranges
 from edge.strategy import StageClock, Strategy
-from edge.tracking import GeoDetection, NearestTracker
+from edge.tracking import GeoDetection, KalmanTracker
 
 
 class Pipeline:
@@ -21,7 +22,8 @@ class Pipeline:
 
     def __init__(self, config: Config, strategy: Strategy) -> None:
         self.strategy = strategy
-        self.tracker = NearestTracker(config.raw.tracker)
+        self.tracker = KalmanTracker(config.raw.tracker)
+        self.ais = AisMatcher(config.raw.ais)  # AIS identity on the tracks (edge.ais_match)
         self.quality_levels = strategy.quality_levels
         self.ungeolocated = 0  # ticks whose detections could not be placed (no nav state)
 
@@ -47,8 +49,22 @@ class Pipeline:
                 lat, lon, _ = body_to_geodetic(pts, nav)
                 geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name,
                                     float(max(d.extent[0], d.extent[1])), d.class_prob,
-                                    source=d.source, sigma_m=d.sigma_m)
+                                    source=d.source, sigma_m=d.sigma_m,
+                                    width_m=float(min(d.extent[0], d.extent[1])),
+                                    orientation_rad=_true_axis(d, nav.heading_rad))
                        for a, o, d in zip(lat, lon, detections, strict=True)]
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)
-        return TargetReport(bundle.t_ns, nav, tuple(targets), level=name, sectors=sectors)
+        targets, ais_only = self.ais.associate(bundle.t_ns, nav, targets,
+                                               bundle.extras.get("ais", {}))
+        return TargetReport(bundle.t_ns, nav, tuple(targets), level=name, sectors=sectors,
+                            ais=tuple(ais_only))
+
+
+def _true_axis(det: Detection, heading_rad: float) -> float:
+    """A LiDAR box's long axis, true (from north); nan for a camera box (no hull seen)."""
+    if det.source == "camera" or det.extent[0] <= 0.0:
+        return float("nan")
+    axis = det.orientation_rad if det.extent[0] >= det.extent[1] else \
+        det.orientation_rad + np.pi / 2
+    return float((heading_rad + axis) % np.pi)

@@ -1,36 +1,63 @@
-"""Target bookkeeping: stable ids from frame to frame.
+"""Multi-target tracker: a constant-velocity Kalman filter per track, vectorised over tracks.
 
-This first tracker associates detections to tracks by nearest neighbour (an optimal
-assignment, gated), smooths course and speed, and keeps NMEA target numbers (00..99)
-stable for the life of a track. The multi-target tracker (Kalman filtering, CPA/TCPA)
-replaces it behind the same ``update`` call.
+Each scan (one tracker update per tick) predicts every track to the scan's time, gates the
+detections on the Mahalanobis distance of their innovation, assigns them optimally
+(``scipy.optimize.linear_sum_assignment`` on the negative log-likelihood, after the pairs
+only one way can take are set aside) and updates the matched tracks. The state is north,
+east, v_north, v_east in a tangent plane anchored near the own ship (re-anchored as it
+travels), so a track's velocity is over ground and the own ship's motion does not enter it.
+
+What the measurements are:
+
+- a LiDAR-grade detection's centre has ``lidar_sigma_m`` (or its own ``sigma_m`` if larger);
+- a camera-only one is a bearing (0.5 deg) with a range from where its box meets the sea:
+  its covariance is long along the line of sight. That range is biased, not noisy (the same
+  error frame after frame), so it moves the track's velocity only across the line of sight;
+- a sighting much shorter than the track's hull (a superstructure above a hull the beams
+  miss, a bow beside an occluder) saw part of it: its centre may lie anywhere along the
+  unseen part, so its covariance grows by that (uniform) offset along the hull's axis and
+  it barely drags the centre, while it still updates the extent.
+
+An innovation beyond ``huber_k`` sigmas moves its track as one at ``huber_k`` would (Huber's
+bounded influence); a class that never moves (``quay``) keeps zero velocity. An unmatched
+detection within a track's hull (plus ``fragment_m`` and both position errors) is a fragment
+of it (a cabin seen apart from its hull), not a new target; a camera-only one only where
+the two silhouettes' widths overlap across the line of sight.
+
+Track life: M-of-N confirmation (``confirm_hits`` of the first ``confirm_frames`` scans,
+else dropped unseen); then ARPA's continuity rule: reported while seen on ``hold_hits`` of
+its last ``hold_scans`` scans, status Q (acquiring) until the velocity's 1 sigma is within
+``settled_speed_sigma_mps``, then T; coasting unreported beyond that, and sent once as lost
+(L) when unseen for ``max_age_s``.
 """
 
 from __future__ import annotations
 
+import bisect
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from edge.config import TrackerConfig
 from edge.geo import geodetic_to_ned, ned_to_geodetic, range_bearing
 from edge.messages import NavState, Target
+from edge.target_motion import cpa_tcpa, velocity_ne
 
 _NS = 1e-9
 _BIG = 1e9
 PARTIAL_MIN_LENGTH_M = 8.0  # obstacles this long can be seen in part
 PARTIAL_SHARE = 0.6  # a detection shorter than this share of its track saw only part
-# Classes that never move: their tracks keep zero velocity. A quay seen in part slides its
-# visible centre along the face as the own ship passes; a velocity learned from that carried
-# its track off the quay at walking pace.
-STATIC_CLASSES = frozenset({"quay"})
-# A track a LiDAR-supported detection placed this recently is not moved by a camera-only one
-LIDAR_HOLD_S = 0.5
-# A camera-only detection's range is uncertain, its bearing is not: the box's centre on the
-# silhouette's within a few pixels, and the heading's error (1 sigma)
+STATIC_CLASSES = frozenset({"quay"})  # their tracks keep zero velocity
+# a camera-only detection's bearing error (1 sigma): the box's centre on the silhouette's
+# within a few pixels, and the heading's error
 CAMERA_BEARING_SIGMA_RAD = math.radians(0.5)
+REANCHOR_M = 2000.0  # the tangent plane follows the own ship in steps of this
+MOVING_MPS = 1.0  # faster than this a hull points along its course
+_SOURCES = ("lidar", "fused", "camera")
 
 
 @dataclass
@@ -45,264 +72,496 @@ class GeoDetection:
     class_prob: float = 0.0
     source: str = "lidar"  # "lidar", "fused" or "camera" (a camera box alone)
     sigma_m: float = 0.0  # 1-sigma horizontal position error (0: LiDAR-grade)
+    width_m: float = 0.0  # the box's other horizontal extent
+    orientation_rad: float = math.nan  # its long axis, true (nan: not known)
 
 
-@dataclass
-class _Track:
-    track_id: int
-    number: int
-    lat: float
-    lon: float
-    t_ns: int
-    vel_ne: np.ndarray
-    hits: int
-    n_points: int
-    class_name: str
-    length_m: float = 0.0
-    votes: dict[str, float] = field(default_factory=dict)  # class -> summed probability
-    first: list[tuple[int, float, float]] = field(default_factory=list)  # (t, lat, lon) seen
-    frames: int = 1  # tracker updates since it was born, that one included
-    source: str = "lidar"  # of the latest detection
-    sigma_m: float = 0.0  # 1-sigma position error of the latest detection (0: LiDAR-grade)
+def _inv2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses and determinants of (..., 2, 2) symmetric matrices."""
+    a, b, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 1]
+    det = a * d - b * b
+    inv = np.empty_like(m)
+    inv[..., 0, 0], inv[..., 1, 1] = d / det, a / det
+    inv[..., 0, 1] = inv[..., 1, 0] = -b / det
+    return inv, det
 
 
-class NearestTracker:
-    """Gated nearest-neighbour association; lost tracks are reported once with status L."""
+def _cov_along(u: np.ndarray, along: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """(K, 2, 2) covariances with variances ``along`` unit vectors ``u`` (K, 2), ``across``."""
+    uu = u[:, :, None] * u[:, None, :]
+    eye = np.eye(2)[None]
+    return along[:, None, None] * uu + across[:, None, None] * (eye - uu)
 
-    def __init__(self, cfg: TrackerConfig, alpha: float = 0.5, beta: float = 0.03,
-                 huber_m: float = 1.5, init_sightings: int = 10) -> None:
+
+class KalmanTracker:
+    """Tracks in WGS84 from geolocated detections; see the module docstring."""
+
+    def __init__(self, cfg: TrackerConfig) -> None:
         self.cfg = cfg
-        self.alpha, self.beta, self.huber_m = alpha, beta, huber_m
-        self.init_sightings = init_sightings
-        self._tracks: list[_Track] = []
+        self._anchor: tuple[float, float] | None = None
+        self._t_ns: int | None = None
         self._next_id = 1
+        self._classes: list[str] = []
+        self._alloc(0)
 
-    def _free_number(self) -> int:
-        used = {t.number for t in self._tracks}
-        start = self._next_id % 100
-        for k in range(100):
-            n = (start + k) % 100
-            if n not in used:
-                return n
-        return 0  # more than 100 live tracks: numbers repeat, names stay unique
+    # -- storage -------------------------------------------------------------------------------
+
+    def _alloc(self, n: int) -> None:
+        self.x = np.zeros((n, 4))
+        self.P = np.zeros((n, 4, 4))
+        self.ids = np.zeros(n, np.int64)
+        self.numbers = np.zeros(n, np.int64)
+        self.hist = np.zeros(n, np.uint64)  # bit k: seen k scans ago
+        self.frames = np.zeros(n, np.int64)
+        self.hits = np.zeros(n, np.int64)
+        self.confirmed = np.zeros(n, bool)
+        self.seen_ns = np.zeros(n, np.int64)
+        self.length = np.zeros(n)
+        self.width = np.zeros(n)
+        self.axis = np.zeros((n, 2))  # hull axis as (cos 2a, sin 2a), summed by weight
+        self.static = np.zeros(n, bool)
+        self.source = np.zeros(n, np.int8)
+        self.n_points = np.zeros(n, np.int64)
+        self.votes = np.zeros((n, len(self._classes)))
+
+    _ARRAYS = ("x", "P", "ids", "numbers", "hist", "frames", "hits", "confirmed", "seen_ns",
+               "length", "width", "axis", "static", "source", "n_points", "votes")
+
+    def _keep(self, mask: np.ndarray) -> None:
+        for name in self._ARRAYS:
+            setattr(self, name, getattr(self, name)[mask])
+
+    def _append(self, k: int) -> slice:
+        """Room for ``k`` new tracks at the end; returns their slice."""
+        n = len(self.x)
+        for name in self._ARRAYS:
+            a = getattr(self, name)
+            setattr(self, name, np.concatenate([a, np.zeros((k, *a.shape[1:]), a.dtype)]))
+        return slice(n, n + k)
+
+    def _class_index(self, name: str) -> int:
+        if name not in self._classes:
+            self._classes.append(name)
+            self.votes = np.concatenate([self.votes, np.zeros((len(self.votes), 1))], axis=1)
+        return self._classes.index(name)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    # -- frames --------------------------------------------------------------------------------
+
+    def _to_plane(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        assert self._anchor is not None
+        ned = geodetic_to_ned(lat, lon, np.zeros(len(lat)), self._anchor[0], self._anchor[1], 0.0)
+        return np.asarray(ned)[:, :2]
+
+    def _to_geodetic(self, ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        assert self._anchor is not None
+        pts = np.zeros((len(ne), 3))
+        pts[:, :2] = ne
+        la, lo, _ = ned_to_geodetic(pts, self._anchor[0], self._anchor[1], 0.0)
+        return np.asarray(la, np.float64), np.asarray(lo, np.float64)
+
+    def _anchor_at(self, own: NavState) -> np.ndarray:
+        """The own ship in the plane, moving the plane's anchor to it when it has travelled
+        ``REANCHOR_M`` (the tracks' positions carried over exactly)."""
+        if self._anchor is None:
+            self._anchor = (own.lat_deg, own.lon_deg)
+        own_ne = self._to_plane(np.array([own.lat_deg]), np.array([own.lon_deg]))[0]
+        if float(np.hypot(*own_ne)) > REANCHOR_M:
+            lat, lon = self._to_geodetic(self.x[:, :2])
+            self._anchor = (own.lat_deg, own.lon_deg)
+            if len(self.x):
+                self.x[:, :2] = self._to_plane(lat, lon)
+            own_ne = np.zeros(2)
+        return own_ne
+
+    # -- one scan ------------------------------------------------------------------------------
 
     def update(self, t_ns: int, own: NavState, detections: list[GeoDetection]) -> list[Target]:
-        """Associate this frame's detections; return confirmed and just-lost targets."""
-        lat0, lon0, alt0 = own.lat_deg, own.lon_deg, 0.0
-        det_ne = np.zeros((len(detections), 2))
-        if detections:
-            ned = geodetic_to_ned(np.array([d.lat_deg for d in detections]),
-                                  np.array([d.lon_deg for d in detections]),
-                                  np.zeros(len(detections)), lat0, lon0, alt0)
-            det_ne = np.asarray(ned)[:, :2]
-        track_ne = np.zeros((len(self._tracks), 2))
-        pred_ne = track_ne
-        if self._tracks:
-            ned = geodetic_to_ned(np.array([t.lat for t in self._tracks]),
-                                  np.array([t.lon for t in self._tracks]),
-                                  np.zeros(len(self._tracks)), lat0, lon0, alt0)
-            dt = np.array([max((t_ns - t.t_ns) * _NS, 0.0) for t in self._tracks])
-            vel = np.array([t.vel_ne for t in self._tracks])
-            track_ne = np.asarray(ned)[:, :2]
-            pred_ne = track_ne + vel * dt[:, None]
+        """One scan: predict, associate, update, start and end tracks; returns the tracks
+        on the outputs (Q/T) and those lost this scan (L, once)."""
+        own_ne = self._anchor_at(own)
+        self._predict(t_ns)
+        z, R, dets = self._measurements(detections, own_ne)
+        matched = np.zeros(len(self.x), bool)
+        used = np.zeros(len(z), bool)
+        if len(self.x) and len(z):
+            rows, cols, H = self._associate(z, R, dets)
+            if len(rows):
+                self._correct(rows, cols, z, R, H, dets, own_ne, t_ns)
+                matched[rows] = True
+                used[cols] = True
+        self.hist = (self.hist << np.uint64(1)) | matched.astype(np.uint64)
+        self.frames += 1
+        self._spawn(np.flatnonzero(~used), z, R, dets, own_ne, t_ns)
+        return self._manage(t_ns, own)
 
-        for tr in self._tracks:
-            tr.frames += 1
-        matched_det: set[int] = set()
-        if len(self._tracks) and len(detections):
-            cost = np.linalg.norm(pred_ne[:, None, :] - det_ne[None, :, :], axis=2)
-            # a camera-only detection's range is metres uncertain: its gate widens with it;
-            # and it never moves a track a LiDAR-supported
-            # detection placed moments ago (it is that obstacle's fragment, below)
-            # a track a camera-only range placed is as uncertain: a precise detection of that
-            # obstacle may lie its 3 sigma away
-            slack = self._slack(detections, det_ne)
-            track_slack = 3.0 * np.array([t.sigma_m for t in self._tracks])
-            gate = np.maximum(np.maximum(self.cfg.gate_m, slack)[None, :], track_slack[:, None])
-            cost = np.where(cost <= gate, cost, _BIG)
-            cam = np.array([d.source == "camera" for d in detections])
-            held = np.array([t.source != "camera" and (t_ns - t.t_ns) * _NS < LIDAR_HOLD_S
-                             for t in self._tracks])
-            cost[np.ix_(held, cam)] = _BIG
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] >= _BIG:
-                    continue
-                self._correct(self._tracks[r], t_ns, track_ne[r], pred_ne[r], det_ne[c],
-                              detections[c], lat0, lon0)
-                matched_det.add(int(c))
+    def _predict(self, t_ns: int) -> None:
+        dt = 0.0 if self._t_ns is None else max((t_ns - self._t_ns) * _NS, 0.0)
+        self._t_ns = t_ns if self._t_ns is None else max(self._t_ns, t_ns)
+        if dt == 0.0 or not len(self.x):
+            return
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        q = self.cfg.accel_sigma_mps2 ** 2
+        Q = np.zeros((4, 4))
+        Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
+        Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
+        Q[[2, 3], [2, 3]] = q * dt
+        self.x = self.x @ F.T
+        self.P = F @ self.P @ F.T + Q
+        self._pin_static()
 
-        # A detection near an existing track (or one started this frame) is a fragment of
-        # that obstacle (a cabin seen apart from its hull, a grazing face), not a new target:
-        # "near" is within fragment_m of the obstacle's hull, so half its length counts, and
-        # a camera-only detection's range error too (3 sigma: its range comes from where the
-        # box meets the sea, tens of metres uncertain far out) -- along its line of sight;
-        # when both are uncertain, their errors add as independent ones (root sum square).
-        # Across it a box is a whole silhouette at a sharp bearing: it is a fragment only
-        # where the two objects' widths overlap (a buoy 10 m beside a boat at 90 m is a
-        # second target, however uncertain both ranges are).
-        occupied = [*pred_ne]
-        reach = [self.cfg.fragment_m + t.length_m / 2 for t in self._tracks]
-        sigma = [t.sigma_m for t in self._tracks]
-        half = [t.length_m / 2 for t in self._tracks]
-        for i, det in enumerate(detections):
-            if i in matched_det:
-                continue
-            if occupied:
-                occ = np.array(occupied)
-                both = 3.0 * np.hypot(np.array(sigma), det.sigma_m)
-                near = np.linalg.norm(occ - det_ne[i], axis=1) < np.array(reach) + both
-                if det.source == "camera":
-                    near &= self._across(occ, det_ne[i:i + 1])[:, 0] < (
-                        np.array(half) + det.length_m / 2
-                        + self._bearing_slack(det_ne[i:i + 1])[0])
-                if np.any(near):
-                    continue
-            occupied.append(det_ne[i])
-            reach.append(self.cfg.fragment_m + det.length_m / 2)
-            sigma.append(det.sigma_m)
-            half.append(det.length_m / 2)
-            track = _Track(self._next_id, self._free_number(), det.lat_deg, det.lon_deg, t_ns,
-                           np.zeros(2), 1, det.n_points, det.class_name, det.length_m,
-                           first=[(t_ns, det.lat_deg, det.lon_deg)], source=det.source,
-                           sigma_m=det.sigma_m)
-            self._vote(track, det)
-            self._tracks.append(track)
-            self._next_id += 1
+    def _pin_static(self) -> None:
+        s = self.static
+        if s.any():
+            self.x[s, 2:] = 0.0
+            self.P[np.ix_(s, [0, 1, 2, 3], [2, 3])] = 0.0
+            self.P[np.ix_(s, [2, 3], [0, 1])] = 0.0
 
-        out: list[Target] = []
-        alive: list[_Track] = []
-        m, n = self.cfg.confirm_hits, self.cfg.window
-        for tr in self._tracks:
-            age = (t_ns - tr.t_ns) * _NS
-            confirmed = tr.hits >= m
-            if not confirmed and tr.hits + max(n - tr.frames, 0) < m:
-                continue  # M of N out of reach: clutter, never shown
-            if age > self.cfg.max_age_s:
-                if confirmed:
-                    out.append(self._target(tr, own, status="L"))
-                continue
-            alive.append(tr)
-            if confirmed and age <= self.cfg.report_coast_s:
-                out.append(self._target(tr, own, status="T", t_ns=t_ns))
-        self._tracks = alive
+    def _measurements(self, detections: list[GeoDetection], own_ne: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Detections in the plane, their covariances and their attributes as arrays."""
+        n = len(detections)
+        if n == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2, 2)), {}
+        cls_index = {c: i for i, c in enumerate(self._classes)}
+        for d in detections:  # classes new to the tracker first (rare)
+            if d.class_name not in cls_index and d.class_name != "unknown":
+                cls_index[d.class_name] = self._class_index(d.class_name)
+        cls_index["unknown"] = -1
+        src_index = {s: i for i, s in enumerate(_SOURCES)}
+        a = np.array([(d.lat_deg, d.lon_deg, d.sigma_m, d.length_m, d.width_m, d.orientation_rad,
+                       d.class_prob, d.n_points, cls_index[d.class_name],
+                       src_index.get(d.source, 0)) for d in detections], np.float64)
+        z = self._to_plane(a[:, 0], a[:, 1])
+        sigma = a[:, 2]
+        source = a[:, 9].astype(np.int8)
+        camera = source == _SOURCES.index("camera")
+        los = z - own_ne
+        rng = np.maximum(np.hypot(los[:, 0], los[:, 1]), 1e-6)
+        los = los / rng[:, None]
+        length = np.maximum(a[:, 3], 0.0)
+        floor = np.maximum(self.cfg.lidar_sigma_m, self.cfg.size_sigma_share * length)
+        along = np.maximum(sigma, floor) ** 2
+        across = np.where(camera, np.maximum(rng * math.sin(CAMERA_BEARING_SIGMA_RAD), floor)
+                          ** 2, along)
+        R = _cov_along(los, along, across)
+        dets = {
+            "sigma": np.maximum(sigma, floor), "extra": sigma, "camera": camera, "los": los,
+            "length": length, "width": np.maximum(a[:, 4], 0.0), "orient": a[:, 5],
+            "prob": np.maximum(a[:, 6], 1e-3), "n_points": a[:, 7].astype(np.int64),
+            "class": a[:, 8].astype(np.int64), "source": source,
+        }
+        return z, R, dets
+
+    def _hull_axis(self) -> np.ndarray:
+        """(T, 2) unit vectors along each track's hull (north/east), zero where unknown."""
+        v = self.x[:, 2:]
+        speed = np.hypot(v[:, 0], v[:, 1])
+        out = np.zeros_like(v)
+        fast = speed > MOVING_MPS
+        out[fast] = v[fast] / speed[fast, None]
+        w = np.hypot(self.axis[:, 0], self.axis[:, 1])
+        slow = ~fast & (w > 0)
+        ang = 0.5 * np.arctan2(self.axis[slow, 1], self.axis[slow, 0])
+        out[slow] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         return out
 
-    @staticmethod
-    def _slack(detections: list[GeoDetection], det_ne: np.ndarray) -> np.ndarray:
-        """Per detection, how far its range error may put it (3 sigma; the strategies drop
-        camera-only detections whose sigma is over 30 % of their range): 0 for LiDAR-grade
-        detections."""
-        return 3.0 * np.array([d.sigma_m for d in detections], dtype=np.float64)
+    def _partial_cov(self, tr: np.ndarray, di: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """(K, 2, 2) extra covariance of sightings ``di`` that saw part of track ``tr``'s
+        hull: the unseen length's uniform offset along the hull (both ways if the axis is
+        not known)."""
+        lt, ld = self.length[tr], length[di]
+        part = (lt > PARTIAL_MIN_LENGTH_M) & (ld < PARTIAL_SHARE * lt)
+        var = np.where(part, ((lt - ld) / 2.0) ** 2 / 3.0, 0.0)
+        axis = self._hull_axis()[tr]
+        known = np.hypot(axis[:, 0], axis[:, 1]) > 0
+        return _cov_along(np.where(known[:, None], axis, [1.0, 0.0]), var,
+                          np.where(known, 0.0, var))
 
-    @staticmethod
-    def _across(points_ne: np.ndarray, det_ne: np.ndarray) -> np.ndarray:
-        """(points, dets): how far each point lies across each detection's line of sight
-        (from the own ship, the origin of these north/east coordinates)."""
-        r = np.linalg.norm(det_ne, axis=1)
-        normal = np.stack([-det_ne[:, 1], det_ne[:, 0]], axis=1) / np.maximum(r, 1e-9)[:, None]
-        diff = points_ne[:, None, :] - det_ne[None, :, :]
-        return np.abs(np.einsum("pdk,dk->pd", diff, normal))
+    def _associate(self, z: np.ndarray, R: np.ndarray, dets: dict[str, np.ndarray]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Optimal gated assignment: (track rows, detection cols, their 2x2 innovation
+        covariances)."""
+        cfg = self.cfg
+        pred = self.x[:, :2]
+        track_sig = np.sqrt(np.maximum(self.P[:, 0, 0], self.P[:, 1, 1]))
+        # candidates from a k-d tree at each track's widest reach, then each pair's own
+        ball = (cfg.gate_m + 3.0 * np.hypot(dets["sigma"].max(), track_sig)
+                + np.maximum(self.length - dets["length"].min(), 0.0) / 2.0)
+        tr, di = _pairs(pred, z, ball)
+        if len(tr):
+            y = z[di] - pred[tr]
+            reach = (cfg.gate_m + 3.0 * np.hypot(dets["sigma"][di], track_sig[tr])
+                     + np.maximum(self.length[tr] - dets["length"][di], 0.0) / 2.0)
+            ok = np.hypot(y[:, 0], y[:, 1]) <= reach
+            tr, di = tr[ok], di[ok]
+        if not len(tr):
+            return tr, di, np.zeros((0, 2, 2))
+        S = self.P[tr][:, :2, :2] + R[di] + self._partial_cov(tr, di, dets["length"])
+        Sinv, det = _inv2(S)
+        y = z[di] - pred[tr]
+        d2 = np.einsum("ki,kij,kj->k", y, Sinv, y)
+        ok = d2 <= cfg.gate_chi2
+        tr, di, S, d2, det = tr[ok], di[ok], S[ok], d2[ok], det[ok]
+        if not len(tr):
+            return tr, di, S
+        cost = d2 + np.log(det)
+        # pairs that no other pair competes with need no solver
+        rows_n = np.bincount(tr, minlength=len(self.x))
+        cols_n = np.bincount(di, minlength=len(z))
+        lone = (rows_n[tr] == 1) & (cols_n[di] == 1)
+        pick = list(np.flatnonzero(lone))
+        rest = np.flatnonzero(~lone)
+        if len(rest):
+            ur, rr = np.unique(tr[rest], return_inverse=True)
+            uc, cc = np.unique(di[rest], return_inverse=True)
+            m = np.full((len(ur), len(uc)), _BIG)
+            m[rr, cc] = cost[rest] - cost[rest].min() + 1.0  # positive, finite
+            index = np.full((len(ur), len(uc)), -1)
+            index[rr, cc] = rest
+            a, b = linear_sum_assignment(m)
+            good = m[a, b] < _BIG
+            pick += list(index[a[good], b[good]])
+        sel = np.array(sorted(pick), dtype=np.int64)
+        return tr[sel], di[sel], S[sel]
 
-    @staticmethod
-    def _bearing_slack(det_ne: np.ndarray) -> np.ndarray:
-        """3 sigma of a camera-only detection's position across its line of sight."""
-        return 3.0 * np.linalg.norm(det_ne, axis=1) * math.sin(CAMERA_BEARING_SIGMA_RAD)
+    def _correct(self, rows: np.ndarray, cols: np.ndarray, z: np.ndarray, R: np.ndarray,
+                 S: np.ndarray, dets: dict[str, np.ndarray], own_ne: np.ndarray,
+                 t_ns: int) -> None:
+        """Kalman update of the matched tracks (Joseph form: the gain is not always the
+        optimal one, see the camera rule in the module docstring)."""
+        cfg = self.cfg
+        P = self.P[rows]
+        y = z[cols] - self.x[rows, :2]
+        Sinv, _ = _inv2(S)
+        K = P[:, :, :2] @ Sinv  # (K, 4, 2)
+        cam = dets["camera"][cols]
+        if cam.any():  # a camera-only range says nothing of the motion along its sight line
+            n = np.stack([-dets["los"][cols, 1], dets["los"][cols, 0]], axis=1)
+            proj = n[:, :, None] * n[:, None, :]
+            K[cam, 2:, :] = proj[cam] @ K[cam, 2:, :]
+        d = np.sqrt(np.einsum("ki,kij,kj->k", y, Sinv, y))
+        scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
+        self.x[rows] += np.einsum("kij,kj->ki", K, y * scale[:, None])
+        IKH = np.broadcast_to(np.eye(4), P.shape).copy()
+        IKH[:, :, :2] -= K
+        Rm = S - P[:, :2, :2]  # the measurement's covariance, partial sightings included
+        self.P[rows] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
+        self._absorb(rows, cols, dets, t_ns)
+        self._pin_static()
 
-    def _correct(self, tr: _Track, t_ns: int, prev: np.ndarray, pred: np.ndarray,
-                 ne: np.ndarray, det: GeoDetection, lat0: float, lon0: float) -> None:
-        """Alpha-beta filter: cluster centres jitter by a metre between frames (a sail seen,
-        then a hull), so position and velocity are smoothed rather than differentiated.
+    def _absorb(self, rows: np.ndarray, cols: np.ndarray, dets: dict[str, np.ndarray],
+                t_ns: int) -> None:
+        """What a matched detection gives its track besides the position: extent, class,
+        source."""
+        self.hits[rows] += 1
+        self.seen_ns[rows] = t_ns
+        ld, wd = dets["length"][cols], dets["width"][cols]
+        # a whole view is quickly believed, a partial one shrinks the hull slowly
+        self.length[rows] += np.where(ld > self.length[rows], 0.5, 0.05) * (ld - self.length[rows])
+        self.width[rows] += np.where(wd > self.width[rows], 0.5, 0.05) * (wd - self.width[rows])
+        o = dets["orient"][cols]
+        known = np.isfinite(o)
+        if known.any():
+            r, oo = rows[known], o[known]
+            self.axis[r] = 0.8 * self.axis[r] + 0.2 * np.stack([np.cos(2 * oo), np.sin(2 * oo)], 1)
+        self._took(rows, cols, dets)
 
-        ``prev`` and ``pred`` are the track's last and predicted positions, ``ne`` the
-        detection, all north/east from own ship.
-        """
-        dt = (t_ns - tr.t_ns) * _NS
-        resid = ne - pred
-        norm = float(np.hypot(*resid))
-        if tr.sigma_m > 3.0 * max(det.sigma_m, self.huber_m) and norm <= 3.0 * tr.sigma_m:
-            # a track only a camera's range placed, seen by a detection far more precise
-            # (the LiDAR has reached it): that detection is where it is; its velocity, drawn
-            # from uncertain ranges, is not fed the jump
-            self._take_over(tr, t_ns, ne, det, lat0, lon0)
+    def _took(self, rows: np.ndarray, cols: np.ndarray, dets: dict[str, np.ndarray]) -> None:
+        """Source, size and the class vote: the track's class is the one with the most
+        probability over its sightings, so a frame that sees only a sail or only a hull
+        does not flip it."""
+        self.source[rows] = dets["source"][cols]
+        self.n_points[rows] = dets["n_points"][cols]
+        c = dets["class"][cols]
+        voted = c >= 0
+        if voted.any():
+            np.add.at(self.votes, (rows[voted], c[voted]), dets["prob"][cols[voted]])
+            static = np.array([name in STATIC_CLASSES for name in self._classes], bool)
+            self.static[rows] = static[np.argmax(self.votes[rows], axis=1)] & \
+                (self.votes[rows].max(axis=1) > 0)
+
+    def _spawn(self, free: np.ndarray, z: np.ndarray, R: np.ndarray,
+               dets: dict[str, np.ndarray], own_ne: np.ndarray, t_ns: int) -> None:
+        """New tracks from the detections no track took, fragments of a track (or of a
+        track started from an earlier detection this scan) excepted."""
+        if not len(free):
             return
-        huber = max(self.huber_m, det.sigma_m)
-        if norm > huber:  # bounded influence: one split cluster cannot yank a track
-            resid = resid * (huber / norm)
-        # A detection much shorter than the obstacle it belongs to saw part of it (a
-        # superstructure above a hull the beams miss, a bow beside an occluder): its centre is
-        # not the obstacle's, so it moves the track in proportion to how much of it it saw.
-        if tr.length_m > PARTIAL_MIN_LENGTH_M and det.length_m < PARTIAL_SHARE * tr.length_m:
-            resid = resid * (max(det.length_m, 0.0) / tr.length_m)
-        est = pred + self.alpha * resid
-        if len(tr.first) < self.init_sightings:
-            tr.first.append((t_ns, det.lat_deg, det.lon_deg))
-        if dt > 0:
-            if tr.hits == 1:  # the second sighting gives the first velocity
-                tr.vel_ne = (ne - prev) / dt * 0.5
-            elif len(tr.first) > 2 and tr.hits < self.init_sightings:
-                tr.vel_ne = self._initial_velocity(tr, lat0, lon0)
-            else:
-                tr.vel_ne = tr.vel_ne + self.beta * resid / dt
-        la, lo, _ = ned_to_geodetic(np.array([[est[0], est[1], 0.0]]), lat0, lon0, 0.0)
-        tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
-        self._took(tr, det)
+        cfg = self.cfg
+        zf = z[free]
+        sig_f = dets["extra"][free]  # fragment_m is the margin of LiDAR-grade positions
+        half_f = dets["length"][free] / 2.0
+        cam_f = dets["camera"][free]
+        if len(self.x):
+            near = self._fragment_of(self.x[:, :2], self._extra_sigma(), self.length / 2.0,
+                                     zf, sig_f, half_f, cam_f, own_ne)
+            keep = ~near.any(axis=0)
+            free, zf, sig_f, half_f, cam_f = (free[keep], zf[keep], sig_f[keep], half_f[keep],
+                                              cam_f[keep])
+        if not len(free):
+            return
+        among = self._fragment_of(zf, sig_f, half_f, zf, sig_f, half_f, cam_f, own_ne)
+        among = np.triu(among, 1)  # [i, j]: j is a fragment of the earlier i
+        accept = np.ones(len(free), bool)
+        for j in np.flatnonzero(among.any(axis=0)):
+            accept[j] = not (among[:j, j] & accept[:j]).any()
+        free = free[accept]
+        k = len(free)
+        s = self._append(k)
+        self.x[s, :2] = z[free]
+        self.P[s, :2, :2] = R[free]
+        self.P[s, 2, 2] = self.P[s, 3, 3] = cfg.init_speed_sigma_mps ** 2
+        self.ids[s] = np.arange(self._next_id, self._next_id + k)
+        self.numbers[s] = self._free_numbers(s.start, self.ids[s])
+        self._next_id += k
+        self.hist[s] = 1
+        self.frames[s] = 1
+        self.hits[s] = 1
+        self.seen_ns[s] = t_ns
+        self.length[s] = dets["length"][free]
+        self.width[s] = dets["width"][free]
+        o = dets["orient"][free]
+        self.axis[s] = np.where(np.isfinite(o)[:, None],
+                                np.stack([np.cos(2 * o), np.sin(2 * o)], 1), 0.0)
+        self._took(np.arange(s.start, s.stop), free, dets)
+        self._pin_static()
 
-    def _take_over(self, tr: _Track, t_ns: int, ne: np.ndarray, det: GeoDetection,
-                   lat0: float, lon0: float) -> None:
-        la, lo, _ = ned_to_geodetic(np.array([[ne[0], ne[1], 0.0]]), lat0, lon0, 0.0)
-        tr.lat, tr.lon, tr.t_ns = float(la[0]), float(lo[0]), t_ns
-        tr.first = [(t_ns, det.lat_deg, det.lon_deg)]  # its motion learnt afresh from here
-        self._took(tr, det)
+    def _extra_sigma(self) -> np.ndarray:
+        """Each track's position error beyond LiDAR grade (1 sigma, its worst axis)."""
+        var = np.maximum(self.P[:, 0, 0], self.P[:, 1, 1]) - self.cfg.lidar_sigma_m ** 2
+        return np.sqrt(np.maximum(var, 0.0))
 
-    def _took(self, tr: _Track, det: GeoDetection) -> None:
-        """What every matched detection gives its track besides the position."""
-        tr.hits += 1
-        tr.n_points = det.n_points
-        tr.source = det.source
-        tr.sigma_m = det.sigma_m
-        self._vote(tr, det)
-        if tr.class_name in STATIC_CLASSES:
-            tr.vel_ne = np.zeros(2)
-        tr.length_m = max(det.length_m, 0.9 * tr.length_m)  # fragments must not shrink it
+    def _fragment_of(self, centre: np.ndarray, sigma: np.ndarray, half: np.ndarray,
+                     zf: np.ndarray, sig_f: np.ndarray, half_f: np.ndarray, cam_f: np.ndarray,
+                     own_ne: np.ndarray) -> np.ndarray:
+        """[i, j]: detection j lies within object i's hull plus ``fragment_m`` and both
+        position errors (3 sigma, root sum square); for a camera-only detection also where
+        the two widths overlap across its line of sight."""
+        near = np.zeros((len(centre), len(zf)), bool)
+        ball = self.cfg.fragment_m + half + 3.0 * np.hypot(sigma, sig_f.max())
+        i, j = _pairs(centre, zf, ball)
+        if not len(i):
+            return near
+        diff = zf[j] - centre[i]
+        dist = np.hypot(diff[:, 0], diff[:, 1])
+        ok = dist < self.cfg.fragment_m + half[i] + 3.0 * np.hypot(sigma[i], sig_f[j])
+        cam = cam_f[j]
+        if cam.any():
+            los = zf[j] - own_ne
+            rng = np.maximum(np.hypot(los[:, 0], los[:, 1]), 1e-9)
+            normal = np.stack([-los[:, 1], los[:, 0]], axis=1) / rng[:, None]
+            across = np.abs(np.sum(diff * normal, axis=1))
+            slack = 3.0 * rng * math.sin(CAMERA_BEARING_SIGMA_RAD)
+            ok &= ~cam | (across < half[i] + half_f[j] + slack)
+        near[i[ok], j[ok]] = True
+        return near
 
-    @staticmethod
-    def _initial_velocity(tr: _Track, lat0: float, lon0: float) -> np.ndarray:
-        """Least-squares velocity over a young track's sightings (growing memory): a small
-        beta would take seconds to learn a ship's speed, and the track lags it meanwhile."""
-        t = np.array([f[0] for f in tr.first], np.float64) * _NS
-        ned = np.asarray(geodetic_to_ned(np.array([f[1] for f in tr.first]),
-                                         np.array([f[2] for f in tr.first]),
-                                         np.zeros(len(tr.first)), lat0, lon0, 0.0))[:, :2]
-        tc = t - t.mean()
-        return np.asarray((tc @ (ned - ned.mean(axis=0))) / (tc @ tc))
+    def _free_numbers(self, start: int, ids: np.ndarray) -> list[int]:
+        """NMEA target numbers (00..99) for new tracks, each from its id on, skipping those
+        in use; past 100 live tracks numbers repeat (names stay unique)."""
+        free = sorted(set(range(100)) - set(self.numbers[:start].tolist()))
+        out = []
+        for tid in ids.tolist():
+            if not free:
+                out.append(tid % 100)
+                continue
+            k = bisect.bisect_left(free, tid % 100) % len(free)
+            out.append(free.pop(k))
+        return out
 
-    @staticmethod
-    def _vote(tr: _Track, det: GeoDetection) -> None:
-        """The track's class is the one with the most probability over its sightings, so a
-        frame that sees only a sail or only a hull does not flip it."""
-        if det.class_name != "unknown":
-            tr.votes[det.class_name] = tr.votes.get(det.class_name, 0.0) + max(det.class_prob,
-                                                                                1e-3)
-            tr.class_name = max(tr.votes, key=tr.votes.__getitem__)
+    # -- track life and outputs ----------------------------------------------------------------
 
-    def _target(self, tr: _Track, own: NavState, status: str, t_ns: int | None = None
-                ) -> Target:
-        """The track as a target; one not seen this frame is dead-reckoned to ``t_ns``."""
-        lat, lon, t = tr.lat, tr.lon, tr.t_ns
-        if t_ns is not None and t_ns > tr.t_ns:
-            dt = (t_ns - tr.t_ns) * _NS
-            ned = np.array([[tr.vel_ne[0] * dt, tr.vel_ne[1] * dt, 0.0]])
-            la, lo, _ = ned_to_geodetic(ned, tr.lat, tr.lon, 0.0)
-            lat, lon, t = float(la[0]), float(lo[0]), t_ns
+    def _manage(self, t_ns: int, own: NavState) -> list[Target]:
+        cfg = self.cfg
+        m, n = cfg.confirm_hits, cfg.window
+        self.confirmed |= self.hits >= m
+        hopeless = ~self.confirmed & (self.hits + np.maximum(n - self.frames, 0) < m)
+        unseen = (t_ns - self.seen_ns) * _NS > cfg.max_age_s
+        lost = self.confirmed & unseen
+        window = np.minimum(self.frames, cfg.hold_scans)
+        mask = (np.left_shift(np.uint64(1), window.astype(np.uint64)) - np.uint64(1))
+        seen_in = _popcount(self.hist & mask)
+        held = self.confirmed & ~unseen & (window - seen_in <= cfg.hold_scans - cfg.hold_hits)
+        out = self._targets(np.flatnonzero(held), t_ns, own)
+        out += self._targets(np.flatnonzero(lost), t_ns, own, status="L")
+        self._keep(~(hopeless | unseen))
+        return out
+
+    def _targets(self, rows: np.ndarray, t_ns: int, own: NavState,
+                 status: str | None = None) -> list[Target]:
+        if not len(rows):
+            return []
+        cfg = self.cfg
+        lat, lon = self._to_geodetic(self.x[rows, :2])
+        v = self.x[rows, 2:]
+        P = self.P[rows]
+        own_ne = self._to_plane(np.array([own.lat_deg]), np.array([own.lon_deg]))[0]
+        rel_v = v - velocity_ne(own.sog_mps, own.cog_rad)[None, :]
+        cpa, tcpa = cpa_tcpa(self.x[rows, :2] - own_ne, rel_v)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        course = np.arctan2(v[:, 1], v[:, 0]) % (2 * math.pi)
+        vel_sig = np.sqrt(np.maximum(P[:, 2, 2], P[:, 3, 3]))
+        axis = self._hull_axis()[rows]
+        orient = np.arctan2(axis[:, 1], axis[:, 0]) % (2 * math.pi)
         rng, brg = range_bearing(own.lat_deg, own.lon_deg, lat, lon)
-        vn, ve = float(tr.vel_ne[0]), float(tr.vel_ne[1])
-        return Target(
-            track_id=tr.track_id, number=tr.number, t_ns=t, lat_deg=lat,
-            lon_deg=lon, range_m=float(rng), bearing_rad=float(brg),
-            course_rad=math.atan2(ve, vn) % (2 * math.pi), speed_mps=math.hypot(vn, ve),
-            class_name=tr.class_name, status=status, n_points=tr.n_points,
-            source=tr.source)  # type: ignore[arg-type]
+        votes = self.votes[rows]
+        names = [*self._classes, "unknown"]
+        cls = np.where(votes.max(axis=1, initial=0.0) > 0,
+                       np.argmax(votes, axis=1) if votes.shape[1] else -1, -1)
+        if status is None:
+            states = np.where(vel_sig <= cfg.settled_speed_sigma_mps, "T", "Q").tolist()
+            risk = (cpa <= cfg.risk_cpa_m) & (tcpa >= 0.0) & (tcpa <= cfg.risk_tcpa_s)
+        else:
+            states = [status] * len(rows)
+            cpa = tcpa = np.full(len(rows), math.nan)
+            risk = np.zeros(len(rows), bool)
+        cols = zip(self.ids[rows].tolist(), self.numbers[rows].tolist(), lat.tolist(),
+                   lon.tolist(), np.atleast_1d(rng).tolist(), np.atleast_1d(brg).tolist(),
+                   course.tolist(), speed.tolist(), [names[c] for c in cls.tolist()], states,
+                   self.n_points[rows].tolist(), [_SOURCES[c] for c in self.source[rows]],
+                   self.seen_ns[rows].tolist(),
+                   zip(P[:, 0, 0].tolist(), P[:, 0, 1].tolist(), P[:, 1, 1].tolist(), strict=True),
+                   zip(P[:, 2, 2].tolist(), P[:, 2, 3].tolist(), P[:, 3, 3].tolist(), strict=True),
+                   self.length[rows].tolist(), self.width[rows].tolist(), orient.tolist(),
+                   cpa.tolist(), tcpa.tolist(), risk.tolist(), strict=True)
+        return [_target(t_ns, row) for row in cols]
 
 
+_MINE = ("track_id", "number", "lat_deg", "lon_deg", "range_m", "bearing_rad", "course_rad",
+         "speed_mps", "class_name", "status", "n_points", "source", "seen_t_ns", "pos_cov",
+         "vel_cov", "length_m", "width_m", "orientation_rad", "cpa_m", "tcpa_s", "risk")
+_REST = {f.name: f.default for f in dataclasses.fields(Target)
+         if f.name not in _MINE and f.name != "t_ns"}
 
+
+def _target(t_ns: int, values: tuple) -> Target:  # type: ignore[type-arg]
+    """A Target without its frozen dataclass ``__init__`` (27 ``object.__setattr__`` calls,
+    10 us: 2 ms of a 200-track scan); the test suite checks it equals the constructor's."""
+    t = object.__new__(Target)
+    d = t.__dict__
+    d.update(_REST)
+    d["t_ns"] = t_ns
+    d.update(zip(_MINE, values, strict=True))
+    return t
+
+
+def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) with ``b[j]`` within ``radius[i]`` of ``a[i]`` (a k-d tree: the
+    dense distance matrix of 200 tracks and 300 detections costs more than the filter)."""
+    if not len(a) or not len(b):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), float(np.max(radius)),
+                                              output_type="ndarray")
+    ok = pairs["v"] <= radius[pairs["i"]]
+    return pairs["i"][ok].astype(np.int64), pairs["j"][ok].astype(np.int64)
+
+
+def _popcount(a: np.ndarray) -> np.ndarray:
+    """Set bits of each uint64 (numpy < 2 has no bitwise_count)."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(a).astype(np.int64)
+    b = a.astype(np.uint64)
+    return np.array([bin(int(v)).count("1") for v in b], np.int64)

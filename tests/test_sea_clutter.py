@@ -12,7 +12,8 @@ from edge.geo import geodetic_to_ned, ned_to_geodetic, rotation_zyx
 from edge.messages import NavState
 from edge.perception.filters import fit_sea_surface, water_mask
 from edge.perception.lidar_pipeline import sea_level
-from edge.tracking import GeoDetection, NearestTracker
+from edge.tracking import GeoDetection
+from edge.tracking import KalmanTracker as NearestTracker
 
 OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
 
@@ -104,16 +105,16 @@ def test_clutter_that_does_not_persist_never_reaches_the_feed():
 
 
 def test_a_coasting_track_is_not_reported_for_long():
-    tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=2,
-                                      report_coast_s=1.0))
+    """ARPA's continuity rule: reported while seen on 5 of its last 10 scans, then coasting
+    unreported (kept for re-association), then lost once when unseen for max_age_s."""
+    tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=2))
     for k in range(5):
         tr.update(k * 100_000_000, OWN, [_det(40.0, 0.0)])
-    # last seen at 0.4 s: reported (dead-reckoned) while unseen for up to 1 s, then silent,
-    # then lost once max_age_s has passed
+    # last seen at 0.4 s (scan 4): scans 5-9 still hold 5 of the last 10, scan 10 not
     status = ["".join(t.status for t in tr.update(k * 100_000_000, OWN, []))
               for k in range(5, 40)]
-    assert status[:10] == ["T"] * 10
-    assert status[10:30] == [""] * 20
+    assert all(s in ("Q", "T") for s in status[:5]), status
+    assert status[5:30] == [""] * 25
     assert status[30:] == ["L", "", "", "", ""]
 
 
@@ -121,16 +122,17 @@ def test_a_quay_seen_in_part_does_not_sail_away():
     """A quay face seen in part: its visible centre slides along the face as the own ship
     passes (1.5 m a frame here). Its track stays on the quay, at zero speed, when it coasts."""
     tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3,
-                                      confirm_frames=5, report_coast_s=1.0))
+                                      confirm_frames=5))
     for k in range(8):
         d = _det(60.0, -20.0 + 1.5 * k)
         d.class_name, d.class_prob, d.length_m = "quay", 0.9, 30.0
         out = tr.update(k * 100_000_000, OWN, [d])
     assert out
     assert out[0].speed_mps == 0.0
-    for k in range(8, 18):  # no longer seen: coasts in place
+    for k in range(8, 13):  # no longer seen: coasts in place (reported while 5 of 10 hold)
         out = tr.update(k * 100_000_000, OWN, [])
-    assert [t.status for t in out] == ["T"]
+    assert [t.status for t in out] == ["T"]  # a static class: its (zero) velocity is known
+    assert out[0].speed_mps == 0.0
     east = np.asarray(geodetic_to_ned(np.array([out[0].lat_deg]), np.array([out[0].lon_deg]),
                                       np.zeros(1), OWN.lat_deg, OWN.lon_deg, 0.0)).reshape(3)[1]
     assert -21.0 < east < -8.0  # on the face it was seen on, not carried 15 m along it

@@ -1,4 +1,5 @@
-"""Target numbers stay stable; lost tracks are reported once with status L."""
+"""The Kalman tracker: numbers stable, M-of-N and ARPA continuity, Q/T/L, the filter against
+filterpy's, partial sightings, camera-only measurements, fragments, class votes."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import pytest
 from edge.config import TrackerConfig
 from edge.geo import ned_to_geodetic
 from edge.messages import NavState
-from edge.tracking import GeoDetection, NearestTracker
+from edge.tracking import GeoDetection
+from edge.tracking import KalmanTracker as NearestTracker
 
 OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
 
@@ -41,7 +43,7 @@ def test_unconfirmed_tracks_are_not_reported_and_lost_once():
     assert tr.update(0, OWN, [det(30, 30)]) == []
     assert tr.update(100_000_000, OWN, [det(30, 30)]) == []
     out = tr.update(200_000_000, OWN, [det(30, 30)])
-    assert [t.status for t in out] == ["T"]
+    assert [t.status for t in out] == ["Q"]  # confirmed; its velocity not settled yet
     # a far detection starts a second track, which is not reported yet
     assert [t.number for t in tr.update(300_000_000, OWN, [det(30, 30), det(-60, 0)])] == \
         [out[0].number]
@@ -56,14 +58,18 @@ def test_lost_reported_exactly_once():
 
 def test_a_fragment_within_a_long_hull_does_not_start_a_target():
     tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1, fragment_m=3))
-    ship = det(100, 0)
-    ship.length_m = 20.0
-    tr.update(0, OWN, [ship])
+    def ship():
+        d = det(100, 0)
+        d.length_m = 20.0
+        return d
+
+    for k in range(10):  # seen whole for a second: its centre known to LiDAR grade
+        tr.update(k * 100_000_000, OWN, [ship()])
     bow = det(100, 11)  # 11 m from the centre: inside the hull's 10 m half-length + 3 m
-    out = tr.update(100_000_000, OWN, [det(100, 0), bow])
+    out = tr.update(1_000_000_000, OWN, [ship(), bow])
     assert len(out) == 1
     far = det(100, 16)
-    assert len(tr.update(200_000_000, OWN, [det(100, 0), far])) == 2
+    assert len(tr.update(1_100_000_000, OWN, [ship(), far])) == 2
 
 
 def test_the_class_is_voted_over_sightings():
@@ -77,12 +83,12 @@ def test_the_class_is_voted_over_sightings():
     assert seen == ["sailing_boat"] * 4
 
 
-def test_a_young_track_learns_a_ships_speed_within_a_second():
-    """Growing-memory start: after 1 s of jittery sightings (10 Hz, +-0.7 m) of a ship doing
-    3 m/s, the least-squares start gives its speed within 5 % and its position within 0.3 m
-    (median of 40 tracks; halving a two-point difference lags: ~0.4 m)."""
+def test_a_young_track_learns_a_ships_speed_as_least_squares_would():
+    """After 1 s of jittery sightings (10 Hz, +-0.7 m) of a ship doing 3 m/s, the filter's
+    speed is the least-squares fit's over the same sightings (the optimum for constant
+    velocity) and its position within 0.3 m (median of 40 tracks)."""
     rng = np.random.default_rng(5)
-    errors, speeds = [], []
+    errors, speeds, fits = [], [], []
     for _ in range(40):
         tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
         jitter = rng.uniform(-0.7, 0.7, (11, 2))
@@ -91,16 +97,19 @@ def test_a_young_track_learns_a_ships_speed_within_a_second():
                             [det(60 + 0.3 * k + jitter[k, 0], 20 + jitter[k, 1])])
         (target,) = out
         speeds.append(target.speed_mps)
+        fits.append(np.polyfit(np.arange(11) * 0.1, 0.3 * np.arange(11) + jitter[:, 0], 1)[0])
         n = target.range_m * math.cos(target.bearing_rad)
         e = target.range_m * math.sin(target.bearing_rad)
         errors.append(math.hypot(n - 63.0, e - 20.0))
-    assert abs(np.median(speeds) - 3.0) < 0.15, np.median(speeds)
+    assert abs(np.median(speeds) - np.median(fits)) < 0.1, (np.median(speeds), np.median(fits))
+    assert abs(np.median(speeds) - 3.0) < 0.25
     assert np.median(errors) < 0.3, np.median(errors)
 
 
 def test_a_partial_sighting_of_a_long_ship_moves_its_track_little():
     """A 30 m ship seen whole, then once only as a 6 m superstructure 4 m off its centre:
-    the track moves a fifth as far as a whole sighting at that place would move it."""
+    that centre may lie anywhere along the 24 m unseen, so the track moves under a quarter
+    as far as a whole sighting at that place moves it."""
     def run(length_m: float) -> float:
         tr = NearestTracker(TrackerConfig(gate_m=12, max_age_s=2, confirm_hits=1, fragment_m=3))
         whole = det(100, 0)
@@ -113,8 +122,8 @@ def test_a_partial_sighting_of_a_long_ship_moves_its_track_little():
         return target.range_m - 100.0
 
     full, partial = run(30.0), run(6.0)
-    assert full > 0.5  # half the residual, bounded at 1.5 m (Huber)
-    assert partial == pytest.approx(full * 6.0 / 30.0, rel=0.05)
+    assert full > 0.5
+    assert 0.0 <= partial < full / 4
 
 
 def cam_det(n, e, sigma_m):
@@ -199,3 +208,84 @@ def test_a_track_a_camera_placed_is_taken_over_by_the_lidar_when_it_reaches_it()
     for k in range(9, 13):
         out = tr.update(k * 100_000_000, OWN, [det(125, 0), det(145, 0)])
     assert len(out) == 2
+
+
+def test_the_filter_is_filterpys_kalman_filter():
+    """One LiDAR track's state and covariance scan by scan equal filterpy's KalmanFilter with
+    the same constant-velocity model (continuous white-acceleration noise) and the Joseph
+    update (the oracle: an independent, well-used implementation)."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, huber_k=1e6)
+    tr = NearestTracker(cfg)
+    rng = np.random.default_rng(2)
+    truth = np.array([80.0, -30.0])
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    kf.R = np.eye(2) * cfg.lidar_sigma_m ** 2
+    t_prev = None
+    for k in range(40):
+        t_ns = int(k * 1e8 + rng.integers(0, 2e7))  # uneven scan intervals
+        truth = truth + np.array([1.5, 2.0]) * 0.1
+        meas = truth + rng.normal(0.0, 0.5, 2)
+        out = tr.update(t_ns, OWN, [det(*meas)])
+        if t_prev is None:
+            kf.x = np.array([*meas, 0.0, 0.0])
+            kf.P = np.diag([kf.R[0, 0], kf.R[1, 1], cfg.init_speed_sigma_mps ** 2,
+                            cfg.init_speed_sigma_mps ** 2])
+        else:
+            dt = (t_ns - t_prev) * 1e-9
+            kf.F = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+            kf.Q = Q_continuous_white_noise(2, dt, cfg.accel_sigma_mps2 ** 2, block_size=2,
+                                            order_by_dim=False)
+            kf.predict()
+            kf.update(meas)
+        t_prev = t_ns
+        # the tracker's plane is anchored at the own ship (origin here): compare directly
+        assert np.allclose(tr.x[0], kf.x, atol=1e-6), (k, tr.x[0], kf.x)
+        assert np.allclose(tr.P[0], kf.P, atol=1e-9), k
+    (target,) = out
+    assert target.speed_mps == pytest.approx(2.5, abs=0.3)
+    assert target.vel_cov == pytest.approx((kf.P[2, 2], kf.P[2, 3], kf.P[3, 3]))
+
+
+def test_the_fast_target_is_the_constructors():
+    """The tracker builds Targets without the frozen dataclass's __init__ (speed): the same
+    object, field for field, and the defaults it does not set."""
+    import dataclasses
+
+    from edge.messages import Target
+
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=1))
+    (fast,) = tr.update(0, OWN, [det(50, 10)])
+    slow = Target(**{f.name: getattr(fast, f.name) for f in dataclasses.fields(Target)})
+    assert fast == slow
+    assert (fast.mmsi, fast.ship_name, fast.ais) == (0, "", "")
+    assert dataclasses.replace(fast, status="L").status == "L"
+
+
+def test_cpa_and_tcpa_of_a_crossing_target_and_its_risk_flag():
+    """A boat 40 m north and 40 m east doing 5 m/s west, own ship still: it passes 40 m
+    ahead, CPA 40 m; risk within 100 m / 300 s, none once past."""
+    cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, risk_cpa_m=100.0)
+    tr = NearestTracker(cfg)
+    for k in range(30):
+        out = tr.update(k * 100_000_000, OWN, [det(40.0, 40.0 - 0.5 * k)])
+    (target,) = out
+    assert target.cpa_m == pytest.approx(40.0, abs=1.5)
+    assert target.tcpa_s == pytest.approx((40.0 - 0.5 * 29) / 5.0, abs=0.5)
+    assert target.risk
+    for k in range(30, 120):  # it crosses ahead at k = 80
+        out = tr.update(k * 100_000_000, OWN, [det(40.0, 40.0 - 0.5 * k)])
+    (target,) = out
+    assert target.tcpa_s < 0 and not target.risk
+
+
+def test_status_is_q_while_acquiring_then_t():
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    states = []
+    for k in range(40):
+        states += [t.status for t in tr.update(k * 100_000_000, OWN, [det(60.0 + 0.3 * k, 5.0)])]
+    assert states[0] == "Q" and states[-1] == "T"
+    assert "Q" not in states[states.index("T"):]
