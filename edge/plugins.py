@@ -28,6 +28,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "drivers.mavlink",
     "drivers.pps",
     "drivers.gpsd",
+    "drivers.ais",
     "plugins.strategies.lidar",
     "plugins.strategies.late",
     "plugins.strategies.mid",
