@@ -1,0 +1,193 @@
+"""AIS vessels associated with tracks: the MMSI and name on a track, "dark" on the rest.
+
+Once per tick, after the tracker, :class:`AisMatcher` takes the latest AisPicture of every AIS
+receiver (``bundle.extras["ais"]``). An AIS position is old when it arrives and older by the
+tick (class A reports every 2-10 s under way and every 3 min at anchor, class B every 30 s),
+so each report is moved from its report time to the tick on its SOG/COG, and its uncertainty
+grows with that age: ``sigma_m + hull_fraction * length + speed_sigma * age`` (1 sigma, each
+axis). A track and a vessel are candidates when the position difference is within the
+Mahalanobis gate of the sum of both covariances, and, when either moves, the velocities agree
+within theirs. Candidates are assigned optimally (``scipy.optimize.linear_sum_assignment`` on
+the Mahalanobis costs), one MMSI to at most one track and one track to at most one MMSI.
+
+Identity is sticky: a matched pair keeps its MMSI while it stays within the looser
+``keep_chi2`` and is released only after failing it for ``release_s`` (a LiDAR track's centre
+jumps as its view of a hull changes; an AIS report may be 10 s old). A matched track carries
+``mmsi``, ``ship_name`` and ``ais="matched"``; every other track ``ais="dark"`` while a
+receiver is heard; with no fresh picture (no receiver, or it fell silent) targets pass
+unchanged. Vessels no track matched are returned for ``TargetReport.ais``, as heard.
+
+Distances are in the local level frame around the own ship (a flat plane: the gates are tens
+of metres, the ranges a few kilometres).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from edge.config import AisConfig
+from edge.geo import geodetic_to_ned
+from edge.messages import AisPicture, AisVessel, NavState, Target
+
+_NS = 1e-9
+_BIG = 1e12  # cost of a pair outside the gates (never accepted)
+
+
+@dataclass
+class _Binding:
+    mmsi: int
+    failing_since_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class Costs:
+    """Per (track, vessel): position and velocity Mahalanobis squared, and which velocity
+    terms apply (either moves and the vessel has a velocity)."""
+
+    pos: np.ndarray  # (n, m)
+    vel: np.ndarray  # (n, m); 0 where not gated
+    moving: np.ndarray  # (n, m) bool
+
+
+def _mahalanobis2(d: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """d^T S^-1 d for (..., 2) differences and symmetric S = [[a, b], [b, c]] (...)."""
+    det = a * c - b * b
+    return (c * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+
+
+def _velocity(speed: np.ndarray, course: np.ndarray) -> np.ndarray:
+    return np.stack([speed * np.cos(course), speed * np.sin(course)], axis=-1)
+
+
+class AisMatcher:
+    """Associates AIS vessels with tracks, tick after tick (state: the sticky pairs)."""
+
+    def __init__(self, config: AisConfig | None = None) -> None:
+        self.config = config or AisConfig()
+        self._bound: dict[int, _Binding] = {}  # track_id -> its MMSI
+        self.counters: dict[str, int] = {"matched": 0, "released": 0}
+
+    @property
+    def bindings(self) -> dict[int, int]:
+        """track_id -> MMSI of the current pairs."""
+        return {tid: b.mmsi for tid, b in self._bound.items()}
+
+    def associate(self, t_ns: int, nav: NavState | None, targets: Sequence[Target],
+                  pictures: Mapping[str, Any]) -> tuple[list[Target], list[AisVessel]]:
+        """(targets with their AIS identity, AIS vessels no track matched) at ``t_ns``."""
+        cfg = self.config
+        fresh = [p for p in pictures.values() if isinstance(p, AisPicture)
+                 and (t_ns - p.t_ns) * _NS <= cfg.picture_stale_s]
+        if not fresh:
+            self._bound.clear()
+            return list(targets), []
+        latest: dict[int, AisVessel] = {}
+        for pic in fresh:
+            for v in pic.vessels:
+                if v.mmsi not in latest or v.t_ns > latest[v.mmsi].t_ns:
+                    latest[v.mmsi] = v
+        vessels = sorted(latest.values(), key=lambda v: v.mmsi)
+        by_mmsi = {v.mmsi: j for j, v in enumerate(vessels)}
+        tracks = list(targets)
+        by_track = {t.track_id: i for i, t in enumerate(tracks)}
+        if not vessels or not tracks:
+            self._bound.clear()
+            return [dataclasses.replace(t, mmsi=0, ship_name="", ais="dark") for t in tracks], \
+                vessels
+        costs = self.costs(t_ns, nav, tracks, vessels)
+        age_ok = np.array([(t_ns - v.t_ns) * _NS <= cfg.max_report_age_s for v in vessels])
+        live = np.array([t.status != "L" for t in tracks])
+        vel_ok = ~costs.moving | (costs.vel <= cfg.velocity_gate_chi2)
+        gate = (costs.pos <= cfg.gate_chi2) & vel_ok & age_ok[None, :] & live[:, None]
+        keep = (costs.pos <= cfg.keep_chi2) & (~costs.moving | (costs.vel <= cfg.keep_chi2)) \
+            & age_ok[None, :]
+
+        taken_t: set[int] = set()
+        taken_v: set[int] = set()
+        for tid, b in list(self._bound.items()):
+            i, j = by_track.get(tid), by_mmsi.get(b.mmsi)
+            if i is None or j is None or j in taken_v:
+                del self._bound[tid]  # the track or the vessel is gone
+                continue
+            if keep[i, j]:
+                b.failing_since_ns = None
+            else:
+                if b.failing_since_ns is None:
+                    b.failing_since_ns = t_ns
+                if (t_ns - b.failing_since_ns) * _NS > cfg.release_s:
+                    del self._bound[tid]
+                    self.counters["released"] += 1
+                    continue
+            taken_t.add(i)
+            taken_v.add(j)
+
+        free_t = [i for i in range(len(tracks)) if i not in taken_t]
+        free_v = [j for j in range(len(vessels)) if j not in taken_v]
+        if free_t and free_v:
+            sub = gate[np.ix_(free_t, free_v)]
+            if sub.any():
+                cost = np.where(sub, (costs.pos + costs.vel)[np.ix_(free_t, free_v)], _BIG)
+                rows, cols = linear_sum_assignment(cost)
+                for r, c in zip(rows, cols, strict=True):
+                    if sub[r, c]:
+                        i, j = free_t[r], free_v[c]
+                        self._bound[tracks[i].track_id] = _Binding(vessels[j].mmsi)
+                        self.counters["matched"] += 1
+                        taken_v.add(j)
+
+        out = []
+        for t in tracks:
+            b = self._bound.get(t.track_id)
+            if b is None:
+                out.append(dataclasses.replace(t, mmsi=0, ship_name="", ais="dark"))
+            else:
+                v = vessels[by_mmsi[b.mmsi]]
+                out.append(dataclasses.replace(t, mmsi=v.mmsi, ship_name=v.name, ais="matched"))
+        only = [v for j, v in enumerate(vessels) if j not in taken_v]
+        return out, only
+
+    def costs(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
+              vessels: Sequence[AisVessel]) -> Costs:
+        """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``."""
+        cfg = self.config
+        ref = (nav.lat_deg, nav.lon_deg) if nav is not None else (tracks[0].lat_deg,
+                                                                 tracks[0].lon_deg)
+        tp = np.asarray(geodetic_to_ned(np.array([t.lat_deg for t in tracks]),
+                                        np.array([t.lon_deg for t in tracks]),
+                                        np.zeros(len(tracks)), ref[0], ref[1], 0.0))[:, :2]
+        vp = np.asarray(geodetic_to_ned(np.array([v.lat_deg for v in vessels]),
+                                        np.array([v.lon_deg for v in vessels]),
+                                        np.zeros(len(vessels)), ref[0], ref[1], 0.0))[:, :2]
+        sog = np.array([v.sog_mps for v in vessels], dtype=np.float64)
+        cog = np.array([v.cog_rad for v in vessels], dtype=np.float64)
+        known = np.isfinite(sog) & np.isfinite(cog)
+        vv = np.where(known[:, None], _velocity(np.nan_to_num(sog), np.nan_to_num(cog)), 0.0)
+        age = np.array([(t_ns - v.t_ns) * _NS for v in vessels])
+        vp = vp + vv * age[:, None]  # each report moved to the tick
+        growth = np.where(known, cfg.speed_sigma_mps, cfg.unknown_speed_mps)
+        length = np.array([v.length_m if math.isfinite(v.length_m) else 0.0 for v in vessels])
+        sigma = cfg.sigma_m + cfg.hull_fraction * length + growth * np.abs(age)
+
+        pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
+        s2 = sigma[None, :] ** 2 + cfg.track_sigma_m ** 2
+        d = tp[:, None, :] - vp[None, :, :]
+        pos = _mahalanobis2(d, pc[:, None, 0] + s2, pc[:, None, 1] + 0 * s2, pc[:, None, 2] + s2)
+
+        tv = _velocity(np.array([t.speed_mps for t in tracks], dtype=np.float64),
+                       np.array([t.course_rad for t in tracks], dtype=np.float64))
+        vc = np.array([t.vel_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
+        w2 = cfg.velocity_sigma_mps ** 2 + cfg.track_velocity_sigma_mps ** 2
+        dv = tv[:, None, :] - vv[None, :, :]
+        vel = _mahalanobis2(dv, vc[:, None, 0] + w2, vc[:, None, 1] + np.zeros(len(vessels)),
+                            vc[:, None, 2] + w2)
+        speeds = np.array([t.speed_mps for t in tracks], dtype=np.float64)
+        moving = known[None, :] & ((speeds[:, None] > cfg.moving_mps)
+                                   | (np.nan_to_num(sog)[None, :] > cfg.moving_mps))
+        return Costs(pos, np.where(moving, vel, 0.0), moving)
