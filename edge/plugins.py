@@ -47,6 +47,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "simulators.pps",
     "simulators.gpsd",
     "simulators.nmea_heading",
+    "simulators.ais_transponder",
 )
 # Comma-separated entry-point names to skip, like TOX_DISABLED_EXTERNAL_PLUGINS.
 DISABLE_ENV = "EDGE_DISABLED_PLUGINS"

@@ -128,6 +128,26 @@ DEFAULT_REFLECTIVITY = {"motor_boat": 70.0, "sailing_boat": 70.0, "ship": 15.0,
 Surface = Literal["matte", "dark", "wet"]
 
 
+class AisTransponder(_Strict):
+    """An AIS transponder on a target (``simulators.ais_transponder`` transmits for it).
+
+    The antenna (the position it reports) sits ``antenna_x`` forward of the hull centre and
+    ``antenna_y`` to starboard; the static report gives the dimensions from it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    mmsi: int = Field(ge=1, le=999_999_999)
+    name: str = Field("", max_length=20)
+    cls: Literal["A", "B"] = Field("A", alias="class", description="A: type 1 + 5; B: 18 + 24")
+    ship_type: int | None = Field(None, ge=0, le=99, description="default by target class: "
+                                  "37 pleasure craft, 36 sailing, 70 cargo")
+    nav_status: int | None = Field(None, ge=0, le=15, description="class A; default 0 (under "
+                                   "way using engine), 1 (at anchor) when still")
+    callsign: str = Field("", max_length=7)
+    antenna_x: float = 0.0
+    antenna_y: float = 0.0
+
+
 class TargetSpec(_Strict):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -142,6 +162,7 @@ class TargetSpec(_Strict):
     surface: Surface = Field("matte", description=(
         "matte: Lambertian; dark: dark paint (a fifth of the reflectivity); wet: strong "
         "only near normal incidence"))
+    ais: AisTransponder | None = Field(None, description="its AIS transponder; none: dark")
 
     @model_validator(mode="after")
     def _static_quay(self) -> TargetSpec:
@@ -222,6 +243,9 @@ class Scenario(_Strict):
         ids = [t.id for t in self.targets]
         if len(ids) != len(set(ids)):
             raise ValueError(f"target ids must be unique, got {ids}")
+        mmsis = [t.ais.mmsi for t in self.targets if t.ais is not None]
+        if len(mmsis) != len(set(mmsis)):
+            raise ValueError(f"AIS MMSIs must be unique, got {mmsis}")
         return self
 
     @model_validator(mode="after")
