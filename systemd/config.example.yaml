@@ -26,6 +26,12 @@ sensors:
     port: /dev/ttyACM1            # its USB port (or a TELEM port at SERIALn_PROTOCOL 2)
     baud: 115200
     mount: {x: 0.0, y: 0.0, z: -0.5}   # the autopilot's reference point (its IMU)
+  ais:                            # AIS receiver (dAISy, Quark-elec, a transponder's NMEA port)
+    driver: ais
+    port: /dev/ttyUSB0            # or listen: "0.0.0.0:10113" for its NMEA over UDP
+    baud: 38400                   # AIS receivers talk 38400 (IEC 61162-2)
+    expire_s: 360                 # a vessel at anchor (3 min reports) kept through one lost report
+    expire_moving_s: 90           # one under way: three class B intervals
 
 fusion: {strategy: lidar, master: lidar_bow}
 # Mid-level fusion (paper 000, M-ACF) with a stereo pair: add the cameras to `sensors:`

@@ -84,6 +84,7 @@ class Harness:
         cfg["sensors"].pop("thermal_bow", None)  # nor the thermal camera
         cfg["sensors"].pop("autopilot", None)  # the four-target boat has none (see
         # tests/test_attitude_sources.py for the attitude sources end to end)
+        cfg["sensors"].pop("ais", None)  # nor an AIS receiver (tests/test_ais_integration.py)
         cfg["sensors"]["gnss"]["listen"] = f"127.0.0.1:{self.gnss_port}"
         cfg["sensors"]["camera_bow"] = camera
         cfg["outputs"][0]["target"] = f"127.0.0.1:{self.nmea_port}"

@@ -148,6 +148,7 @@ def test_builtin_harbour_scenario() -> None:
                                                   ("nmea_gnss", "127.0.0.1:10111"),
                                                   ("camera", None),
                                                   ("camera", None),  # thermal_bow
+                                                  ("ais_transponder", "127.0.0.1:10113"),
                                                   ("mavlink_autopilot", "127.0.0.1:14550"),
                                                   ("camera", None)]  # stereo_bow
     assert specs[2].options.listen == "127.0.0.1:18080"  # type: ignore[attr-defined]

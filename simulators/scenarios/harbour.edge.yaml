@@ -47,6 +47,9 @@ sensors:
     driver: nmea_gnss
     listen: "127.0.0.1:10111"
     mount: {x: 0.0, y: 0.0, z: -3.0}
+  ais:                      # AIS receiver (dAISy / Quark-elec NMEA over UDP): vessel MMSIs and names
+    driver: ais
+    listen: "127.0.0.1:10113"
   autopilot:                # attitude (and the EKF's position) from the autopilot
     driver: mavlink
     listen: "127.0.0.1:14550"
