@@ -144,11 +144,11 @@ class AisMatcher:
 
         out = []
         for t in tracks:
-            b = self._bound.get(t.track_id)
-            if b is None:
+            pair = self._bound.get(t.track_id)
+            if pair is None:
                 out.append(dataclasses.replace(t, mmsi=0, ship_name="", ais="dark"))
             else:
-                v = vessels[by_mmsi[b.mmsi]]
+                v = vessels[by_mmsi[pair.mmsi]]
                 out.append(dataclasses.replace(t, mmsi=v.mmsi, ship_name=v.name, ais="matched"))
         only = [v for j, v in enumerate(vessels) if j not in taken_v]
         return out, only

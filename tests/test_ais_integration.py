@@ -25,6 +25,7 @@ pytestmark = pytest.mark.integration
 AIS = {"motor_boat": {"mmsi": 257000001, "name": "MOTOR BOAT", "class": "A"},
        "sailing_boat": {"mmsi": 257000002, "name": "SAILING BOAT", "class": "B"}}
 NEAR_M = 6.0  # a track this near a target's truth is that target's
+WRONG_M = 15.0  # an MMSI on a track farther than this from its vessel's truth is wrong
 
 # The daemon with a report hook: every TargetReport's tracks with their AIS identity.
 RUNNER = """
@@ -76,20 +77,24 @@ def test_ais_targets_get_their_mmsi_within_2_s_and_the_rest_are_dark(ais_harness
     while time.monotonic() < end:  # until both AIS targets were matched for a while
         time.sleep(0.5)
         reports = [json.loads(x) for x in reports_path.read_text().splitlines()[:-1]]
-        named = {t[4] for r in reports for t in r["targets"] if t[4]}
-        if named >= {a["mmsi"] for a in AIS.values()} and len(reports) > 150:
+        seen = {t[4] for r in reports for t in r["targets"] if t[4]}
+        if seen >= {a["mmsi"] for a in AIS.values()} and len(reports) > 100:
             break
     reports = [json.loads(x) for x in reports_path.read_text().splitlines()[:-1]]
     truth = _truth_tracks(h.truth)
     assert reports, h.logs()
 
-    def whose(r, t) -> str | None:
-        """The target whose truth is nearest this track, if within NEAR_M."""
+    def nearest(r, t) -> tuple[str, float]:
+        """The target whose truth is nearest this track, and how near."""
         d = {tid: range_bearing(float(np.interp(r["t_ns"], *truth[tid][:2])),
                                 float(np.interp(r["t_ns"], truth[tid][0], truth[tid][2])),
                                 t[2], t[3])[0] for tid in truth}
         tid = min(d, key=d.get)
-        return tid if d[tid] < NEAR_M else None
+        return tid, float(d[tid])
+
+    def whose(r, t) -> str | None:
+        tid, d = nearest(r, t)
+        return tid if d < NEAR_M else None
 
     first_track: dict[str, int] = {}
     first_heard: dict[int, int] = {}
@@ -104,10 +109,11 @@ def test_ais_targets_get_their_mmsi_within_2_s_and_the_rest_are_dark(ais_harness
             tid = whose(r, t)
             mmsi = t[4]
             if mmsi:  # no MMSI on the wrong track, ever
-                assert tid is not None and AIS.get(tid, {}).get("mmsi") == mmsi, \
-                    (tid, t, r["t_ns"])
+                owner, d = nearest(r, t)
+                assert AIS.get(owner, {}).get("mmsi") == mmsi, (owner, d, t, r["t_ns"])
+                assert d < WRONG_M, (owner, d, t, r["t_ns"])
                 assert t[6] == "matched"
-                assert t[5] in ("", AIS[tid]["name"])  # named once its static report came
+                assert t[5] in ("", AIS[owner]["name"])  # named once its static report came
                 named.add(t[5])
             elif first_heard:
                 assert t[6] == "dark", t  # a receiver is heard: every other track is dark

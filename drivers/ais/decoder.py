@@ -26,7 +26,7 @@ import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 from pyais.exceptions import AISBaseException, UnknownMessageException
 from pyais.messages import NMEAMessage
@@ -468,7 +468,9 @@ class AisDecoder:
         self._dirty = False
         self._last_pub_ns = now_ns
         self.counters["pictures"] += 1
-        return [self.picture(utc)]
+        # a registered kind ("ais"), routed like edge's own messages; the Message union does
+        # not list it
+        return [cast(Message, self.picture(utc))]
 
     def _utc(self, host_ns: int) -> int:
         return self.timebase.to_utc(host_ns) if self.timebase is not None else host_ns
