@@ -35,6 +35,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "plugins.strategies.early",
     "plugins.tools.bench_command",
     "plugins.sinks.nmea_udp",
+    "plugins.sinks.mavlink",
     "plugins.tools.feed_score",
     "plugins.detectors.onnx_detector",
     "plugins.detectors.thermal_hotspot",

@@ -65,6 +65,10 @@ fusion: {strategy: lidar, master: lidar_bow}
 
 outputs:
   - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
+  # ArduPilot's proximity avoidance (PRX1_TYPE 2): OBSTACLE_DISTANCE at 10 Hz on a second
+  # TELEM port (SERIAL2_PROTOCOL 2: the autopilot block above holds the USB one), or UDP
+  # (target: "192.168.1.20:14550") to a router such as mavlink-router
+  - {sink: mavlink, port: /dev/ttyAMA0, baud: 921600, max_distance_m: 200.0}
 
 # Which source feeds each quantity (default: this order for positions, INS > GNSS compass >
 # compass > IMU > course over ground for heading and attitude):

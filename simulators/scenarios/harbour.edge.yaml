@@ -74,6 +74,10 @@ outputs:
     sentences: [TTM, TLL]
     own_ship: [GGA, RMC, HDT]
     target_rate_hz: 1.0
+  - sink: mavlink           # the autopilot's proximity sectors (README "MAVLink to the autopilot")
+    target: "127.0.0.1:14551"   # 14550, a ground station's default, is where the simulated
+                                # autopilot's telemetry comes in (sensors.autopilot)
+    rate_hz: 10.0
 
 scheduler: {profile: generic_x86}
 status: {interval_s: 1.0, sensor_timeout_s: 1.0}
