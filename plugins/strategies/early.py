@@ -185,6 +185,7 @@ class EarlyStrategy(LateStrategy):
     # -- one tick -----------------------------------------------------------------------------
 
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
+        self._obstacles = None  # until lidar_frame() runs on this bundle
         level = self.levels[quality].name if 0 <= quality < len(self.levels) else "idle"
         if level == "idle" or self.builder is None or self.reference is None:
             return []

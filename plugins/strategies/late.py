@@ -330,6 +330,7 @@ class LateStrategy(LidarStrategy):
         poses): obstacle points, clusters and their LiDAR-only detections; ``obstacle`` is
         :meth:`obstacle_points` when the caller has it already."""
         if not bundle.clouds:
+            self._obstacles = None
             return LidarFrame(bundle.t_ns, np.empty((0, 3), np.float32),
                               np.empty(0, np.float32))
         xyz, intensity, keep = obstacle if obstacle is not None else \
@@ -344,7 +345,9 @@ class LateStrategy(LidarStrategy):
             ok = [i for i, d in enumerate(dets) if d.extent[:2].max() <= top]
             clusters, dets = [clusters[i] for i in ok], [dets[i] for i in ok]
         link = float(np.sqrt(3.0) * cfg.voxel_m) + 0.05
-        return LidarFrame(bundle.t_ns, xyz[keep], intensity[keep], clusters, dets, link)
+        frame = LidarFrame(bundle.t_ns, xyz[keep], intensity[keep], clusters, dets, link)
+        self._obstacles = frame.points  # the tick's obstacle_cloud(), for the proximity sectors
+        return frame
 
     # -- the camera side ----------------------------------------------------------------------
 
@@ -599,6 +602,7 @@ class LateStrategy(LidarStrategy):
     # -- one tick -----------------------------------------------------------------------------
 
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
+        self._obstacles = None  # until lidar_frame() runs on this bundle (not at "camera")
         level = self.levels[quality].name if 0 <= quality < len(self.levels) else "camera"
         taken, self._taken = self._taken, None
         if taken is not None and taken[0] is bundle:  # select_level's (the level it named)

@@ -12,7 +12,12 @@ from edge.config import StrategySpec
 from edge.hookspecs import hookimpl
 from edge.messages import F32, Bundle, Detection
 from edge.perception.classifier import ClusterClassifier
-from edge.perception.lidar_pipeline import detect_obstacles, merge_to_body
+from edge.perception.lidar_pipeline import (
+    detections_from,
+    merge_to_body,
+    obstacle_mask,
+    segment,
+)
 from edge.perception.motion import merge_to_body_at
 from edge.strategy import StageClock, Strategy
 
@@ -40,17 +45,27 @@ class LidarStrategy(Strategy):
         self.options: LidarStrategyOptions = spec.options  # type: ignore[assignment]
         self.classifier: ClusterClassifier | None = None
         self.deskew_failures = 0  # bundles whose poses could not be used
+        self._obstacles: F32 | None = None  # the latest process() call's obstacle points
         if self.options.classify:  # a broken model file stops start-up (ModelError)
             self.classifier = (ClusterClassifier(self.options.model) if self.options.model
                                else ClusterClassifier())
 
     def process(self, bundle: Bundle, quality: int, clock: StageClock) -> list[Detection]:
+        self._obstacles = None
         xyz, intensity = self._to_body(bundle, clock)
         scale = 1.0 if quality == 0 else self.options.coarse_voxel_scale
         sensor = "+".join(sorted(bundle.clouds))
-        return detect_obstacles(xyz, intensity, bundle.t_ns, sensor,
-                                self.spec.perception.lidar, self.spec.vessel, bundle.nav,
-                                clock, voxel_scale=scale, classifier=self.classifier)
+        cfg, vessel = self.spec.perception.lidar, self.spec.vessel
+        with clock.stage("filter"):  # the mask once: for the clusters and the sectors
+            keep = obstacle_mask(xyz, intensity, cfg, vessel, bundle.nav)
+            self._obstacles = xyz[keep] if bundle.clouds else None
+        clusters = segment(xyz, intensity, cfg, vessel, bundle.nav, clock, scale, keep=keep)
+        with clock.stage("measure"):
+            return detections_from(clusters, bundle.t_ns, sensor, self.classifier,
+                                   cfg.cluster.max_extent_m)
+
+    def obstacle_cloud(self) -> F32 | None:
+        return self._obstacles
 
     def _to_body(self, bundle: Bundle, clock: StageClock) -> tuple[F32, F32]:
         """The bundle's clouds in the body frame: at the bundle time ("deskew") when it has
