@@ -93,14 +93,24 @@ class AisMatcher:
             for v in pic.vessels:
                 if v.mmsi not in latest or v.t_ns > latest[v.mmsi].t_ns:
                     latest[v.mmsi] = v
-        vessels = sorted(latest.values(), key=lambda v: v.mmsi)
-        by_mmsi = {v.mmsi: j for j, v in enumerate(vessels)}
+        heard = sorted(latest.values(), key=lambda v: v.mmsi)
         tracks = list(targets)
         by_track = {t.track_id: i for i, t in enumerate(tracks)}
-        if not vessels or not tracks:
+        if not heard or not tracks:
             self._bound.clear()
             return [dataclasses.replace(t, mmsi=0, ship_name="", ais="dark") for t in tracks], \
-                vessels
+                heard
+        # AIS hears for miles, a LiDAR sees hundreds of metres: only the vessels some track
+        # could gate (or already holds) go into the cost matrices
+        bound = {b.mmsi for b in self._bound.values()}
+        reach = self.reachable(t_ns, nav, tracks, heard)
+        vessels = [v for v, r in zip(heard, reach, strict=True) if r or v.mmsi in bound]
+        far = [v for v, r in zip(heard, reach, strict=True) if not (r or v.mmsi in bound)]
+        by_mmsi = {v.mmsi: j for j, v in enumerate(vessels)}
+        if not vessels:
+            self._bound.clear()
+            return [dataclasses.replace(t, mmsi=0, ship_name="", ais="dark") for t in tracks], \
+                far
         costs = self.costs(t_ns, nav, tracks, vessels)
         age_ok = np.array([(t_ns - v.t_ns) * _NS <= cfg.max_report_age_s for v in vessels])
         live = np.array([t.status != "L" for t in tracks])
@@ -150,12 +160,14 @@ class AisMatcher:
             else:
                 v = vessels[by_mmsi[pair.mmsi]]
                 out.append(dataclasses.replace(t, mmsi=v.mmsi, ship_name=v.name, ais="matched"))
-        only = [v for j, v in enumerate(vessels) if j not in taken_v]
-        return out, only
+        only = [v for j, v in enumerate(vessels) if j not in taken_v] + far
+        return out, sorted(only, key=lambda v: v.mmsi)
 
-    def costs(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
-              vessels: Sequence[AisVessel]) -> Costs:
-        """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``."""
+    def _frame(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
+               vessels: Sequence[AisVessel]) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                      np.ndarray, np.ndarray]:
+        """Track positions, vessel positions moved to ``t_ns``, vessel velocities, whether
+        known, and the vessels' position sigmas: north/east metres around the own ship."""
         cfg = self.config
         ref = (nav.lat_deg, nav.lon_deg) if nav is not None else (tracks[0].lat_deg,
                                                                  tracks[0].lon_deg)
@@ -174,7 +186,26 @@ class AisMatcher:
         growth = np.where(known, cfg.speed_sigma_mps, cfg.unknown_speed_mps)
         length = np.array([v.length_m if math.isfinite(v.length_m) else 0.0 for v in vessels])
         sigma = cfg.sigma_m + cfg.hull_fraction * length + growth * np.abs(age)
+        return tp, vp, vv, known, sigma
 
+    def reachable(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
+                  vessels: Sequence[AisVessel]) -> np.ndarray:
+        """Per vessel: whether some track could be within the wider of the gates (a distance
+        bound: the Mahalanobis distance is at least the metres over the largest sigma)."""
+        cfg = self.config
+        tp, vp, _, _, sigma = self._frame(t_ns, nav, tracks, vessels)
+        pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
+        worst = float(np.max(pc[:, 0] + pc[:, 2])) + cfg.track_sigma_m ** 2
+        reach2 = max(cfg.gate_chi2, cfg.keep_chi2) * (sigma ** 2 + worst)
+        d2 = np.sum((tp[:, None, :] - vp[None, :, :]) ** 2, axis=-1)
+        return np.any(d2 <= reach2[None, :], axis=0)
+
+    def costs(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
+              vessels: Sequence[AisVessel]) -> Costs:
+        """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``."""
+        cfg = self.config
+        tp, vp, vv, known, sigma = self._frame(t_ns, nav, tracks, vessels)
+        sog = np.array([v.sog_mps for v in vessels], dtype=np.float64)
         pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
         s2 = sigma[None, :] ** 2 + cfg.track_sigma_m ** 2
         d = tp[:, None, :] - vp[None, :, :]
