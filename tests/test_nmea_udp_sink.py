@@ -38,7 +38,9 @@ def target(track_id: int, number: int, ned: tuple[float, float], status: str = "
 def make_sink(port: int, **opts: object) -> NmeaUdpSink:
     options = NmeaUdpOptions(target=f"127.0.0.1:{port}", target_rate_hz=20.0,
                              own_ship_rate_hz=20.0, **opts)
-    return NmeaUdpSink(SinkSpec("nmea_udp#0", "nmea_udp", options))
+    sink = NmeaUdpSink(SinkSpec("nmea_udp#0", "nmea_udp", options))
+    sink.utc_now = lambda: T  # the send instant: the reports' own time, so nothing moves
+    return sink
 
 
 class Receiver:

@@ -4,7 +4,12 @@ Sentences come back without CR LF (the transport adds it). Each one carries a ch
 with its CR LF, stays within the standard's 82 characters; target names are shortened to
 fit. Positions carry 5 decimals of minutes (about 2 cm), bearings 2 decimals of a degree,
 distances 3 decimals of a nautical mile (about 2 m). TTM uses the 15-field form with UTC,
-true bearing and course, and nautical miles and knots, which is what OpenCPN reads.
+true bearing and course, and nautical miles and knots, which is what OpenCPN reads; its
+CPA (NM) and TCPA (minutes, negative once past) come from the target (empty when not
+known). A target associated with an AIS vessel is named by its AIS ship name.
+
+Synthetic AIS (for plotters and Signal K servers that show AIS and not TTM) is encoded by
+:mod:`edge.outputs.ais`.
 """
 
 from __future__ import annotations
@@ -82,10 +87,28 @@ def _num(value: float, decimals: int) -> str:
     return f"{value:.{decimals}f}" if math.isfinite(value) else ""
 
 
+# NMEA 0183 reserves these in a field (delimiters, start characters, checksum, escapes)
+_RESERVED = frozenset("$*,!\\^~")
+
+
+def clean_text(text: str) -> str:
+    """``text`` upper case, printable ASCII without NMEA's reserved characters; AIS padding
+    (``@``) and surrounding blanks removed, runs of blanks made one."""
+    out = "".join(ch for ch in text.upper().replace("@", " ")
+                  if " " <= ch <= "~" and ch not in _RESERVED)
+    return " ".join(out.split())
+
+
 def target_name(target: Target) -> str:
-    """``CLASSNAME`` + track id, upper case, letters and digits only, at most 20 chars; a
-    camera-only target (range from where its box meets the sea, metres uncertain) is
-    ``CAM`` + that, so the plotter's operator knows what kind of fix it is."""
+    """The AIS ship name (cleaned: :func:`clean_text`, at most 20 characters) when the
+    target carries an AIS identity (``mmsi``) with a name; else ``CLASSNAME`` + track id,
+    upper case, letters and digits only, at most 20 chars; a camera-only target (range from
+    where its box meets the sea, metres uncertain) is ``CAM`` + that, so the plotter's
+    operator knows what kind of fix it is."""
+    if target.mmsi:
+        name = clean_text(target.ship_name)[:NAME_MAX].rstrip()
+        if name:
+            return name
     cls = "".join(ch for ch in target.class_name.upper() if ch.isascii() and ch.isalnum())
     if target.source == "camera":
         cls = "CAM" + cls
@@ -110,15 +133,33 @@ def _status(target: Target) -> str:
     return target.status if target.status in ("T", "Q", "L") else "T"
 
 
+def cpa_nm(target: Target) -> str:
+    """TTM field 8: the CPA in nautical miles ('' when not known)."""
+    return _short_fixed(target.cpa_m / NM, 3, 1e3)
+
+
+def tcpa_min(target: Target) -> str:
+    """TTM field 9: the time to CPA in minutes, negative once past ('' when not known)."""
+    return _short_fixed(target.tcpa_s / 60.0, 2, 1e5)
+
+
+def _short_fixed(value: float, decimals: int, limit: float) -> str:
+    if not (math.isfinite(value) and abs(value) < limit):
+        return ""
+    text = f"{value:.{decimals}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
 def ttm(target: Target, t_ns: int, talker: str = "RA") -> str:
-    """TTM, 15 fields: true bearing and course, NM and knots, name, status, UTC, auto."""
+    """TTM, 15 fields: true bearing and course, CPA and TCPA, NM and knots, name, status,
+    UTC, auto."""
     fields = [
         f"{target.number % 100:02d}",
         _num(target.range_m / NM, 3),
         _deg(target.bearing_rad, 2), "T",
         _num(target.speed_mps / KNOT, 1),
         _deg(target.course_rad, 1), "T",
-        "", "",  # CPA distance and time: OpenCPN computes its own
+        cpa_nm(target), tcpa_min(target),  # OpenCPN reads and ignores them (its own CPA)
         "N",
         "{name}",
         _status(target),
