@@ -33,9 +33,11 @@ would not bring it back (but would stop everything else the daemon still does).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import functools
 import logging
+import math
 import signal
 import time
 from collections import Counter
@@ -67,6 +69,7 @@ from edge.sink import Sink
 from edge.status import (
     SensorHealth,
     SensorState,
+    StatusWriter,
     report_targets,
     summary_line,
     write_status_file,
@@ -141,6 +144,27 @@ class Daemon:
         self._stop_requested = False
         self._built = False
         self._status_write_failed = False
+        self._writer: StatusWriter | None = None
+
+    # -- the send instant ----------------------------------------------------------------------
+
+    def utc_now(self) -> int:
+        """UTC ns now, what every sink stamps and moves its targets to: the clock model's
+        UTC of the host clock while it is usable (locked to PPS, or in holdover), else the
+        host clock; in a replay, "now" on the recording's time scale."""
+        if self.replay is not None and self.clock is None:
+            return self.replay.now_ns()
+        host = time.time_ns()
+        clock = self.clock
+        if clock is not None and getattr(clock, "usable", False):
+            return int(clock.to_utc(host))
+        return host
+
+    def risk_limits(self) -> tuple[float, float]:
+        """The tracker's collision-risk limits (CPA m, TCPA s): 100 m / 300 s without."""
+        tracker = getattr(self.config.raw, "tracker", None)
+        return (float(getattr(tracker, "risk_cpa_m", 100.0)),
+                float(getattr(tracker, "risk_tcpa_s", 300.0)))
 
     # -- construction ------------------------------------------------------------------------
 
@@ -172,6 +196,9 @@ class Daemon:
                 drv.tap = self.recorder.tap
         for sspec in cfg.outputs:
             sink: Sink = reg.sinks.get(sspec.sink).factory(sspec)
+            sink.utc_now = self.utc_now
+            if hasattr(sink, "risk_limits"):  # a sink that judges collision risk itself
+                sink.risk_limits = self.risk_limits()  # type: ignore[attr-defined]
             channel: Latest[TargetReport] = Latest()
             self.sinks[sspec.name] = (sink, channel)
             self.children[f"sink:{sspec.name}"] = Supervised(
@@ -425,6 +452,11 @@ class Daemon:
         if self.recorder is not None:  # finish the file: index and summary, fsynced
             await asyncio.get_running_loop().run_in_executor(None, self.recorder.close)
         self.state = "failed" if code else "stopped"
+        if self._writer is not None:  # the last status must not be overtaken by an older one
+            with contextlib.suppress(Exception):  # a stuck disk: the write below still tries
+                await asyncio.wait_for(self._writer.flush(), self.stop_timeout_s)
+            self._writer.close()
+            self._writer = None
         self._write(self.status())
 
     async def _settle(self) -> None:
@@ -456,18 +488,29 @@ class Daemon:
         return self.health.update({n: d.last_message_mono for n, d in self.drivers.items()},
                                   now, self._timeouts())
 
+    # A sensor flickering between ok and missing (a loaded box delivers a 10 Hz LiDAR's frame
+    # a little late) must not rebuild and write the whole status at every flip: a change is
+    # published at once, further ones at most this often (the latest state wins).
+    HEALTH_PUBLISH_MIN_S = 0.5
+
     async def _health_loop(self) -> None:
-        """Check sensor silence a few times per frame period; publish a change at once."""
+        """Check sensor silence a few times per frame period; publish a change at once (then
+        at most every ``HEALTH_PUBLISH_MIN_S``)."""
+        last = -math.inf
+        pending = False
         while True:
             timeouts = self._timeouts()
             await asyncio.sleep(max(0.01, min(timeouts.values(), default=1.0) / 4))
             if self.health is None:
                 continue
             before = dict(self.health.states)
-            if self._update_health(time.monotonic()) != before:
+            now = time.monotonic()
+            pending = self._update_health(now) != before or pending
+            if pending and now - last >= self.HEALTH_PUBLISH_MIN_S:
                 status = self.status()
                 self.notifier.status(summary_line(status))
                 self._write(status)
+                last, pending = now, False
 
     async def _status_loop(self) -> None:
         interval = self.config.raw.status.interval_s
@@ -499,9 +542,20 @@ class Daemon:
             await asyncio.sleep(interval_s / 2)
 
     def _write(self, status: dict[str, Any]) -> None:
+        """The status file, written on the status writer's thread while the loop runs."""
         path = self.config.raw.status.file
         if path is None:
             return
+        if self.state in ("running", "starting"):
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                loop = None
+            if loop is not None:
+                if self._writer is None:
+                    self._writer = StatusWriter(path)
+                self._writer.submit(status)
+                return
         try:
             write_status_file(path, status)
             self._status_write_failed = False
@@ -554,6 +608,8 @@ class Daemon:
             child = self.children.get(f"sensor:{name}")
             if child is not None:
                 sensors[name]["supervisor"] = child.snapshot()
+        utc = self.utc_now()
+        targets = report_targets(self.last_report, utc, *self.risk_limits())
         sinks = {name: {"sink": sink.spec.sink, "counters": dict(sink.counters),
                         "reports": ch.put_count, "dropped": ch.dropped,
                         "supervisor": self.children[f"sink:{name}"].snapshot()}
@@ -565,7 +621,7 @@ class Daemon:
                         "strategy": self._strategy_status()}
         return {
             "state": self.state,
-            "time_utc_ns": time.time_ns(),
+            "time_utc_ns": utc,
             "uptime_s": round(now - self._started_mono, 3),
             "master": self.config.master,
             "sensors": sensors,
@@ -574,7 +630,8 @@ class Daemon:
             "sinks": sinks,
             "nav": self._nav_status(),
             "clock": self.clock.status() if self.clock is not None else {"state": "replay"},
-            "targets": report_targets(self.last_report),
+            "targets": targets,
+            "risk": [t["id"] for t in targets if t["risk"]],
             "escalation": self.escalation,
             "counters": dict(self.counters),
             **({"recording": self.recorder.status()} if self.recorder is not None else {}),

@@ -12,6 +12,11 @@ and the messages to the same publish functions live drivers use, so the pipeline
 sinks run unchanged. Pacing follows the recorded receive times (``speed`` x real time), or
 ``speed=None`` runs as fast as possible, waiting for the pipeline after each point cloud
 so that no frame is dropped.
+
+:meth:`ReplaySource.now_ns` is "now" on the recording's time scale, for the sinks: while
+paced, the loop clock mapped through the pacing origin (recorded ns + elapsed x speed); as
+fast as possible, the receive time of the latest packet fed. So a replayed feed describes
+the recorded world at the (recorded) instant each sentence leaves.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 from collections import Counter
 from collections.abc import Awaitable, Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -240,6 +246,19 @@ class ReplaySource:
         self.counters: Counter[str] = Counter()
         self.current: Path | None = None
         self.done = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._anchor: tuple[int, float] | None = None  # (recorded ns, loop time) of pacing
+        self._last_ns: int | None = None  # receive time of the latest packet fed
+
+    def now_ns(self) -> int:
+        """The recording's "now" (ns on its receive-time scale); the host clock before the
+        first packet."""
+        if self._last_ns is None:
+            return time.time_ns()
+        if self.speed is None or self._anchor is None or self._loop is None:
+            return self._last_ns
+        rec, at = self._anchor
+        return rec + int((self._loop.time() - at) * self.speed * 1e9)
 
     def packets(self, drivers: Mapping[str, Driver]) -> Iterator[RawPacket]:
         """Every packet of every file, in order."""
@@ -277,7 +296,7 @@ class ReplaySource:
     async def run(self, drivers: Mapping[str, Driver], publishers: Mapping[str, Publish],
                   settle: Settle | None = None) -> None:
         """Replay everything, then return (after the pipeline has caught up)."""
-        loop = asyncio.get_running_loop()
+        loop = self._loop = asyncio.get_running_loop()
         decoders = self.decoders(drivers)
         c = self.counters
         anchor: tuple[int, float] | None = None  # (recorded ns, loop time) of the pacing origin
@@ -289,14 +308,14 @@ class ReplaySource:
                 continue
             if self.speed is not None:
                 if anchor is None or not 0 <= pkt.rx_ns - last_ns <= MAX_GAP_S * 1e9:
-                    anchor = (pkt.rx_ns, loop.time())
+                    anchor = self._anchor = (pkt.rx_ns, loop.time())
                 due = anchor[1] + (pkt.rx_ns - anchor[0]) / 1e9 / self.speed
                 wait = due - loop.time()
                 if wait > 0.0005:
                     await asyncio.sleep(wait)
             elif i % 256 == 0:
                 await asyncio.sleep(0)  # let sinks, the status and the pipeline run
-            last_ns = pkt.rx_ns
+            last_ns = self._last_ns = pkt.rx_ns
             c["packets"] += 1
             try:
                 msgs = decoder.feed(pkt.stream, pkt.payload, pkt.rx_ns)

@@ -12,10 +12,21 @@ The status itself is a plain dict (JSON-ready) that the daemon assembles from it
              "position", "velocity", "heading", "attitude" (the sensor feeding each),
              "heading_note", "attitude_note", "heading_disagreements": [...], the NavState},
      "targets": [{...}], "notify": {...}}
+
+Targets are shown as they are at the status's instant (``time_utc_ns``, the daemon's UTC:
+:func:`edge.outputs.fresh.at_many`), each with ``age_s``, the age of the measurement under it
+(now minus ``seen_t_ns``), its CPA/TCPA and collision-risk flag, position and velocity
+sigma, and its AIS identity (``mmsi``, ``name``, ``ais``). ``risk`` at the top level lists
+the track ids at risk.
+
+:class:`StatusWriter` writes the file off the event loop (the JSON of a full status takes
+milliseconds, tens of them on a loaded core).
 """
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import enum
 import json
 import logging
@@ -26,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.messages import Target, TargetReport
+from edge.outputs.fresh import at_many
 
 _LOG = logging.getLogger(__name__)
 
@@ -95,18 +107,38 @@ class SensorHealth:
         return [n for n, s in self.states.items() if s is SensorState.MISSING]
 
 
+def _r(value: float, digits: int) -> float:
+    return round(value, digits) if math.isfinite(value) else math.nan
+
+
 def target_dict(t: Target) -> dict[str, Any]:
-    """A target as the status file and the CLI table show it (degrees for angles)."""
+    """A target as the status file and the CLI table show it (degrees for angles); ``age_s``
+    is how old its latest measurement is at ``t_ns``."""
+    seen = t.seen_t_ns or t.t_ns
     return {"id": t.track_id, "number": t.number, "status": t.status, "class": t.class_name,
             "lat_deg": round(t.lat_deg, 7), "lon_deg": round(t.lon_deg, 7),
             "range_m": round(t.range_m, 2),
             "bearing_deg": round(math.degrees(t.bearing_rad) % 360.0, 2),
             "course_deg": round(math.degrees(t.course_rad) % 360.0, 2),
-            "speed_mps": round(t.speed_mps, 2), "points": t.n_points, "t_ns": t.t_ns}
+            "speed_mps": round(t.speed_mps, 2), "points": t.n_points, "t_ns": t.t_ns,
+            "seen_t_ns": seen, "age_s": round((t.t_ns - seen) / 1e9, 3),
+            "cpa_m": _r(t.cpa_m, 1), "tcpa_s": _r(t.tcpa_s, 1), "risk": bool(t.risk),
+            "sigma_pos_m": _r(t.sigma_pos_m, 2), "sigma_vel_mps": _r(t.sigma_vel_mps, 3),
+            "length_m": _r(t.length_m, 2), "width_m": _r(t.width_m, 2),
+            "source": t.source, "mmsi": t.mmsi, "name": t.ship_name, "ais": t.ais}
 
 
-def report_targets(report: TargetReport | None) -> list[dict[str, Any]]:
-    return [] if report is None else [target_dict(t) for t in report.targets]
+def report_targets(report: TargetReport | None, now_ns: int | None = None,
+                   cpa_limit_m: float = math.inf, tcpa_limit_s: float = math.inf
+                   ) -> list[dict[str, Any]]:
+    """The report's targets as :func:`target_dict`; with ``now_ns``, moved to that instant
+    first (as a sink sends them), CPA/TCPA and risk judged with the limits."""
+    if report is None:
+        return []
+    targets = report.targets
+    if now_ns is not None:
+        targets = tuple(at_many(targets, report.own, now_ns, cpa_limit_m, tcpa_limit_s))
+    return [target_dict(t) for t in targets]
 
 
 def summary_line(status: Mapping[str, Any]) -> str:
@@ -166,6 +198,66 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [json_safe(v) for v in obj]
     return obj
+
+
+def write_status_text(path: str | Path, text: str) -> None:
+    """Write ``text`` atomically: a temp file in the same folder, then rename."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text + "\n", encoding="utf-8")
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+class StatusWriter:
+    """Writes the status file on a thread of its own, so the event loop does not wait for
+    the JSON or the disk: at most one write in flight, and a newer status replaces one
+    still waiting (only the latest matters). The status is made JSON-safe (a copy of its
+    containers) on the loop, before it is handed over, so the drivers may go on changing
+    theirs. A failing write is logged once until one succeeds again."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="edge-status")
+        self._pending: Any = None
+        self._task: asyncio.Task[None] | None = None
+        self.failed = False
+        self.written = 0
+
+    def submit(self, status: Mapping[str, Any]) -> None:
+        """Queue ``status`` (on the event loop); returns at once."""
+        self._pending = json_safe(status)
+        if self._task is None or self._task.done():
+            self._task = asyncio.get_running_loop().create_task(self._drain(),
+                                                                name="status-writer")
+
+    async def _drain(self) -> None:
+        loop = asyncio.get_running_loop()
+        while self._pending is not None:
+            data, self._pending = self._pending, None
+            try:
+                await loop.run_in_executor(self._pool, self._write, data)
+            except Exception as err:  # noqa: BLE001 - the status must never stop the daemon
+                if not self.failed:
+                    _LOG.warning("cannot write status file %s: %s", self.path, err)
+                self.failed = True
+            else:
+                self.failed = False
+                self.written += 1
+
+    def _write(self, data: Any) -> None:
+        write_status_text(self.path, json.dumps(data, indent=2, default=_jsonable))
+
+    async def flush(self) -> None:
+        """Until the queued status is written."""
+        if self._task is not None:
+            await asyncio.shield(self._task)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
 
 def write_status_file(path: str | Path, status: Mapping[str, Any]) -> None:

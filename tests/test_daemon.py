@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import socket
@@ -475,7 +476,21 @@ def test_messages_are_routed_to_bundles_nav_and_sinks(plugin, tmp_path):
     assert st["nav"]["source"] == "gnss"
     assert st["nav"]["lat_deg"] == 59.9
     assert sorted(st["sinks"]) == ["fake_sink#0", "fake_sink#1"]
-    assert st["targets"][0]["bearing_deg"] == pytest.approx(17.19, abs=0.01)
+    # the status shows each target as it is now: range and bearing from where the own ship
+    # is (the fake nav's fix), the age of the measurement under it, CPA/TCPA and risk
+    from edge.geo import range_bearing
+
+    rng, brg = range_bearing(59.9, 10.7, 59.91, 10.71)
+    tgt = st["targets"][0]
+    assert tgt["bearing_deg"] == pytest.approx(math.degrees(brg), abs=0.01)
+    assert tgt["range_m"] == pytest.approx(rng, abs=0.01)
+    assert tgt["age_s"] >= 0.0
+    assert tgt["status"] == "T"
+    assert tgt["cpa_m"] == pytest.approx(rng, abs=0.1)  # neither moves: the CPA is now
+    assert tgt["tcpa_s"] == 0.0
+    assert tgt["risk"] is False
+    assert {"sigma_pos_m", "sigma_vel_mps", "mmsi", "name", "ais"} <= tgt.keys()
+    assert st["risk"] == []
 
 
 def test_camera_images_reach_the_bundles_beside_the_lidar_frame(plugin, tmp_path):
