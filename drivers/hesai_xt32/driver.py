@@ -2,8 +2,11 @@
 
 Decoding lives in :mod:`drivers.hesai_xt32.assembler` (``Xt32Decoder``), shared by this live
 driver, :func:`replay_pcap` and ``edge replay``; every datagram goes through ``Driver.raw``
-first so a recorder can tap it. A rotation's decode takes a few milliseconds, so it runs on
-the event loop; the 8 MiB socket buffer holds far more than the packets that arrive meanwhile.
+first so a recorder can tap it. The decoder runs on a thread of its own
+(:class:`edge.decode_worker.DecodeWorker`): a rotation's decode takes several milliseconds
+(tens on a loaded core), which on the event loop delayed every sink burst and every other
+sensor's packets behind it; the datagram callback now only taps and queues the packet, and
+the rotation is published back on the loop.
 
 With ``ptc_host`` set the driver reads the sensor's own calibration (unless a file is
 configured), configuration and status over PTC (TCP 9347) at start; any failure there is
@@ -32,6 +35,7 @@ from drivers.hesai_xt32.ptc import PTC_PORT, RETURN_MODE_CODES, read_sensor_info
 from drivers.hesai_xt32.replay_guess import guess_replay
 from edge.config import SensorSpec
 from edge.decode_guard import DecodeGuard
+from edge.decode_worker import DecodeWorker
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import PointCloud
@@ -234,6 +238,14 @@ class Xt32Driver(Driver):
         source = await self._source_filter()
         guard = self.guard
 
+        def deliver(msg: PointCloud) -> None:
+            publish(msg)
+            self.mark_published()
+
+        # every stream through one worker: the decoder sees the packets in arrival order
+        worker = DecodeWorker(self.name, lambda stream, data, rx: guard.call(
+            decoder.feed, stream, data, rx), deliver, loop, self.counters)
+
         def receiver(stream: str) -> Callable[[bytes, int, Source], None]:
             def on_datagram(data: bytes, host_rx_ns: int, src: Source) -> None:
                 if not (source.admit(data, src, host_rx_ns) if stream == "points"
@@ -249,10 +261,7 @@ class Xt32Driver(Driver):
                     self.raw(stream, data, host_rx_ns)
                 except Exception:  # a recorder's failure must not stop the sensor
                     self.counters["tap_errors"] += 1
-                messages = guard.call(decoder.feed, stream, data, host_rx_ns)
-                for msg in messages or ():
-                    publish(msg)
-                    self.mark_published()
+                worker.submit(stream, data, host_rx_ns)
             return on_datagram
 
         def fail(exc: Exception) -> None:
@@ -262,7 +271,7 @@ class Xt32Driver(Driver):
         def on_error(exc: Exception) -> None:
             fail(DriverError(f"{self.name}: UDP socket error: {exc}"))
 
-        guard.arm(fail)
+        guard.arm(lambda exc: loop.call_soon_threadsafe(fail, exc))  # from the worker
 
         def on_gps_error(exc: Exception) -> None:
             self.counters["gps_socket_errors"] += 1
@@ -272,6 +281,7 @@ class Xt32Driver(Driver):
             transport, sock, report = await open_sourced_receiver(
                 host, port, receiver("points"), on_error, rcvbuf=opts.rcvbuf_bytes)
         except OSError as err:
+            worker.close()
             raise DeviceOpenError(f"{self.name}: cannot listen on {opts.listen}: {err}") from err
         self.notes.update(listen=f"{host}:{sock.getsockname()[1]}",
                           rcvbuf_requested=report.requested, rcvbuf_granted=report.granted,
@@ -315,3 +325,4 @@ class Xt32Driver(Driver):
                 gps_transport.close()
             if ptc is not None:
                 ptc.cancel()
+            worker.close()

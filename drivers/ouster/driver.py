@@ -35,6 +35,7 @@ from drivers.ouster.protocol import ImuSample, decode_imu, imu_packet_size
 from drivers.ouster.replay_guess import guess_replay
 from edge.config import SensorSpec
 from edge.decode_guard import DecodeGuard
+from edge.decode_worker import DecodeWorker
 from edge.driver import Driver, Publish
 from edge.errors import DeviceOpenError, DriverError
 from edge.messages import ImuSample as ImuMessage
@@ -52,6 +53,7 @@ from edge.udp import (
 )
 
 _LOG = logging.getLogger(__name__)
+_FLUSH = "\0flush"  # not a stream: asks the decode worker to flush the open frame
 LIDAR_PORT = 7502
 IMU_PORT = 7503
 
@@ -285,6 +287,20 @@ class OusterDriver(Driver):
         last_lidar = [time.monotonic()]  # when the last lidar datagram came
         source = await self._source_filter(decoder)
         guard = self.guard
+        flush_asked = [False]  # a flush on silence is queued (the worker does it)
+
+        def feed(stream: str, data: bytes, rx_ns: int) -> list[Message] | None:
+            if stream == _FLUSH:
+                return decoder.flush()
+            return guard.call(decoder.feed, stream, data, rx_ns)
+
+        def deliver(message: Message) -> None:
+            publish(message)
+            self.mark_published()
+
+        # the decoder on a thread of its own (a frame's decode off the event loop); every
+        # stream and the flushes through the one worker, so it sees them in arrival order
+        worker = DecodeWorker(self.name, feed, deliver, loop, self.counters)
 
         def receiver(stream: str) -> Callable[[bytes, int, Source], None]:
             def on_datagram(data: bytes, rx_ns: int, src: Source) -> None:
@@ -292,6 +308,7 @@ class OusterDriver(Driver):
                     if not source.admit(data, src, rx_ns):
                         return
                     last_lidar[0] = time.monotonic()
+                    flush_asked[0] = False
                     if source.backlog:  # the packets that proved the sensor's address
                         for old, old_rx in source.take_backlog():
                             handle(old, old_rx)
@@ -304,10 +321,7 @@ class OusterDriver(Driver):
                     self.raw(stream, data, rx_ns)
                 except Exception:  # a recorder's failure must not stop the sensor
                     self.counters["tap_errors"] += 1
-                messages = guard.call(decoder.feed, stream, data, rx_ns)
-                for message in messages or ():
-                    publish(message)
-                    self.mark_published()
+                worker.submit(stream, data, rx_ns)
             return on_datagram
 
         def fail(exc: Exception) -> None:
@@ -317,7 +331,7 @@ class OusterDriver(Driver):
         def on_error(exc: Exception) -> None:
             fail(DriverError(f"{self.name}: UDP socket error: {exc}"))
 
-        guard.arm(fail)
+        guard.arm(lambda exc: loop.call_soon_threadsafe(fail, exc))  # from the worker
 
         transports: list[asyncio.DatagramTransport] = []
         socks: list[tuple[str, Any]] = []
@@ -345,11 +359,11 @@ class OusterDriver(Driver):
                 done, _ = await asyncio.wait({failed}, timeout=max(period / 2, 0.02))
                 if done:
                     failed.result()
-                if decoder.assembler.open and time.monotonic() - last_lidar[0] > 2 * period:
+                if decoder.assembler.open and not flush_asked[0] \
+                        and time.monotonic() - last_lidar[0] > 2 * period:
                     self.counters["flushed_on_silence"] += 1  # the sensor went quiet mid-frame
-                    for message in decoder.flush():
-                        publish(message)
-                        self.mark_published()
+                    flush_asked[0] = True
+                    worker.submit(_FLUSH, b"", 0)
                 if time.monotonic() >= next_drops:  # /proc/net/udp: once a second is plenty
                     self._read_kernel_drops(socks)
                     next_drops = time.monotonic() + 1.0
@@ -357,6 +371,7 @@ class OusterDriver(Driver):
             self._read_kernel_drops(socks)
             for transport in transports:
                 transport.close()
+            worker.close()
 
     def _read_kernel_drops(self, socks: list[tuple[str, Any]]) -> None:
         for stream, sock in socks:
