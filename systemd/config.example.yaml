@@ -64,7 +64,18 @@ fusion: {strategy: lidar, master: lidar_bow}
 #     composite: {water_k: 285.0}   # the sea temperature, if known (else per frame)
 
 outputs:
-  - {sink: nmea_udp, target: "192.168.1.255:10110", sentences: [TTM, TLL], own_ship: [GGA, RMC, HDT]}
+  # every burst describes its send instant; TTM carries CPA/TCPA (README "NMEA feed")
+  - sink: nmea_udp
+    target: "192.168.1.255:10110"
+    sentences: [TTM, TLL]
+    own_ship: [GGA, RMC, HDT]
+    target_rate_hz: 2.0
+    risk_cpa_m: null          # null: the tracker's risk_cpa_m / risk_tcpa_s
+    risk_tcpa_s: null
+    forward_ais: true         # AIS vessels no track matched, relayed as heard
+    ais_out: false            # synthetic AIS (type 18, MMSI 199500000 + track id) for AIS-only plotters
+    ais_type: 18
+    ais_static_interval_s: 30
   # ArduPilot's proximity avoidance (PRX1_TYPE 2): OBSTACLE_DISTANCE at 10 Hz on a second
   # TELEM port (SERIAL2_PROTOCOL 2: the autopilot block above holds the USB one), or UDP
   # (target: "192.168.1.20:14550") to a router such as mavlink-router
