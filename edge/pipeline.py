@@ -11,7 +11,7 @@ import numpy as np
 from edge.ais_match import AisMatcher
 from edge.config import Config
 from edge.geo import body_to_geodetic
-from edge.messages import Bundle, Detection, TargetReport
+from edge.messages import Bundle, Detection, NavState, TargetReport
 from edge.occupancy import sector_ranges
 from edge.strategy import StageClock, Strategy
 from edge.tracking import GeoDetection, KalmanTracker
@@ -43,22 +43,27 @@ class Pipeline:
                 self.ungeolocated += 1
             return TargetReport(bundle.t_ns, nav, (), level=name, sectors=sectors)
         with clock.stage("geolocate"):
-            geo: list[GeoDetection] = []
-            if detections:
-                pts = np.array([d.position for d in detections])
-                lat, lon, _ = body_to_geodetic(pts, nav)
-                geo = [GeoDetection(float(a), float(o), d.n_points, d.class_name,
-                                    float(max(d.extent[0], d.extent[1])), d.class_prob,
-                                    source=d.source, sigma_m=d.sigma_m,
-                                    width_m=float(min(d.extent[0], d.extent[1])),
-                                    orientation_rad=_true_axis(d, nav.heading_rad))
-                       for a, o, d in zip(lat, lon, detections, strict=True)]
+            geo = geolocate(detections, nav)
         with clock.stage("track"):
             targets = self.tracker.update(bundle.t_ns, nav, geo)
         targets, ais_only = self.ais.associate(bundle.t_ns, nav, targets,
                                                bundle.extras.get("ais", {}))
         return TargetReport(bundle.t_ns, nav, tuple(targets), level=name, sectors=sectors,
                             ais=tuple(ais_only))
+
+
+def geolocate(detections: list[Detection], nav: NavState) -> list[GeoDetection]:
+    """Body-frame detections placed in WGS84 with the nav state at their time."""
+    if not detections:
+        return []
+    pts = np.array([d.position for d in detections])
+    lat, lon, _ = body_to_geodetic(pts, nav)
+    return [GeoDetection(float(a), float(o), d.n_points, d.class_name,
+                         float(max(d.extent[0], d.extent[1])), d.class_prob,
+                         source=d.source, sigma_m=d.sigma_m,
+                         width_m=float(min(d.extent[0], d.extent[1])),
+                         orientation_rad=_true_axis(d, nav.heading_rad))
+            for a, o, d in zip(lat, lon, detections, strict=True)]
 
 
 def _true_axis(det: Detection, heading_rad: float) -> float:

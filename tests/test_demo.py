@@ -44,7 +44,8 @@ def test_demo_recording_replays_to_the_truth(tmp_path):
     # strict JSON (jq reads it): no NaN for the fix fields a receiver left empty
     reports = [json.loads(line, parse_constant=_not_json) for line in
                targets.read_text().splitlines()]
-    placed = [(rep["t_ns"], t) for rep in reports for t in rep["targets"] if t["status"] == "T"]
+    placed = [(rep["t_ns"], t) for rep in reports for t in rep["targets"]
+              if t["status"] in ("T", "Q")]
     assert len(placed) > 20
     near = 0
     for t_ns, tgt in placed:

@@ -124,7 +124,7 @@ def test_targets_stay_on_the_feed_across_a_gnss_gap(gap_harness):
                 gga_in_gap.append(int(msg.gps_qual))
             elif s < GAP[0] or s >= GAP[1] + 1.0:
                 gga_outside.append((int(msg.gps_qual), msg.num_sats, msg.horizontal_dil))
-        elif kind == "TTM" and msg.data[11] == "T":
+        elif kind == "TTM" and msg.data[11] in ("T", "Q"):
             t, s = scen_s(msg.data[13], rx)
             ttm_at[int(s // 2)].append(s)
             if DR_END - 1.5 <= s < DR_END and own is not None:
@@ -136,7 +136,7 @@ def test_targets_stay_on_the_feed_across_a_gnss_gap(gap_harness):
                 errors_end_of_gap.append(min(
                     float(range_bearing(*_truth_at(tracks, tid, t), lat, lon)[0])
                     for tid in tracks))
-        elif kind == "TLL" and msg.data[7] == "T":
+        elif kind == "TLL" and msg.data[7] in ("T", "Q"):
             tll_s.append(scen_s(msg.data[6], rx)[1])
 
     # TTM all through the gap: every 2 s of it has targets on the feed

@@ -237,7 +237,7 @@ def check_plotter_feed(harness: Harness, seconds: float, classes: bool = False
             own = (msg.latitude, msg.longitude)
         elif kind == "TTM":
             last_ttm[int(msg.data[0])] = msg
-        elif kind == "TLL" and msg.data[7] == "T":
+        elif kind == "TLL" and msg.data[7] in ("T", "Q"):
             num = int(msg.data[0])
             lat = pynmea2.dm_to_sd(msg.data[1]) * (1 if msg.data[2] == "N" else -1)
             lon = pynmea2.dm_to_sd(msg.data[3]) * (1 if msg.data[4] == "E" else -1)

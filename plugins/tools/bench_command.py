@@ -27,6 +27,8 @@ REPORTS: dict[str, tuple[str, str]] = {
                   "plan view PNG of the clusters found in the recordings"),
     "fusion": ("plugins.tools.bench_fusion:main",
                "accuracy of each fusion strategy with every sensor alive and with each one dead"),
+    "tracking": ("plugins.tools.bench_tracking:main",
+                 "Kalman tracker against the one before: speed/course after 20 s, swaps"),
 }
 
 

@@ -146,7 +146,7 @@ def case_bundle(scene: fs.RenderedScene, tick: fs.Tick, case: str,
 
 
 def _reported(scene: fs.RenderedScene, report: TargetReport) -> tuple[Reported, ...]:
-    shown = [t for t in report.targets if t.status == "T"]
+    shown = [t for t in report.targets if t.status != "L"]
     if not shown:
         return ()
     ne = scene.to_ne(np.array([t.lat_deg for t in shown]), np.array([t.lon_deg for t in shown]))

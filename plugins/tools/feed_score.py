@@ -147,7 +147,7 @@ def parse_targets_jsonl(lines: Iterable[str]) -> list[Report]:
             continue
         rec = json.loads(line)
         for t in rec.get("targets", ()):
-            if t.get("status") == "T":
+            if t.get("status") in ("T", "Q"):
                 out.append(Report(int(t["number"]), int(t.get("t_ns", rec["t_ns"])),
                                   float(t["lat_deg"]), float(t["lon_deg"]), t.get("class_name", "")))
     return out

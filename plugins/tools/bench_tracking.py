@@ -1,0 +1,385 @@
+"""``edge bench tracking``: the Kalman tracker against the tracker it replaced, on the same
+detections of the fusion harness's scenarios (own ship under way, in waves) and of crossing
+and overtaking traffic.
+
+Each scenario's simulated Hesai XT32 is rendered through the real driver's decoder and the
+``lidar`` strategy (the detections every strategy starts from), geolocated with the true nav
+state as the pipeline does it, and cached (``bench/out/tracking_cache``): the trackers then
+run on identical detection streams. Scored against the world's truth, matched in time (a
+report belongs to the truth target whose hull footprint lies within 3 m or 5 % of its range,
+one to one by optimal assignment):
+
+- speed and course error of targets faster than 1 m/s within 200 m once they have been
+  tracked (by the same track) for 20 s: p50 and p95 (the issue's bar: 0.3 m/s, 5 deg);
+- identity swaps (a truth target's matched track id changing) per hour of traffic, and per
+  hour of the crossing and overtaking scenes alone;
+- recall within 150 m, and false reports (matched to no target) per minute: both ways.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import pickle
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from plugins.tools import fusion_scenes as fs
+
+NS = 1_000_000_000
+TRACKED_S = 20.0  # the issue's "after 20 s of tracking"
+FAST_MPS = 1.0
+WITHIN_M = 200.0
+RECALL_M = 150.0
+
+
+# --- scenarios --------------------------------------------------------------------------------
+
+def _lidar_only(scenario: dict[str, Any]) -> dict[str, Any]:
+    sc = dict(scenario)
+    sc["devices"] = [d for d in scenario["devices"] if d["sim"] == "hesai_xt32"]
+    return sc
+
+
+def _boat(tid: str, cls: str, north: float, east: float, course: float, speed: float,
+          length: float) -> dict[str, Any]:
+    width = length * (0.35 if cls != "ship" else 0.16)
+    height = {"motor_boat": 2.0, "sailing_boat": length * 1.3, "ship": 8.0}[cls]
+    return {"id": tid, "class": cls, "position": {"north": north, "east": east},
+            "course_deg": course, "speed_mps": speed,
+            "size": {"length": length, "width": round(width, 2), "height": round(height, 2)}}
+
+
+def traffic_scenarios() -> list[dict[str, Any]]:
+    """Two crossings and two overtakings ahead of an own ship doing 3 m/s north: boats whose
+    paths (and, seen from the own ship, silhouettes) cross, the situations where a tracker
+    swaps identities."""
+    rng = np.random.default_rng(7)
+    base = fs.random_scenario(rng, "open_water", "clear", seed=7)
+    own = {"heading_deg": 0.0, "speed_mps": 3.0, "turn_rate_deg_s": 0.0}
+    scenes = [
+        ("crossing_x", [_boat("a", "motor_boat", 110.0, -60.0, 90.0, 4.0, 8.0),
+                        _boat("b", "motor_boat", 110.0, 60.0, 270.0, 4.0, 9.0),
+                        _boat("c", "sailing_boat", 160.0, 40.0, 200.0, 2.5, 10.0)]),
+        ("crossing_y", [_boat("a", "motor_boat", 70.0, -45.0, 60.0, 5.0, 7.0),
+                        _boat("b", "ship", 150.0, 50.0, 250.0, 3.0, 40.0),
+                        _boat("c", "motor_boat", 40.0, 35.0, 300.0, 3.5, 6.0)]),
+        ("overtaking_x", [_boat("slow", "sailing_boat", 80.0, 30.0, 0.0, 2.5, 10.0),
+                          _boat("fast", "motor_boat", 40.0, 42.0, 0.0, 6.0, 8.0),
+                          _boat("far", "ship", 170.0, -50.0, 180.0, 4.0, 50.0)]),
+        ("overtaking_y", [_boat("slow", "motor_boat", 60.0, -25.0, 20.0, 3.0, 7.0),
+                          _boat("fast", "motor_boat", 30.0, -40.0, 20.0, 6.5, 9.0),
+                          _boat("own_lane", "motor_boat", 40.0, 0.0, 0.0, 2.0, 6.0)]),
+    ]
+    out = []
+    for name, targets in scenes:
+        sc = dict(base, own_ship=own, targets=targets, name=name, seed=int(rng.integers(1e9)))
+        out.append(_lidar_only(sc))
+    return out
+
+
+def all_scenarios(n_random: int, seed: int, traffic: bool = True) -> list[dict[str, Any]]:
+    out = [_lidar_only(s) for s in fs.random_scenarios(n_random, seed)]
+    return out + (traffic_scenarios() if traffic else [])
+
+
+# --- rendering and detections -----------------------------------------------------------------
+
+@dataclass
+class DetectionStream:
+    """One scenario as the tracker sees it: per tick the time, the nav state and the
+    geolocated detections; and the truth per tick."""
+
+    name: str
+    ticks: list[tuple[int, Any, list[Any]]] = field(default_factory=list)
+    truth: list[fs.TickTruth] = field(default_factory=list)
+    speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    to_ne_origin: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def traffic(self) -> bool:
+        return self.name.startswith(("crossing", "overtaking"))
+
+
+def _config(registry: Any) -> Any:
+    from edge.config import validate_config
+    from plugins.tools.bench_fusion import edge_config
+
+    cfg = edge_config("lidar", _NO_CALIBRATION)
+    cfg["sensors"] = {fs.LIDAR: fs.sensor_blocks(_NO_CALIBRATION)[fs.LIDAR]}
+    return validate_config(cfg, registry, "bench tracking")
+
+
+# the cameras' blocks are dropped: the LiDAR alone is rendered
+_NO_CALIBRATION = {fs.CAMERA: Path("-"), fs.STEREO: Path("-"), fs.THERMAL: Path("-")}
+
+
+def detect(scenario: dict[str, Any], ticks: int, registry: Any,
+           progress: Callable[[str], None] | None = None) -> DetectionStream:
+    """Render the scenario's LiDAR, run the lidar strategy and geolocate its detections."""
+    from edge.equip import equip
+    from edge.messages import Bundle, PointCloud
+    from edge.pipeline import geolocate
+    from edge.strategy import StageClock
+    from simulators.clock import SimClock
+    from simulators.runner import parse_scenario
+    from simulators.world import World
+
+    config = _config(registry)
+    strategy = registry.strategies.get("lidar").factory(equip(config, registry))
+    body = {k: v for k, v in scenario.items() if k != "name"}
+    world = World(parse_scenario(body), fs.START_NS)
+    clock = SimClock(fs.START_NS, speed=0)
+    sim = fs._sims(body, world, clock)[fs.LIDAR]
+    decoder = fs._decoders(registry, {fs.LIDAR: fs.sensor_blocks(_NO_CALIBRATION)[fs.LIDAR]}
+                           )[fs.LIDAR]
+    scene = fs.RenderedScene(str(scenario.get("name", "scenario")), scenario, world)
+    stream = DetectionStream(scene.name, speeds=np.array([t.speed_mps for t in world.targets]))
+    pending: dict[int, PointCloud] = {}
+    for rev in range(ticks + 2):
+        frame = sim.render_frame(rev)
+        for pkt, t in zip(frame.packets, frame.packet_times_ns + 100_000, strict=True):
+            for m in decoder.feed("points", pkt.tobytes(), int(t)):
+                if isinstance(m, PointCloud) and m.complete:
+                    pending[int(round((m.stamp_ns - fs.START_NS) / sim.period_ns))] = m
+        cloud = pending.pop(rev - 1, None) if rev >= 2 else None
+        if cloud is None:
+            continue
+        nav = fs.nav_at(world, cloud.stamp_ns)
+        bundle = Bundle(t_ns=cloud.stamp_ns, clouds={fs.LIDAR: cloud}, nav=nav,
+                        poses=scene.poses)
+        dets = strategy.process(bundle, 0, StageClock())
+        stream.ticks.append((cloud.stamp_ns, nav, geolocate(dets, nav)))
+        stream.truth.append(fs.truth_at(world, cloud.stamp_ns))
+        if progress is not None and len(stream.ticks) % 50 == 0:
+            progress(f"{scene.name}: {len(stream.ticks)}/{ticks} ticks")
+    return stream
+
+
+def cached_detect(scenario: dict[str, Any], ticks: int, registry: Any, cache: Path,
+                  progress: Callable[[str], None] | None = None) -> DetectionStream:
+    """:func:`detect`, kept on disk under a hash of the scenario, the tick count and the
+    code that makes detections (the strategy's and the simulator's versions change it)."""
+    key = hashlib.sha1(json.dumps([scenario, ticks, _code_version()], sort_keys=True)
+                       .encode()).hexdigest()[:16]
+    path = cache / f"{scenario.get('name', 'scenario')}_{key}.pkl"
+    if path.exists():
+        with path.open("rb") as f:
+            return pickle.load(f)  # noqa: S301 - our own cache
+    stream = detect(scenario, ticks, registry, progress)
+    cache.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as f:
+        pickle.dump(stream, f)
+    return stream
+
+
+def _code_version() -> str:
+    import edge.perception.lidar_pipeline as lp
+    import simulators.hesai_xt32 as xt
+
+    h = hashlib.sha1()
+    for mod in (lp, xt):
+        h.update(Path(str(mod.__file__)).read_bytes())
+    return h.hexdigest()[:12]
+
+
+# --- scoring ----------------------------------------------------------------------------------
+
+@dataclass
+class Score:
+    speed_err: list[float] = field(default_factory=list)
+    course_err: list[float] = field(default_factory=list)
+    swaps: int = 0
+    traffic_swaps: int = 0
+    hours: float = 0.0
+    traffic_hours: float = 0.0
+    recall_hits: int = 0
+    recall_total: int = 0
+    false_reports: int = 0
+    minutes: float = 0.0
+    update_ms: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        def pct(v: list[float], q: float) -> float | None:
+            return round(float(np.percentile(v, q)), 3) if v else None
+
+        return {
+            "speed_err_p50_mps": pct(self.speed_err, 50), "speed_err_p95_mps": pct(self.speed_err, 95),
+            "course_err_p50_deg": pct(self.course_err, 50),
+            "course_err_p95_deg": pct(self.course_err, 95),
+            "samples_after_20s": len(self.speed_err),
+            "swaps": self.swaps,
+            "swaps_per_hour": round(self.swaps / self.hours, 1) if self.hours else None,
+            "traffic_swaps_per_hour": (round(self.traffic_swaps / self.traffic_hours, 1)
+                                       if self.traffic_hours else None),
+            "recall_150m": (round(self.recall_hits / self.recall_total, 3)
+                            if self.recall_total else None),
+            "false_per_min": round(self.false_reports / self.minutes, 1) if self.minutes else None,
+            "update_ms_p50": pct(self.update_ms, 50),
+        }
+
+
+def score_run(stream: DetectionStream, world_frame: Any, outputs: list[list[Any]],
+              score: Score) -> None:
+    """Match each tick's reported targets to the truth and add the errors to ``score``."""
+    from plugins.tools.fusion_score import footprint
+
+    first_match: dict[tuple[int, int], int] = {}  # (truth index, track id) -> first t_ns
+    last_id: dict[int, int] = {}
+    period_s = 0.1
+    for (t_ns, _nav, _dets), truth, targets in zip(stream.ticks, stream.truth, outputs,
+                                                   strict=True):
+        shown = [t for t in targets if t.status != "L"]
+        rng = truth.range_m
+        near = rng <= RECALL_M
+        score.recall_total += int(near.sum())
+        if not shown:
+            continue
+        ne = np.asarray(world_frame.geodetic_to_ned(np.array([t.lat_deg for t in shown]),
+                                                   np.array([t.lon_deg for t in shown])))
+        ne = ne.reshape(-1, 3)[:, :2] if ne.shape[-1] == 3 else ne.reshape(-1, 2)
+        dist, _ = footprint(truth, ne)  # (reports, targets)
+        gate = np.maximum(3.0, 0.05 * rng)[None, :]
+        cost = np.where(dist <= gate, dist, 1e6)
+        rows, cols = linear_sum_assignment(cost)
+        ok = cost[rows, cols] < 1e6
+        rows, cols = rows[ok], cols[ok]
+        score.false_reports += len(shown) - len(rows)
+        score.recall_hits += int(near[cols].sum())
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            tgt = shown[r]
+            tid = tgt.track_id
+            if c in last_id and last_id[c] != tid:
+                score.swaps += 1
+                if stream.traffic:
+                    score.traffic_swaps += 1
+            last_id[c] = tid
+            since = first_match.setdefault((c, tid), t_ns)
+            spd = float(stream.speeds[c])
+            if (t_ns - since) / NS >= TRACKED_S and spd > FAST_MPS and rng[c] <= WITHIN_M:
+                score.speed_err.append(abs(tgt.speed_mps - spd))
+                d = (tgt.course_rad - truth.course_rad[c] + math.pi) % (2 * math.pi) - math.pi
+                score.course_err.append(abs(math.degrees(d)))
+    dur_h = len(stream.ticks) * period_s / 3600.0
+    score.hours += dur_h
+    score.minutes += dur_h * 60.0
+    if stream.traffic:
+        score.traffic_hours += dur_h
+
+
+def run_tracker(make: Callable[[], Any], stream: DetectionStream) -> tuple[list[list[Any]],
+                                                                            list[float]]:
+    tracker = make()
+    outs, ms = [], []
+    for t_ns, nav, dets in stream.ticks:
+        t0 = time.perf_counter()
+        outs.append(tracker.update(t_ns, nav, dets))
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return outs, ms
+
+
+def trackers(overrides: dict[str, Any] | None = None) -> dict[str, Callable[[], Any]]:
+    """The contenders, with the bench configuration's tracker section (the daemon's)."""
+    from edge.config import TrackerConfig
+    from edge.tracking import KalmanTracker
+    from plugins.tools.bench_fusion import edge_config
+    from plugins.tools.tracker_baseline import NearestTracker
+
+    base = edge_config("lidar", _NO_CALIBRATION)["tracker"]
+    cfg = TrackerConfig(**{**base, **(overrides or {})})
+    return {"kalman": lambda: KalmanTracker(cfg), "alpha-beta (before)": lambda: NearestTracker(
+        TrackerConfig(**base))}
+
+
+def evaluate(streams: list[DetectionStream], worlds: list[Any],
+             overrides: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    out = {}
+    for name, make in trackers(overrides).items():
+        score = Score()
+        for stream, frame in zip(streams, worlds, strict=True):
+            outputs, ms = run_tracker(make, stream)
+            score.update_ms += ms
+            score_run(stream, frame, outputs, score)
+        out[name] = score.summary()
+    return out
+
+
+def format_table(results: dict[str, dict[str, Any]]) -> str:
+    cols = [("speed_err_p95_mps", "speed p95 m/s"), ("speed_err_p50_mps", "p50"),
+            ("course_err_p95_deg", "course p95 deg"), ("course_err_p50_deg", "p50"),
+            ("samples_after_20s", "n (>20 s)"), ("swaps_per_hour", "swaps/h"),
+            ("traffic_swaps_per_hour", "swaps/h traffic"), ("recall_150m", "recall 150 m"),
+            ("false_per_min", "false/min"), ("update_ms_p50", "update ms p50")]
+    head = f"{'tracker':<22}" + "".join(f"{label:>16}" for _, label in cols)
+    lines = [head, "-" * len(head)]
+    for name, r in results.items():
+        lines.append(f"{name:<22}" + "".join(
+            f"{'-' if r.get(k) is None else r[k]:>16}" for k, _ in cols))
+    return "\n".join(lines)
+
+
+def plot(results: dict[str, dict[str, Any]], streams: list[DetectionStream], worlds: list[Any],
+         path: Path) -> None:
+    """Speed error against time tracked, both trackers (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for i, (name, r) in enumerate(results.items()):
+        ax[0].bar(i, r["speed_err_p95_mps"] or 0.0, label=name)
+        ax[1].bar(i, r["course_err_p95_deg"] or 0.0, label=name)
+    ax[0].axhline(0.3, color="k", ls="--", lw=1)
+    ax[1].axhline(5.0, color="k", ls="--", lw=1)
+    ax[0].set_title("p95 speed error after 20 s (m/s)")
+    ax[1].set_title("p95 course error after 20 s (deg)")
+    for a in ax:
+        a.set_xticks(range(len(results)), list(results), rotation=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(args: argparse.Namespace) -> int:
+    from edge.plugins import build_registry
+    from simulators.runner import parse_scenario
+    from simulators.world import World
+
+    quick = bool(getattr(args, "quick", False))
+    out = Path(getattr(args, "out", None) or "bench/out")
+    n_random = int(getattr(args, "scenarios", None) or (2 if quick else 8))
+    ticks = int(getattr(args, "frames_per_scenario", None) or (260 if quick else 450))
+    seed = int(getattr(args, "seed", None) or 11)
+    t0 = time.monotonic()
+    registry = build_registry()
+    specs = all_scenarios(n_random, seed, traffic=True)
+    if quick:
+        specs = specs[:n_random] + specs[n_random:n_random + 2]
+    streams, frames = [], []
+    for i, spec in enumerate(specs):
+        print(f"tracking: scenario {i + 1}/{len(specs)} {spec['name']} "
+              f"({len(spec['targets'])} targets, {ticks} ticks)", file=sys.stderr, flush=True)
+        streams.append(cached_detect(spec, ticks, registry, out / "tracking_cache",
+                                     lambda m: print(f"  {m}", file=sys.stderr, flush=True)))
+        body = {k: v for k, v in spec.items() if k != "name"}
+        frames.append(World(parse_scenario(body), fs.START_NS).frame)
+    results = evaluate(streams, frames)
+    report = {"scenarios": [s["name"] for s in specs], "ticks": ticks, "seed": seed,
+              "results": results, "seconds": round(time.monotonic() - t0, 1)}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tracking.json").write_text(json.dumps(report, indent=1))
+    print(format_table(results))
+    plot(results, streams, frames, out / "tracking.png")
+    print(f"wrote {out / 'tracking.json'} and {out / 'tracking.png'} in "
+          f"{time.monotonic() - t0:.0f} s")
+    return 0
