@@ -14,7 +14,7 @@ The status itself is a plain dict (JSON-ready) that the daemon assembles from it
      "targets": [{...}], "notify": {...}}
 
 Targets are shown as they are at the status's instant (``time_utc_ns``, the daemon's UTC:
-:func:`edge.outputs.fresh.at_many`), each with ``age_s``, the age of the measurement under it
+:func:`edge.target_motion.at_many`), each with ``age_s``, the age of the measurement under it
 (now minus ``seen_t_ns``), its CPA/TCPA and collision-risk flag, position and velocity
 sigma, and its AIS identity (``mmsi``, ``name``, ``ais``). ``risk`` at the top level lists
 the track ids at risk.
@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.messages import Target, TargetReport
-from edge.outputs.fresh import at_many
+from edge.target_motion import at_many
 
 _LOG = logging.getLogger(__name__)
 

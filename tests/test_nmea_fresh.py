@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import random
 import shutil
 import subprocess
 
@@ -20,7 +19,6 @@ from edge import geo, target_motion
 from edge.config import SinkSpec
 from edge.messages import AisVessel, NavState, Target, TargetReport
 from edge.outputs import ais_out, nmea
-from edge.outputs.fresh import at_many
 from plugins.sinks.nmea_udp import NmeaUdpOptions, NmeaUdpSink
 
 NS = 1_000_000_000
@@ -229,24 +227,3 @@ def test_ais_out_decoded_by_gpsdecode() -> None:
         assert g["speed"] == pytest.approx(r["speed"], abs=0.051)
         assert g["course"] == pytest.approx(r["course"], abs=0.051)
     assert {g["shipname"] for g in got if g["type"] == 24} == {"MOTORBOAT12", "SHIP13"}
-
-
-def test_at_many_is_target_motion_at() -> None:
-    rnd = random.Random(4)
-    targets = [target(i, (rnd.uniform(-2000, 2000), rnd.uniform(-2000, 2000)),
-                      course_deg=rnd.uniform(0, 360), speed=rnd.uniform(0, 12),
-                      status=rnd.choice("TTQL"), t_ns=T - rnd.randint(0, 900_000_000),
-                      pos_cov=(1.0, 0.2, 2.0), vel_cov=(0.1, 0.0, 0.3)) for i in range(40)]
-    now = T + 123_000_000
-    for own in (OWN, None):
-        for a, b in zip((target_motion.at(t, own, now, 100, 300) for t in targets),
-                        at_many(targets, own, now, 100, 300), strict=True):
-            assert b.lat_deg == pytest.approx(a.lat_deg, abs=1e-9)
-            assert b.lon_deg == pytest.approx(a.lon_deg, abs=1e-9)
-            assert b.range_m == pytest.approx(a.range_m, abs=1e-3)
-            assert b.bearing_rad == pytest.approx(a.bearing_rad, abs=1e-7)
-            assert b.cpa_m == pytest.approx(a.cpa_m, abs=1e-3, nan_ok=True)
-            assert b.tcpa_s == pytest.approx(a.tcpa_s, abs=1e-3, nan_ok=True)
-            assert (b.risk, b.t_ns) == (a.risk, a.t_ns)
-            assert b.pos_cov == pytest.approx(a.pos_cov)
-    assert at_many([], OWN, now) == []

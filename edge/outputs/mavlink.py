@@ -16,9 +16,9 @@ What ArduPilot's ``AP_Proximity_MAV`` reads (``PRX1_TYPE = 2``):
 
 The sector picture is built at the send instant (DESIGN, "Outputs"): the LiDAR's nearest
 obstacle per sector (:class:`edge.messages.SectorRanges`, body frame at its ``t_ns``) moved
-by the own ship's motion since (:func:`compensate`), and every confirmed track moved to the
-send instant (as :func:`edge.target_motion.at` moves them, :func:`relative_ne`) and rasterised with its hull (:func:`hulls`);
-each sector takes the nearest of the two.
+by the own ship's motion since (:func:`compensate`), and every track moved to the send
+instant (:func:`edge.target_motion.move`) and rasterised with its hull
+(:func:`body_targets`); each sector takes the nearest of the two.
 
 Each obstacle, a LiDAR sector or a hull, is an arc: a centre azimuth, the arc's extent on
 either side of it and one range (its nearest). A hull fills every 5 deg sector it overlaps;
@@ -37,8 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from edge.geo import geodetic_to_ned
 from edge.messages import NavState, SectorRanges, Target, TargetReport
+from edge.target_motion import move
 
 N_SECTORS = 72
 SECTOR_DEG = 360.0 / N_SECTORS
@@ -145,26 +145,10 @@ class BodyTargets:
     arcs: Arcs
 
 
-def relative_ne(targets: Sequence[Target], own: NavState, t_ns: int) -> np.ndarray:
-    """(M, 2) north/east metres of each target from the own ship at ``t_ns``: both moved on
-    their velocities over ground, as :func:`edge.target_motion.at` moves them (a lost
-    target stays put), in the tangent plane at the own ship (mm from ``at`` within a few
-    km), for all targets at once: ``at`` costs a millisecond a target, and a burst goes out
-    ten times a second on the event loop."""
-    lat = np.array([t.lat_deg for t in targets])
-    lon = np.array([t.lon_deg for t in targets])
-    ne = geodetic_to_ned(lat, lon, np.zeros(len(lat)), own.lat_deg, own.lon_deg, 0.0)[:, :2]
-    dt = np.array([(t_ns - t.t_ns) * _NS if t.status != "L" else 0.0 for t in targets])
-    spd = np.array([t.speed_mps for t in targets])
-    crs = np.array([t.course_rad for t in targets])
-    ne = ne + (dt * spd)[:, None] * np.column_stack([np.cos(crs), np.sin(crs)])
-    own_dt = (t_ns - own.t_ns) * _NS
-    return ne - own.sog_mps * own_dt * np.array([math.cos(own.cog_rad), math.sin(own.cog_rad)])
-
-
 def body_targets(targets: Sequence[Target], own: NavState, t_ns: int) -> BodyTargets:
-    """``targets`` in the body frame at ``t_ns`` (:func:`relative_ne`, turned by the own
-    heading then, :func:`heading_at`): each hull a rectangle of ``length_m`` along
+    """``targets`` in the body frame at ``t_ns`` (moved there by
+    :func:`edge.target_motion.move`, from the own ship then, turned by its heading then,
+    :func:`heading_at`): each hull a rectangle of ``length_m`` along
     ``orientation_rad`` (true; unknown: a square of the longer side) and ``width_m`` across
     (a point when they are 0), as an arc from its outline's azimuths at its nearest range
     (every sector round when the body origin is inside it)."""
@@ -173,7 +157,8 @@ def body_targets(targets: Sequence[Target], own: NavState, t_ns: int) -> BodyTar
     if not tg or not math.isfinite(heading):
         z = np.empty((0, 2))
         return BodyTargets((), z, z, Arcs.empty())
-    ne = relative_ne(tg, own, t_ns)
+    ne = move(tg, own, t_ns).rel_ne
+    assert ne is not None  # with an own ship
     ch, sh = math.cos(heading), math.sin(heading)
     centre = np.column_stack([ne[:, 0] * ch + ne[:, 1] * sh, -ne[:, 0] * sh + ne[:, 1] * ch])
     dims = np.maximum(np.nan_to_num(np.array([[t.length_m, t.width_m] for t in tg])), 0.0)

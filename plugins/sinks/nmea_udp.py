@@ -45,7 +45,7 @@ from edge.config import SinkSpec
 from edge.hookspecs import hookimpl
 from edge.messages import AisVessel, Target, TargetReport
 from edge.outputs import ais_out as aisenc
-from edge.outputs import fresh, nmea
+from edge.outputs import nmea
 from edge.sink import Sink
 from edge.udp import parse_hostport
 
@@ -197,7 +197,7 @@ class NmeaUdpSink(Sink):
         gone = [dataclasses.replace(last, status="L") for tid, last in self._shown.items()
                 if tid not in current]  # vanished without a goodbye: say it is lost
         send = [t for tid, t in current.items() if t.status != "L" or tid not in self._lost]
-        moved = fresh.at_many([*gone, *send], own, now, cpa, tcpa)  # all at once: cheap
+        moved = target_motion.at_many([*gone, *send], own, now, cpa, tcpa)  # all at once: cheap
         for target in moved[:len(gone)]:
             self._send_target(target)
             self.counters["lost_sent"] += 1
@@ -254,7 +254,7 @@ class NmeaUdpSink(Sink):
         cpa, tcpa = self.limits()
         alive: set[int] = set()
         chosen = [t for t in report.targets if t.status == "T" and not t.mmsi]
-        for target, moved in zip(chosen, fresh.at_many(chosen, report.own, now, cpa, tcpa),
+        for target, moved in zip(chosen, target_motion.at_many(chosen, report.own, now, cpa, tcpa),
                                  strict=True):
             alive.add(target.track_id)
             mmsi = aisenc.mmsi_for(target.track_id, o.ais_mmsi_base, o.ais_mmsi_block)
