@@ -1,7 +1,7 @@
 """The daemon on the demo's harbour (LiDAR, GNSS, autopilot simulators on free loopback
 ports) sends MAVLink to a pymavlink receiver: OBSTACLE_DISTANCE at 10 Hz with each target in
 its sector at its distance (scored against the simulator's ground truth), HEARTBEAT at 1 Hz,
-OBSTACLE_DISTANCE_3D for the confirmed targets."""
+OBSTACLE_DISTANCE_3D for the tracked targets."""
 
 from __future__ import annotations
 
@@ -150,7 +150,7 @@ def test_the_autopilot_sees_every_demo_target_in_its_sector_at_10_hz(tmp_path, m
     assert {m.increment_f for _, m in od} == {5.0}
     assert all(m.get_srcComponent() == 196 for _, m in od)
     d3 = got["OBSTACLE_DISTANCE_3D"]
-    assert d3, "confirmed targets go out as OBSTACLE_DISTANCE_3D"
+    assert d3, "tracked targets go out as OBSTACLE_DISTANCE_3D"
     assert {m.frame for _, m in d3} == {12}
 
     rows: dict[str, list[dict]] = defaultdict(list)

@@ -130,10 +130,13 @@ def test_a_hull_fills_the_sectors_its_width_covers_at_its_nearest_range() -> Non
     cam = target(6, -10.0, 80.0, source="camera")  # type: ignore[arg-type]
     pic = picture(TargetReport(T, OWN, (cam,), sectors=no_lidar()), T)
     assert np.flatnonzero(np.isfinite(pic.ranges_m)).tolist() == [70]
-    # acquiring and lost tracks are no obstacle yet / any more
+    # an acquiring track (velocity not settled yet) is an obstacle; a lost one is not
     rep = TargetReport(T, OWN, (target(7, 0.0, 50.0, status="Q"),
-                                target(8, 0.0, 60.0, status="L")), sectors=no_lidar())
-    assert not np.isfinite(picture(rep, T).ranges_m).any()
+                                target(8, 20.0, 60.0, status="L")), sectors=no_lidar())
+    pic = picture(rep, T)
+    assert np.flatnonzero(np.isfinite(pic.ranges_m)).tolist() == [0]
+    assert pic.ranges_m[0] == pytest.approx(50.0, abs=0.01)
+    assert [t.track_id for t in pic.targets.targets] == [7]
 
 
 def test_the_picture_is_the_nearer_of_the_lidar_sector_and_the_track() -> None:
@@ -147,18 +150,22 @@ def test_the_picture_is_the_nearer_of_the_lidar_sector_and_the_track() -> None:
     assert np.isfinite(pic.ranges_m).sum() == 2
 
 
-def test_obstacle_distance_3d_per_confirmed_target_in_body_frd_with_one_stamp() -> None:
+def test_obstacle_distance_3d_per_tracked_target_in_body_frd_with_one_stamp() -> None:
     ahead = target(70000, 0.0, 50.0)  # ids wrap in 16 bits
     stbd = target(2, 90.0, 20.0, length_m=10.0, width_m=2.0, orientation_rad=OWN.heading_rad)
     far = target(3, 180.0, 300.0)  # beyond max_distance: ArduPilot would drop it
-    rep = TargetReport(T, OWN, (ahead, stbd, far, target(4, 45.0, 30.0, status="Q")))
+    acquiring = target(4, 45.0, 30.0, status="Q")  # an obstacle before its velocity settles
+    lost = target(5, 135.0, 10.0, status="L")  # no longer there
+    rep = TargetReport(T, OWN, (ahead, stbd, far, acquiring, lost))
     frames = Encoder().obstacles_3d(picture(rep, T), 123_456, limit=20)
     msgs = [decode(f) for f in frames]
-    assert [m.get_type() for m in msgs] == ["OBSTACLE_DISTANCE_3D"] * 2
+    assert [m.get_type() for m in msgs] == ["OBSTACLE_DISTANCE_3D"] * 3
     assert {m.time_boot_ms for m in msgs} == {123_456}
     assert all(m.frame == 12 for m in msgs)
-    near, fwd = msgs  # nearest first
+    near, acq, fwd = msgs  # nearest first
     assert near.obstacle_id == 2
+    assert acq.obstacle_id == 4
+    assert math.hypot(acq.x, acq.y) == pytest.approx(30.0, abs=0.01)
     assert fwd.obstacle_id == 70000 % 0xFFFF
     assert (near.x, near.y, near.z) == pytest.approx((0.0, 19.0, 0.0), abs=0.01)  # its near side
     assert (fwd.x, fwd.y) == pytest.approx((50.0, 0.0), abs=0.01)

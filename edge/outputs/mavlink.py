@@ -200,7 +200,8 @@ def blind_mask(arcs_deg: Sequence[tuple[float, float]], n: int = N_SECTORS) -> n
 @dataclass(frozen=True)
 class Picture:
     """What one burst sends: the nearest range per sector (inf: nothing), which sectors the
-    sensors see, and the confirmed targets in the body frame, all at ``t_ns``."""
+    sensors see, and the tracked targets (all but the lost) in the body frame, all at
+    ``t_ns``."""
 
     t_ns: int
     ranges_m: np.ndarray  # (72,)
@@ -210,19 +211,21 @@ class Picture:
 
 def picture(report: TargetReport, t_ns: int, blind: np.ndarray | None = None) -> Picture:
     """The report's world at ``t_ns``: its LiDAR sectors compensated for the own ship's
-    motion, its confirmed tracks (status T) moved and rasterised, the nearest of both. The
-    LiDAR sees all round (but ``blind``) when the report has sectors; without them only the
-    tracks' sectors are known. Tracks need the own ship's heading to enter the body frame."""
+    motion, its tracks moved and rasterised, the nearest of both. Every track that is not
+    lost is an obstacle, acquiring (Q) as much as tracking (T): the status says how settled
+    its velocity is, not whether it is there. The LiDAR sees all round (but ``blind``) when
+    the report has sectors; without them only the tracks' sectors are known. Tracks need
+    the own ship's heading to enter the body frame."""
     own = report.own
     lidar = (cover(compensate(report.sectors, own, t_ns), min_overlap_deg=LIDAR_OVERLAP_DEG)
              if report.sectors is not None else np.full(N_SECTORS, np.inf))
     seen = np.full(N_SECTORS, report.sectors is not None)
     if blind is not None:
         seen &= ~blind
-    confirmed = [t for t in report.targets if t.status == "T"]
+    present = [t for t in report.targets if t.status != "L"]
     body = BodyTargets((), np.empty((0, 2)), np.empty((0, 2)), Arcs.empty())
-    if own is not None and confirmed:
-        body = body_targets(confirmed, own, t_ns)
+    if own is not None and present:
+        body = body_targets(present, own, t_ns)
     ranges = np.minimum(lidar, cover(body.arcs))
     return Picture(t_ns, ranges, seen, body)
 
@@ -270,7 +273,7 @@ class Encoder:
             FRAME_BODY_FRD))
 
     def obstacles_3d(self, pic: Picture, time_boot_ms: int, limit: int) -> list[bytes]:
-        """One OBSTACLE_DISTANCE_3D per confirmed target within the sensor range, nearest
+        """One OBSTACLE_DISTANCE_3D per target of the picture within the sensor range, nearest
         first, at most ``limit``: its hull point nearest the vessel (body FRD, z 0: at the
         body origin's height, on the water), all with one ``time_boot_ms``."""
         body = pic.targets

@@ -1,8 +1,8 @@
 """MAVLink 2 to an autopilot's proximity avoidance (sink "mavlink").
 
 At ``rate_hz`` (10) on a steady grid, whatever the tick rate, it sends one OBSTACLE_DISTANCE
-(the whole 360 deg: the LiDAR's sectors and the confirmed tracks, both moved to the send
-instant; :mod:`edge.outputs.mavlink`) and one OBSTACLE_DISTANCE_3D per confirmed target,
+(the whole 360 deg: the LiDAR's sectors and the tracks, acquiring or tracking, both moved
+to the send instant; :mod:`edge.outputs.mavlink`) and one OBSTACLE_DISTANCE_3D per track,
 and at ``heartbeat_hz`` (1) a HEARTBEAT as an onboard component (system 1, component 196,
 MAV_COMP_ID_OBSTACLE_AVOIDANCE, by default), over UDP (``target``) or a serial ``port``.
 
