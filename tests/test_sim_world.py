@@ -149,7 +149,7 @@ def test_builtin_harbour_scenario() -> None:
                                                   ("camera", None),
                                                   ("camera", None),  # thermal_bow
                                                   ("ais_transponder", "127.0.0.1:10113"),
-                                                  ("mavlink_autopilot", "127.0.0.1:14550"),
+                                                  ("mavlink_autopilot", "127.0.0.1:14555"),
                                                   ("camera", None)]  # stereo_bow
     assert specs[2].options.listen == "127.0.0.1:18080"  # type: ignore[attr-defined]
     assert specs[3].options.mode == "thermal16"  # type: ignore[attr-defined]

@@ -52,7 +52,7 @@ sensors:
     listen: "127.0.0.1:10113"
   autopilot:                # attitude (and the EKF's position) from the autopilot
     driver: mavlink
-    listen: "127.0.0.1:14550"
+    listen: "127.0.0.1:14555"  # its telemetry; 14550 is the obstacle sink's (outputs)
     mount: {x: -1.0, y: 0.0, z: -1.5}
 
 fusion:
@@ -75,8 +75,8 @@ outputs:
     own_ship: [GGA, RMC, HDT]
     target_rate_hz: 1.0
   - sink: mavlink           # the autopilot's proximity sectors (README "MAVLink to the autopilot")
-    target: "127.0.0.1:14551"   # 14550, a ground station's default, is where the simulated
-                                # autopilot's telemetry comes in (sensors.autopilot)
+    target: "127.0.0.1:14550"   # a ground station's default (the simulated autopilot's
+                                # telemetry comes in on 14555: sensors.autopilot)
     rate_hz: 10.0
 
 scheduler: {profile: generic_x86}

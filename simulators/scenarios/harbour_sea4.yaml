@@ -82,7 +82,8 @@ devices:
     latency_ms: 30
   - name: autopilot
     sim: mavlink_autopilot
-    target: "127.0.0.1:14550"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry
+    target: "127.0.0.1:14555"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry
+                               # (14550, a ground station's port, takes the obstacle sink)
     mount: {x: -1.0, z: -1.5}
   - name: stereo_bow           # a side-by-side stereo pair beside the bow camera (calibration/)
     sim: camera

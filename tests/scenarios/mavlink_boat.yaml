@@ -10,5 +10,5 @@ own_ship:
 targets:
   - {id: buoy, class: buoy, position: {range: 40, bearing_deg: 20}}
 devices:
-  - {name: autopilot, sim: mavlink_autopilot, target: "127.0.0.1:14550",
+  - {name: autopilot, sim: mavlink_autopilot, target: "127.0.0.1:14555",
      mount: {x: -1.5, y: 0.4, z: -2.2}, rate_hz: 25, fix_type: 3, satellites: 16}
