@@ -107,13 +107,15 @@ class SensorHealth:
         return [n for n, s in self.states.items() if s is SensorState.MISSING]
 
 
-def _r(value: float, digits: int) -> float:
-    return round(value, digits) if math.isfinite(value) else math.nan
+def _r(value: float, digits: int) -> float | None:
+    """Rounded; None (JSON's null) where not known (a NaN CPA: a lost target, no own ship)."""
+    return round(value, digits) if math.isfinite(value) else None
 
 
 def target_dict(t: Target) -> dict[str, Any]:
-    """A target as the status file and the CLI table show it (degrees for angles); ``age_s``
-    is how old its latest measurement is at ``t_ns``."""
+    """A target as the status file and the CLI table show it (degrees for angles), JSON as
+    it is (what is not known, a lost target's CPA, is None); ``age_s`` is how old its
+    latest measurement is at ``t_ns``."""
     seen = t.seen_t_ns or t.t_ns
     return {"id": t.track_id, "number": t.number, "status": t.status, "class": t.class_name,
             "lat_deg": round(t.lat_deg, 7), "lon_deg": round(t.lon_deg, 7),

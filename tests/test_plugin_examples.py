@@ -53,6 +53,7 @@ from edge.pcap import read_udp, write_pcap
 from edge.plugins import build_registry
 from edge.replay import ReplaySource, stream_ports
 from edge.strategy import StageClock
+from edge.target_motion import at, own_at
 from tests.conftest import free_udp_port
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
@@ -312,6 +313,8 @@ def test_jsonl_sink_sends_own_ship_and_each_target_to_loopback(registry: Any):
         rx.setblocking(False)
         sink = _sink(registry, rx.getsockname()[1])
         t = 1_760_000_000 * NS
+        now = t + NS // 2  # sent half a second after the report's instant
+        sink.utc_now = lambda: now
         own = NavState(t, 59.9, 10.7, 0.0, math.radians(45.0), pitch_rad=math.radians(2.0),
                        sog_mps=3.0, cog_rad=math.radians(50.0))
         targets = (Target(7, 7, t, 59.901, 10.7, 111.3, 0.0, speed_mps=1.5, class_name="ship"),
@@ -339,10 +342,20 @@ def test_jsonl_sink_sends_own_ship_and_each_target_to_loopback(registry: Any):
     assert [g["type"] for g in got] == ["own", "target", "target"]
     assert got[0]["heading_deg"] == 45.0
     assert got[0]["pitch_deg"] == 2.0
-    assert (got[0]["lat_deg"], got[0]["sog_mps"], got[0]["cog_deg"]) == (59.9, 3.0, 50.0)
+    assert (got[0]["sog_mps"], got[0]["cog_deg"]) == (3.0, 50.0)
+    # every line describes the send instant: own ship dead-reckoned, targets moved there
+    assert {g["t_ns"] for g in got} == {now}
+    olat, olon = own_at(own, now)
+    assert (got[0]["lat_deg"], got[0]["lon_deg"]) == (round(olat, 7), round(olon, 7))
     assert [(g["id"], g["status"], g["class"]) for g in got[1:]] == [(7, "T", "ship"),
                                                                       (9, "L", "unknown")]
-    assert got[2]["bearing_deg"] == 90.0
+    for g, tg in zip(got[1:], targets, strict=True):
+        moved = at(tg, own, now)
+        assert g["lat_deg"] == pytest.approx(moved.lat_deg, abs=1e-7)  # rounded to 7
+        assert g["bearing_deg"] == pytest.approx(math.degrees(moved.bearing_rad), abs=0.005)
+    assert got[1]["lat_deg"] > 59.901  # 0.75 m further north
+    assert got[1]["cpa_m"] is not None
+    assert got[2]["cpa_m"] is None  # a lost target has no CPA: null, not NaN
     assert got[1]["report_t_ns"] == t
     assert sink.counters["sent"] == 3
 

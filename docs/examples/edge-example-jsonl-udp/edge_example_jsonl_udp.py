@@ -7,8 +7,12 @@ state), then each target::
     {"type": "own", "t_ns": ..., "lat_deg": ..., "lon_deg": ..., "heading_deg": ..., ...}
     {"type": "target", "report_t_ns": ..., "id": 3, "lat_deg": ..., "range_m": ..., ...}
 
-Target fields are those of the daemon's status file (:func:`edge.status.target_dict`). One
-line per datagram keeps every datagram far under an Ethernet frame and lets
+Like every sink it describes the world at the instant it sends (``self.utc_now()``, which
+the daemon sets to its clock's UTC): own ship dead-reckoned there, each target moved there
+with :func:`edge.target_motion.at_many` (range, bearing and CPA/TCPA from where own ship is
+then), every line's ``t_ns`` that instant. Target fields are those of the daemon's status
+file (:func:`edge.status.target_dict`; null where not known, such as a lost target's CPA).
+One line per datagram keeps every datagram far under an Ethernet frame and lets
 ``socat -u UDP-RECV:10120 -`` or any log shipper read the stream as JSON lines. Send errors
 (an unplugged network) are counted, logged once per kind and ridden out.
 """
@@ -16,6 +20,7 @@ line per datagram keeps every datagram far under an Ethernet frame and lets
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import math
@@ -30,6 +35,7 @@ from edge.hookspecs import hookimpl
 from edge.messages import NavState, TargetReport
 from edge.sink import Sink
 from edge.status import target_dict
+from edge.target_motion import at_many, own_at
 from edge.udp import parse_hostport
 
 _LOG = logging.getLogger(__name__)
@@ -62,13 +68,15 @@ def own_line(nav: NavState) -> dict[str, Any]:
             "cog_deg": round(math.degrees(nav.cog_rad) % 360.0, 2), "valid": nav.valid}
 
 
-def report_lines(report: TargetReport, own_ship: bool = True) -> list[bytes]:
-    """The report as JSON lines, one per datagram."""
+def report_lines(report: TargetReport, now_ns: int, own_ship: bool = True) -> list[bytes]:
+    """The report as JSON lines, one per datagram, as it is at ``now_ns`` (UTC ns)."""
     rows: list[dict[str, Any]] = []
-    if own_ship and report.own is not None:
-        rows.append(own_line(report.own))
+    own = report.own
+    if own_ship and own is not None:
+        lat, lon = own_at(own, now_ns)
+        rows.append(own_line(dataclasses.replace(own, t_ns=now_ns, lat_deg=lat, lon_deg=lon)))
     rows += [{"type": "target", "report_t_ns": report.t_ns, **target_dict(t)}
-             for t in report.targets]
+             for t in at_many(report.targets, own, now_ns)]
     return [json.dumps(r, allow_nan=False, separators=(",", ":")).encode() + b"\n"
             for r in rows]
 
@@ -104,7 +112,7 @@ class JsonlUdpSink(Sink):
             while True:
                 report = await reports.get()
                 try:
-                    lines = report_lines(report, self.options.own_ship)
+                    lines = report_lines(report, self.utc_now(), self.options.own_ship)
                 except ValueError:  # NaN in a field: JSON has no NaN; skip the report
                     self.counters["unencodable"] += 1
                     continue
