@@ -677,7 +677,8 @@ def test_replay_says_what_it_saw_when_no_driver_fits(tmp_path, recordings, capsy
     assert "port 7000: 5 x 198 B" in err
     assert "port 9999: 1 x 14 B" in err
     assert "no driver recognised them (asked: hesai_xt32, ouster)" in err
-    assert "(drivers: camera, gpsd, hesai_xt32, mavlink, nmea_gnss, ouster, pps, sbg_ellipse" in err
+    assert ("(drivers: ais, camera, gpsd, hesai_xt32, mavlink, nmea_gnss, ouster, pps, "
+            "sbg_ellipse") in err
     assert "--driver NAME" in err
 
     # Ouster packets without their metadata: named, and what is missing said
