@@ -79,21 +79,28 @@ class AisMatcher:
         """track_id -> MMSI of the current pairs."""
         return {tid: b.mmsi for tid, b in self._bound.items()}
 
-    def associate(self, t_ns: int, nav: NavState | None, targets: Sequence[Target],
-                  pictures: Mapping[str, Any]) -> tuple[list[Target], list[AisVessel]]:
-        """(targets with their AIS identity, AIS vessels no track matched) at ``t_ns``."""
-        cfg = self.config
+    def heard(self, t_ns: int, pictures: Mapping[str, Any]) -> list[AisVessel] | None:
+        """Every vessel of the receivers' fresh pictures at ``t_ns`` (its latest report, by
+        MMSI); None when no receiver has a fresh picture. Leaves the pairs alone."""
         fresh = [p for p in pictures.values() if isinstance(p, AisPicture)
-                 and (t_ns - p.t_ns) * _NS <= cfg.picture_stale_s]
+                 and (t_ns - p.t_ns) * _NS <= self.config.picture_stale_s]
         if not fresh:
-            self._bound.clear()
-            return list(targets), []
+            return None
         latest: dict[int, AisVessel] = {}
         for pic in fresh:
             for v in pic.vessels:
                 if v.mmsi not in latest or v.t_ns > latest[v.mmsi].t_ns:
                     latest[v.mmsi] = v
-        heard = sorted(latest.values(), key=lambda v: v.mmsi)
+        return sorted(latest.values(), key=lambda v: v.mmsi)
+
+    def associate(self, t_ns: int, nav: NavState | None, targets: Sequence[Target],
+                  pictures: Mapping[str, Any]) -> tuple[list[Target], list[AisVessel]]:
+        """(targets with their AIS identity, AIS vessels no track matched) at ``t_ns``."""
+        cfg = self.config
+        heard = self.heard(t_ns, pictures)
+        if heard is None:
+            self._bound.clear()
+            return list(targets), []
         tracks = list(targets)
         by_track = {t.track_id: i for i, t in enumerate(tracks)}
         if not heard or not tracks:

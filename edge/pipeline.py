@@ -41,7 +41,11 @@ class Pipeline:
         if nav is None or not (nav.valid or nav.mode == "dead_reckoning"):
             if detections:
                 self.ungeolocated += 1
-            return TargetReport(bundle.t_ns, nav, (), level=name, sectors=sectors)
+            # no track without a nav state, but AIS vessels carry their own positions: all
+            # of them go out as AIS-only (the tracks' AIS pairs are kept for its return)
+            ais_only = self.ais.heard(bundle.t_ns, bundle.extras.get("ais", {})) or []
+            return TargetReport(bundle.t_ns, nav, (), level=name, sectors=sectors,
+                                ais=tuple(ais_only))
         with clock.stage("geolocate"):
             geo = geolocate(detections, nav)
         with clock.stage("track"):

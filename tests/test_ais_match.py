@@ -178,3 +178,35 @@ def test_many_or_no_tracks(n):
     matched = [t.mmsi for t in out if t.mmsi]
     assert len(matched) == len(set(matched))
     assert len(only) + len(matched) == 30
+
+
+
+def test_without_a_nav_state_the_pipeline_forwards_every_vessel_as_ais_only():
+    """No nav state: no track is placed, but AIS vessels carry their own positions, so all
+    of them go out (AIS-only), and the tracks' pairs are kept for the nav's return."""
+    from edge.config import validate_config
+    from edge.messages import Bundle
+    from edge.pipeline import Pipeline
+    from edge.plugins import build_registry
+    from edge.strategy import StageClock
+    from tests.test_fusion_levels import FourLevels, cloud
+
+    config = validate_config({"sensors": {"lidar": {"driver": "hesai_xt32"}}},
+                             build_registry(load_entry_points=False))
+    pipe = Pipeline(config, FourLevels(config.strategy))
+    m = pipe.ais
+    m.associate(T, NAV, [track(1, 50, 0)], pics(vessel(257000001, 50, 0)))
+    assert m.bindings == {1: 257000001}  # a pair made while the nav state was there
+
+    def tick(extras: dict[str, AisPicture]):
+        return pipe.run_tick(Bundle(T + NS, {"lidar": cloud("lidar", T + NS)}, None,
+                                    extras={"ais": extras}), 0, StageClock())
+
+    a, b = vessel(257000002, 900, 0, t_ns=T + NS), vessel(257000001, 50, 0, t_ns=T + NS)
+    report = tick(pics(a, b, t_ns=T + NS))
+    assert report.own is None
+    assert report.targets == ()
+    assert [v.mmsi for v in report.ais] == [257000001, 257000002]
+    assert m.bindings == {1: 257000001}  # untouched
+    assert tick(pics(a, t_ns=T - 60 * NS)).ais == ()  # the receiver fell silent
+    assert tick({}).ais == ()
