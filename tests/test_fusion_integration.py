@@ -85,6 +85,8 @@ class Boat:
         sensors["lidar_bow"].update(listen=f"127.0.0.1:{lidar}", gps_listen=f"127.0.0.1:{gps}")
         sensors["gnss"]["listen"] = f"127.0.0.1:{gnss}"
         sensors["camera_bow"]["url"] = f"http://127.0.0.1:{cam}/stream"
+        sensors.pop("ais", None)  # no AIS transponder here (tests/test_ais_integration.py):
+        # a silent receiver bound to the demo's fixed port 10113
         cfg["outputs"][0].update(target=f"127.0.0.1:{nmea}", target_rate_hz=2.0,
                                  own_ship_rate_hz=2.0)
         self.status_file = tmp / "status.json"
