@@ -9,36 +9,19 @@ import math
 import shutil
 import subprocess
 
-import numpy as np
 import pynmea2
 import pytest
 from pyais import decode
 from pydantic import ValidationError
 
-from edge import geo, target_motion
+from edge import target_motion
 from edge.config import SinkSpec
-from edge.messages import AisVessel, NavState, Target, TargetReport
+from edge.messages import AisVessel, Target, TargetReport
 from edge.outputs import ais_out, nmea
 from plugins.sinks.nmea_udp import NmeaUdpOptions, NmeaUdpSink
+from tests.test_target_motion import OWN, T, target
 
-NS = 1_000_000_000
-T = 1_748_779_200 * NS  # 2025-06-01T12:00:00Z
-OWN = NavState(t_ns=T, lat_deg=63.43677, lon_deg=10.39215, alt_m=2.1,
-               heading_rad=math.radians(85.5), sog_mps=3.0, cog_rad=math.radians(90.0))
 NM = 1852.0
-
-
-def target(track_id: int, ned: tuple[float, float], course_deg: float = 0.0,
-           speed: float = 0.0, **kw: object) -> Target:
-    la, lo, _ = geo.ned_to_geodetic(np.array([ned[0], ned[1], 0.0]), OWN.lat_deg, OWN.lon_deg)
-    rng, brg = geo.range_bearing(OWN.lat_deg, OWN.lon_deg, float(la[0]), float(lo[0]))
-    fields: dict[str, object] = dict(
-        track_id=track_id, number=track_id % 100, t_ns=T, lat_deg=float(la[0]),
-        lon_deg=float(lo[0]), range_m=rng, bearing_rad=brg,
-        course_rad=math.radians(course_deg), speed_mps=speed, class_name="motor_boat",
-        status="T", seen_t_ns=T - 100_000_000)
-    fields.update(kw)
-    return Target(**fields)  # type: ignore[arg-type]
 
 
 def make_sink(now: int, **opts: object) -> tuple[NmeaUdpSink, list[str]]:
