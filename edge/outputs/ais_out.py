@@ -35,6 +35,8 @@ DEFAULT_MMSI_BASE = 199_500_000
 DEFAULT_MMSI_BLOCK = 100_000
 MAX_SOG_KN = 102.2  # 1022: "102.2 knots or more"
 ACCURATE_M = 10.0  # position accuracy flag 1: better than 10 m
+# a message's fields, as pyais.encode_dict takes them
+Fields = dict[str, str | int | float | bytes | bool]
 AIS_NAME_MAX = 20
 # the 6-bit AIS character set (ITU-R M.1371 table 47): '@' is padding
 _SIXBIT = frozenset("@ABCDEFGHIJKLMNOPQRSTUVWXYZ[\\]^_ !\"#$%&'()*+,-./0123456789:;<=>?")
@@ -97,10 +99,11 @@ def position_report(target: Target, mmsi: int, t_ns: int, msg_type: int = 18,
     """``!AIVDM`` sentence(s) of a type 18 or type 1 position report of ``target`` (already
     moved to ``t_ns``, the send instant)."""
     accuracy = int(target.sigma_pos_m <= ACCURATE_M)
-    common = {"repeat": 0, "mmsi": mmsi, "speed": _sog_kn(target), "accuracy": accuracy,
+    common: Fields = {"repeat": 0, "mmsi": mmsi, "speed": _sog_kn(target), "accuracy": accuracy,
               "lon": _q(float(target.lon_deg), 600_000), "lat": _q(float(target.lat_deg), 600_000),
               "course": _cog_deg(target), "heading": 511, "second": _second(t_ns),
               "raim": 0, "radio": 0}
+    data: Fields
     if msg_type == 18:
         data = {"msg_type": 18, "reserved_1": 0, "reserved_2": 0, "cs": 1, "display": 0,
                 "dsc": 0, "band": 1, "msg22": 0, "assigned": 0, **common}
@@ -121,11 +124,11 @@ def static_report(mmsi: int, name: str, channel: str = "A", class_name: str = ""
     """``!AIVDM`` of a type 24 part A (the name) and part B (ship type from the class,
     dimensions from the track's extent, reference point at its centre; no call sign) for
     ``mmsi``. Part B too: gpsd reports a type 24 only once it has both parts."""
-    a = {"msg_type": 24, "repeat": 0, "mmsi": mmsi, "partno": 0,
+    a: Fields = {"msg_type": 24, "repeat": 0, "mmsi": mmsi, "partno": 0,
          "shipname": ais_name(name), "spare_1": b""}
     half_l = min(max(int(round(length_m / 2)), 0), 511) if math.isfinite(length_m) else 0
     half_w = min(max(int(round(width_m / 2)), 0), 63) if math.isfinite(width_m) else 0
-    b = {"msg_type": 24, "repeat": 0, "mmsi": mmsi, "partno": 1,
+    b: Fields = {"msg_type": 24, "repeat": 0, "mmsi": mmsi, "partno": 1,
          "ship_type": SHIP_TYPES.get(class_name, 0), "vendorid": "", "model": 0, "serial": 0,
          "callsign": "", "to_bow": half_l, "to_stern": half_l, "to_port": half_w,
          "to_starboard": half_w, "spare_1": b""}
