@@ -184,7 +184,7 @@ class TrackerConfig(StrictModel):
     hold_scans: int = Field(10, ge=1, le=60, description="...of its last scans (tracker "
                             "updates); it then coasts unreported until seen or max_age_s")
     fragment_m: float = Field(8.0, ge=0, description="a new detection this near a track is part of it")
-    accel_sigma_mps2: float = Field(0.3, gt=0, description="process noise: the white "
+    accel_sigma_mps2: float = Field(0.15, gt=0, description="process noise: the white "
                                     "acceleration (1 sigma) of the constant-velocity model")
     lidar_sigma_m: float = Field(0.7, gt=0, description="1 sigma of a LiDAR-grade detection's "
                                  "centre (cluster centres jitter as the view changes)...")
@@ -193,6 +193,9 @@ class TrackerConfig(StrictModel):
                                     "the view, so a ship's centre is metres uncertain")
     init_speed_sigma_mps: float = Field(5.0, gt=0, description="1 sigma of a new track's "
                                         "velocity (it starts at rest)")
+    extent_shrink_s: float = Field(30.0, gt=0, description="a hull seen shorter than its "
+                                   "track shrinks it with this time constant (partial views "
+                                   "are the rule; it grows at once to what is seen whole)")
     huber_k: float = Field(2.5, gt=0, description="an innovation beyond this many sigmas moves "
                            "its track as if it were this far (bounded influence: a split "
                            "cluster cannot yank a track)")

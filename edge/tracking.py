@@ -14,9 +14,11 @@ What the measurements are:
   its covariance is long along the line of sight. That range is biased, not noisy (the same
   error frame after frame), so it moves the track's velocity only across the line of sight;
 - a sighting much shorter than the track's hull (a superstructure above a hull the beams
-  miss, a bow beside an occluder) saw part of it: its centre may lie anywhere along the
-  unseen part, so its covariance grows by that (uniform) offset along the hull's axis and
-  it barely drags the centre, while it still updates the extent.
+  miss, a bow beside an occluder, a ship half out of view) saw part of it: its centre may
+  lie anywhere along the unseen part, and frame after frame on the same side: its centre is
+  referred to whichever of its readings (its centre, either end) agrees with the track
+  (:meth:`KalmanTracker._reference`), and the track's length shrinks only slowly
+  (``extent_shrink_s``) when seen shorter.
 
 An innovation beyond ``huber_k`` sigmas moves its track as one at ``huber_k`` would (Huber's
 bounded influence); a class that never moves (``quay``) keeps zero velocity. An unmatched
@@ -100,6 +102,7 @@ class KalmanTracker:
         self.cfg = cfg
         self._anchor: tuple[float, float] | None = None
         self._t_ns: int | None = None
+        self._dt = 0.0  # of the latest scan
         self._next_id = 1
         self._classes: list[str] = []
         self._alloc(0)
@@ -187,9 +190,9 @@ class KalmanTracker:
         matched = np.zeros(len(self.x), bool)
         used = np.zeros(len(z), bool)
         if len(self.x) and len(z):
-            rows, cols, H = self._associate(z, R, dets)
+            rows, cols, S, y = self._associate(z, R, dets)
             if len(rows):
-                self._correct(rows, cols, z, R, H, dets, own_ne, t_ns)
+                self._correct(rows, cols, y, S, dets, t_ns)
                 matched[rows] = True
                 used[cols] = True
         self.hist = (self.hist << np.uint64(1)) | matched.astype(np.uint64)
@@ -199,6 +202,7 @@ class KalmanTracker:
 
     def _predict(self, t_ns: int) -> None:
         dt = 0.0 if self._t_ns is None else max((t_ns - self._t_ns) * _NS, 0.0)
+        self._dt = dt
         self._t_ns = t_ns if self._t_ns is None else max(self._t_ns, t_ns)
         if dt == 0.0 or not len(self.x):
             return
@@ -269,22 +273,32 @@ class KalmanTracker:
         out[slow] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         return out
 
-    def _partial_cov(self, tr: np.ndarray, di: np.ndarray, length: np.ndarray) -> np.ndarray:
-        """(K, 2, 2) extra covariance of sightings ``di`` that saw part of track ``tr``'s
-        hull: the unseen length's uniform offset along the hull (both ways if the axis is
-        not known)."""
+    def _reference(self, tr: np.ndarray, di: np.ndarray, z: np.ndarray,
+                   length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where sightings ``di`` put track ``tr``'s centre, and the extra covariance that
+        leaves: a sighting shorter than the hull saw part of it, and along the hull's axis
+        its centre is not the hull's. When the axis is known, one of its ends usually is a
+        hull end (the other an occluder's edge, the field of view): the centre is taken
+        half a hull from whichever reading (its centre, either end) lies nearest the
+        prediction, which holds frame after frame as the visible part slides. Without an
+        axis, the unseen part's offset is a uniform variance both ways."""
         lt, ld = self.length[tr], length[di]
-        part = (lt > PARTIAL_MIN_LENGTH_M) & (ld < PARTIAL_SHARE * lt)
-        var = np.where(part, ((lt - ld) / 2.0) ** 2 / 3.0, 0.0)
+        short = np.maximum(lt - ld, 0.0) * (lt > PARTIAL_MIN_LENGTH_M)
+        zc = z[di].copy()
         axis = self._hull_axis()[tr]
         known = np.hypot(axis[:, 0], axis[:, 1]) > 0
-        return _cov_along(np.where(known[:, None], axis, [1.0, 0.0]), var,
-                          np.where(known, 0.0, var))
+        along = np.sum((zc - self.x[tr, :2]) * axis, axis=1)  # innovation along the hull
+        shift = np.stack([np.zeros_like(along), short / 2.0, -short / 2.0], axis=1)
+        best = np.argmin(np.abs(along[:, None] + shift), axis=1)
+        chosen = shift[np.arange(len(tr)), best] * known
+        zc += axis * chosen[:, None]
+        var = np.where(known, 0.0, short ** 2 / 12.0)
+        return zc, _cov_along(np.tile([1.0, 0.0], (len(tr), 1)), var, var)
 
     def _associate(self, z: np.ndarray, R: np.ndarray, dets: dict[str, np.ndarray]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Optimal gated assignment: (track rows, detection cols, their 2x2 innovation
-        covariances)."""
+        covariances, their innovations)."""
         cfg = self.cfg
         pred = self.x[:, :2]
         track_sig = np.sqrt(np.maximum(self.P[:, 0, 0], self.P[:, 1, 1]))
@@ -299,15 +313,16 @@ class KalmanTracker:
             ok = np.hypot(y[:, 0], y[:, 1]) <= reach
             tr, di = tr[ok], di[ok]
         if not len(tr):
-            return tr, di, np.zeros((0, 2, 2))
-        S = self.P[tr][:, :2, :2] + R[di] + self._partial_cov(tr, di, dets["length"])
+            return tr, di, np.zeros((0, 2, 2)), np.zeros((0, 2))
+        zc, extra = self._reference(tr, di, z, dets["length"])
+        S = self.P[tr][:, :2, :2] + R[di] + extra
         Sinv, det = _inv2(S)
-        y = z[di] - pred[tr]
+        y = zc - pred[tr]
         d2 = np.einsum("ki,kij,kj->k", y, Sinv, y)
         ok = d2 <= cfg.gate_chi2
-        tr, di, S, d2, det = tr[ok], di[ok], S[ok], d2[ok], det[ok]
+        tr, di, S, d2, det, y = tr[ok], di[ok], S[ok], d2[ok], det[ok], y[ok]
         if not len(tr):
-            return tr, di, S
+            return tr, di, S, y
         cost = d2 + np.log(det)
         # pairs that no other pair competes with need no solver
         rows_n = np.bincount(tr, minlength=len(self.x))
@@ -326,16 +341,14 @@ class KalmanTracker:
             good = m[a, b] < _BIG
             pick += list(index[a[good], b[good]])
         sel = np.array(sorted(pick), dtype=np.int64)
-        return tr[sel], di[sel], S[sel]
+        return tr[sel], di[sel], S[sel], y[sel]
 
-    def _correct(self, rows: np.ndarray, cols: np.ndarray, z: np.ndarray, R: np.ndarray,
-                 S: np.ndarray, dets: dict[str, np.ndarray], own_ne: np.ndarray,
-                 t_ns: int) -> None:
+    def _correct(self, rows: np.ndarray, cols: np.ndarray, y: np.ndarray, S: np.ndarray,
+                 dets: dict[str, np.ndarray], t_ns: int) -> None:
         """Kalman update of the matched tracks (Joseph form: the gain is not always the
         optimal one, see the camera rule in the module docstring)."""
         cfg = self.cfg
         P = self.P[rows]
-        y = z[cols] - self.x[rows, :2]
         Sinv, _ = _inv2(S)
         K = P[:, :, :2] @ Sinv  # (K, 4, 2)
         cam = dets["camera"][cols]
@@ -361,8 +374,10 @@ class KalmanTracker:
         self.seen_ns[rows] = t_ns
         ld, wd = dets["length"][cols], dets["width"][cols]
         # a whole view is quickly believed, a partial one shrinks the hull slowly
-        self.length[rows] += np.where(ld > self.length[rows], 0.5, 0.05) * (ld - self.length[rows])
-        self.width[rows] += np.where(wd > self.width[rows], 0.5, 0.05) * (wd - self.width[rows])
+        shrink = 1.0 - math.exp(-self._dt / self.cfg.extent_shrink_s)
+        lt, wt = self.length[rows], self.width[rows]
+        self.length[rows] = lt + np.where(ld > lt, 0.5, shrink) * (ld - lt)
+        self.width[rows] = wt + np.where(wd > wt, 0.5, shrink) * (wd - wt)
         o = dets["orient"][cols]
         known = np.isfinite(o)
         if known.any():

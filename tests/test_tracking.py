@@ -289,3 +289,24 @@ def test_status_is_q_while_acquiring_then_t():
         states += [t.status for t in tr.update(k * 100_000_000, OWN, [det(60.0 + 0.3 * k, 5.0)])]
     assert states[0] == "Q" and states[-1] == "T"
     assert "Q" not in states[states.index("T"):]
+
+
+def test_a_ship_sliding_out_of_view_keeps_its_speed():
+    """A 40 m ship doing 3 m/s east, seen whole for 6 s, then behind an occluder that hides
+    more of it each scan (its visible part's centre slows, then stops): the track refers the
+    sighting to the end it still sees and keeps the ship's speed."""
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    edge_e = -4.0  # the occluder's edge: the hull east of it is hidden (the bow from k = 60)
+    for k in range(120):
+        t = k * 100_000_000
+        centre = -40.0 + 0.3 * k
+        bow, stern = centre + 20.0, centre - 20.0
+        shown_bow = min(bow, edge_e)
+        visible = shown_bow - stern
+        d = det(80.0, (shown_bow + stern) / 2)
+        d.length_m, d.orientation_rad = visible, math.pi / 2
+        out = tr.update(t, OWN, [d])
+        if k in (59, 110):
+            (target,) = out
+            assert target.speed_mps == pytest.approx(3.0, abs=0.3), (k, target.speed_mps)
+            assert target.length_m > 35.0

@@ -11,8 +11,8 @@ one to one by optimal assignment):
 
 - speed and course error of targets faster than 1 m/s within 200 m once they have been
   tracked (by the same track) for 20 s: p50 and p95 (the issue's bar: 0.3 m/s, 5 deg);
-- identity swaps (a truth target's matched track id changing) per hour of traffic, and per
-  hour of the crossing and overtaking scenes alone;
+- identity swaps (a truth target held by a new track: matched to it 10 times running, 1 s)
+  per hour of traffic, and per hour of the crossing and overtaking scenes alone;
 - recall within 150 m, and false reports (matched to no target) per minute: both ways.
 """
 
@@ -40,6 +40,7 @@ TRACKED_S = 20.0  # the issue's "after 20 s of tracking"
 FAST_MPS = 1.0
 WITHIN_M = 200.0
 RECALL_M = 150.0
+STABLE_MATCHES = 10  # a track holds a target once matched to it this many times running
 
 
 # --- scenarios --------------------------------------------------------------------------------
@@ -234,7 +235,8 @@ def score_run(stream: DetectionStream, world_frame: Any, outputs: list[list[Any]
     from plugins.tools.fusion_score import footprint
 
     first_match: dict[tuple[int, int], int] = {}  # (truth index, track id) -> first t_ns
-    last_id: dict[int, int] = {}
+    stable: dict[int, int] = {}  # truth index -> the track that holds it
+    pending: dict[int, tuple[int, int]] = {}  # truth index -> (track, consecutive matches)
     period_s = 0.1
     for (t_ns, _nav, _dets), truth, targets in zip(stream.ticks, stream.truth, outputs,
                                                    strict=True):
@@ -258,11 +260,17 @@ def score_run(stream: DetectionStream, world_frame: Any, outputs: list[list[Any]
         for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
             tgt = shown[r]
             tid = tgt.track_id
-            if c in last_id and last_id[c] != tid:
+            # a swap is a new track holding the target for a second (while two hulls overlap
+            # either report matches either target: that flicker is no swap)
+            cand, n = pending.get(c, (tid, 0))
+            cand, n = (cand, n + 1) if cand == tid else (tid, 1)
+            pending[c] = (cand, n)
+            if n == STABLE_MATCHES and stable.get(c, tid) != tid:
                 score.swaps += 1
                 if stream.traffic:
                     score.traffic_swaps += 1
-            last_id[c] = tid
+            if n >= STABLE_MATCHES:
+                stable[c] = tid
             since = first_match.setdefault((c, tid), t_ns)
             spd = float(stream.speeds[c])
             if (t_ns - since) / NS >= TRACKED_S and spd > FAST_MPS and rng[c] <= WITHIN_M:
