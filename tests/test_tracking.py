@@ -279,7 +279,8 @@ def test_cpa_and_tcpa_of_a_crossing_target_and_its_risk_flag():
     for k in range(30, 120):  # it crosses ahead at k = 80
         out = tr.update(k * 100_000_000, OWN, [det(40.0, 40.0 - 0.5 * k)])
     (target,) = out
-    assert target.tcpa_s < 0 and not target.risk
+    assert target.tcpa_s < 0
+    assert not target.risk
 
 
 def test_status_is_q_while_acquiring_then_t():
@@ -287,7 +288,8 @@ def test_status_is_q_while_acquiring_then_t():
     states = []
     for k in range(40):
         states += [t.status for t in tr.update(k * 100_000_000, OWN, [det(60.0 + 0.3 * k, 5.0)])]
-    assert states[0] == "Q" and states[-1] == "T"
+    assert states[0] == "Q"
+    assert states[-1] == "T"
     assert "Q" not in states[states.index("T"):]
 
 
