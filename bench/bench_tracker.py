@@ -1,8 +1,11 @@
 """Benchmark: one tracker update with 200 tracks and 300 detections on one core (goal < 2 ms).
 
-200 boats on straight courses over a 3 x 3 km square, each seen every scan with 0.5 m of
-jitter, plus 100 clutter detections at random places per scan (which start tentative tracks
-that M-of-N drops): the update after 30 scans of that is timed. Contenders on the same
+200 boats (10 m hulls) on straight courses over a 3 x 3 km square, each seen every scan with
+0.5 m of jitter, and 100 more detections per scan: case ``fragments``, half the boats also
+seen as a second, 4 m piece of their hull (what LiDAR clusters do; no new tracks: 200
+tracks, 300 detections, the issue's case); case ``clutter``, 100 detections at random places
+(each starts a tentative track that M-of-N drops: about 500 tracks). The update after 30
+scans is timed, from the same state each time. Contenders on the same
 detections: the Kalman tracker (edge/tracking.py), the alpha-beta tracker it replaced
 (plugins/tools/tracker_baseline.py), and filterpy's KalmanFilter (one object per track,
 predict + update in a Python loop, with the same dense gating and scipy's assignment):
@@ -35,18 +38,26 @@ OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
 N_TRACKS, N_CLUTTER, WARM_SCANS = 200, 100, 30
 
 
-def scans(n_scans: int, seed: int = 1) -> list[tuple[int, list[GeoDetection]]]:
+def scans(n_scans: int, case: str = "fragments", seed: int = 1
+          ) -> list[tuple[int, list[GeoDetection]]]:
     rng = np.random.default_rng(seed)
     pos = rng.uniform(-1500, 1500, (N_TRACKS, 2))
     vel = rng.uniform(-5, 5, (N_TRACKS, 2))
+    course = np.arctan2(vel[:, 1], vel[:, 0])
     out = []
     for k in range(n_scans):
-        p = np.vstack([pos + vel * k * 0.1 + rng.normal(0, 0.5, (N_TRACKS, 2)),
-                       rng.uniform(-1500, 1500, (N_CLUTTER, 2))])
+        boats = pos + vel * k * 0.1 + rng.normal(0, 0.5, (N_TRACKS, 2))
+        if case == "fragments":  # the bow 3 m ahead of the centre of every other boat
+            half = np.arange(0, N_TRACKS, 2)[:N_CLUTTER]
+            extra = boats[half] + 3.0 * np.stack([np.cos(course[half]), np.sin(course[half])], 1)
+        else:
+            extra = rng.uniform(-1500, 1500, (N_CLUTTER, 2))
+        p = np.vstack([boats, extra])
+        lengths = [10.0] * N_TRACKS + [4.0] * N_CLUTTER
         la, lo, _ = ned_to_geodetic(np.c_[p, np.zeros(len(p))], OWN.lat_deg, OWN.lon_deg, 0.0)
-        out.append((k * 100_000_000, [GeoDetection(float(a), float(b), 50, "motor_boat", 5.0,
-                                                   0.8, width_m=2.0)
-                                      for a, b in zip(la, lo, strict=True)]))
+        out.append((k * 100_000_000, [GeoDetection(float(a), float(b), 50, "motor_boat", ln,
+                                                   0.8, width_m=3.0)
+                                      for a, b, ln in zip(la, lo, lengths, strict=True)]))
     return out
 
 
@@ -114,33 +125,37 @@ def main() -> int:
     args = ap.parse_args()
     core = pin_one_core()
     cfg = TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3, confirm_frames=5)
-    data = scans(WARM_SCANS + 1)
     from plugins.tools.tracker_baseline import NearestTracker
 
     contenders = {"kalman (edge.tracking)": lambda: KalmanTracker(cfg),
                   "alpha-beta (before)": lambda: NearestTracker(cfg),
                   "filterpy per track": lambda: FilterpyTracker(cfg)}
-    rows = {}
-    for name, make in contenders.items():
-        tracker = make()
-        for t, dets in data[:WARM_SCANS]:
-            tracker.update(t, OWN, dets)
-        t_last, last = data[WARM_SCANS]
-        n_tracks = len(tracker) if hasattr(tracker, "__len__") else len(
-            getattr(tracker, "tracks", getattr(tracker, "_tracks", [])))
-        times = timed_updates(tracker, t_last, last, args.seconds)
-        rows[name] = {"median_ms": statistics.median(times) * 1e3,
-                      "p90_ms": float(np.percentile(times, 90)) * 1e3, "runs": len(times),
-                      "tracks_before": n_tracks}
-    ref = rows["kalman (edge.tracking)"]["median_ms"]
-    print(f"tracker update, {N_TRACKS} boats + {N_CLUTTER} clutter = "
-          f"{N_TRACKS + N_CLUTTER} detections, after {WARM_SCANS} scans; {cpu_model()}, "
-          f"core {core}")
-    print(f"{'tracker':<26}{'median ms':>11}{'p90 ms':>9}{'tracks':>8}{'x kalman':>10}")
-    for name, r in rows.items():
-        print(f"{name:<26}{r['median_ms']:>11.2f}{r['p90_ms']:>9.2f}{r['tracks_before']:>8}"
-              f"{r['median_ms'] / ref:>10.1f}")
-    print(f"goal: under 2 ms -> {'met' if ref < 2.0 else 'NOT met'} ({ref:.2f} ms)")
+    rows: dict[str, dict[str, Any]] = {}
+    for case in ("fragments", "clutter"):
+        data = scans(WARM_SCANS + 1, case)
+        for name, make in contenders.items():
+            tracker = make()
+            for t, dets in data[:WARM_SCANS]:
+                tracker.update(t, OWN, dets)
+            t_last, last = data[WARM_SCANS]
+            n_tracks = len(tracker) if hasattr(tracker, "__len__") else len(
+                getattr(tracker, "tracks", getattr(tracker, "_tracks", [])))
+            times = timed_updates(tracker, t_last, last, args.seconds)
+            rows[f"{case}: {name}"] = {
+                "case": case, "tracker": name, "median_ms": statistics.median(times) * 1e3,
+                "p90_ms": float(np.percentile(times, 90)) * 1e3, "runs": len(times),
+                "tracks_before": n_tracks}
+    print(f"tracker update, {N_TRACKS} boats + {N_CLUTTER} more detections, after "
+          f"{WARM_SCANS} scans; {cpu_model()}, core {core}")
+    print(f"{'case':<11}{'tracker':<26}{'median ms':>11}{'p90 ms':>9}{'tracks':>8}"
+          f"{'x kalman':>10}")
+    for r in rows.values():
+        ref = rows[f"{r['case']}: kalman (edge.tracking)"]["median_ms"]
+        print(f"{r['case']:<11}{r['tracker']:<26}{r['median_ms']:>11.2f}{r['p90_ms']:>9.2f}"
+              f"{r['tracks_before']:>8}{r['median_ms'] / ref:>10.1f}")
+    ref = rows["fragments: kalman (edge.tracking)"]["median_ms"]
+    print(f"goal (200 tracks, 300 detections): under 2 ms -> "
+          f"{'met' if ref < 2.0 else 'NOT met'} ({ref:.2f} ms)")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "tracker.json").write_text(json.dumps(
         {"cpu": cpu_model(), "core": core, "rows": rows}, indent=1))

@@ -45,7 +45,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from edge.config import TrackerConfig
-from edge.geo import geodetic_to_ned, ned_to_geodetic, range_bearing
+from edge.geo import WGS84_A, WGS84_E2, ecef_to_geodetic, geodetic_to_ecef
 from edge.messages import NavState, Target
 from edge.target_motion import cpa_tcpa, velocity_ne
 
@@ -101,8 +101,10 @@ class KalmanTracker:
     def __init__(self, cfg: TrackerConfig) -> None:
         self.cfg = cfg
         self._anchor: tuple[float, float] | None = None
+        self._plane: _Plane | None = None
         self._t_ns: int | None = None
         self._dt = 0.0  # of the latest scan
+        self._own_ne = np.zeros(2)  # the own ship in the plane at the latest scan
         self._next_id = 1
         self._classes: list[str] = []
         self._alloc(0)
@@ -154,26 +156,24 @@ class KalmanTracker:
     # -- frames --------------------------------------------------------------------------------
 
     def _to_plane(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-        assert self._anchor is not None
-        ned = geodetic_to_ned(lat, lon, np.zeros(len(lat)), self._anchor[0], self._anchor[1], 0.0)
-        return np.asarray(ned)[:, :2]
+        assert self._plane is not None
+        return self._plane.to_plane(lat, lon)
 
     def _to_geodetic(self, ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        assert self._anchor is not None
-        pts = np.zeros((len(ne), 3))
-        pts[:, :2] = ne
-        la, lo, _ = ned_to_geodetic(pts, self._anchor[0], self._anchor[1], 0.0)
-        return np.asarray(la, np.float64), np.asarray(lo, np.float64)
+        assert self._plane is not None
+        return self._plane.to_geodetic(ne)
 
     def _anchor_at(self, own: NavState) -> np.ndarray:
         """The own ship in the plane, moving the plane's anchor to it when it has travelled
         ``REANCHOR_M`` (the tracks' positions carried over exactly)."""
-        if self._anchor is None:
+        if self._plane is None:
             self._anchor = (own.lat_deg, own.lon_deg)
-        own_ne = self._to_plane(np.array([own.lat_deg]), np.array([own.lon_deg]))[0]
+            self._plane = _Plane(own.lat_deg, own.lon_deg)
+        own_ne = self._plane.point(own.lat_deg, own.lon_deg)
         if float(np.hypot(*own_ne)) > REANCHOR_M:
             lat, lon = self._to_geodetic(self.x[:, :2])
             self._anchor = (own.lat_deg, own.lon_deg)
+            self._plane = _Plane(own.lat_deg, own.lon_deg)
             if len(self.x):
                 self.x[:, :2] = self._to_plane(lat, lon)
             own_ne = np.zeros(2)
@@ -184,7 +184,7 @@ class KalmanTracker:
     def update(self, t_ns: int, own: NavState, detections: list[GeoDetection]) -> list[Target]:
         """One scan: predict, associate, update, start and end tracks; returns the tracks
         on the outputs (Q/T) and those lost this scan (L, once)."""
-        own_ne = self._anchor_at(own)
+        own_ne = self._own_ne = self._anchor_at(own)
         self._predict(t_ns)
         z, R, dets = self._measurements(detections, own_ne)
         matched = np.zeros(len(self.x), bool)
@@ -324,12 +324,15 @@ class KalmanTracker:
         if not len(tr):
             return tr, di, S, y
         cost = d2 + np.log(det)
-        # pairs that no other pair competes with need no solver
-        rows_n = np.bincount(tr, minlength=len(self.x))
+        # a track whose candidates no other track wants takes its cheapest one: no solver
         cols_n = np.bincount(di, minlength=len(z))
-        lone = (rows_n[tr] == 1) & (cols_n[di] == 1)
-        pick = list(np.flatnonzero(lone))
-        rest = np.flatnonzero(~lone)
+        shared = np.bincount(tr, weights=cols_n[di] > 1, minlength=len(self.x)) > 0
+        own = ~shared[tr]
+        order = np.lexsort((cost, tr))
+        first = order[own[order]]
+        first = first[np.r_[True, tr[first][1:] != tr[first][:-1]]] if len(first) else first
+        pick = list(first)
+        rest = np.flatnonzero(~own)
         if len(rest):
             ur, rr = np.unique(tr[rest], return_inverse=True)
             uc, cc = np.unique(di[rest], return_inverse=True)
@@ -505,6 +508,16 @@ class KalmanTracker:
         self._keep(~(hopeless | unseen))
         return out
 
+    def _range_bearing(self, rel_ne: np.ndarray, own: NavState) -> tuple[np.ndarray, np.ndarray]:
+        """Range and true bearing from the own ship, from plane offsets: the plane's north
+        is the anchor's, turned from the own ship's by the meridians' convergence
+        (``REANCHOR_M`` apart at most: 0.03 deg at 60 deg N, and a millimetre of range)."""
+        assert self._anchor is not None
+        gamma = math.radians(own.lon_deg - self._anchor[1]) * math.sin(math.radians(own.lat_deg))
+        rng = np.hypot(rel_ne[:, 0], rel_ne[:, 1])
+        brg = np.mod(np.arctan2(rel_ne[:, 1], rel_ne[:, 0]) + gamma, 2 * math.pi)
+        return rng, brg
+
     def _targets(self, rows: np.ndarray, t_ns: int, own: NavState,
                  status: str | None = None) -> list[Target]:
         if not len(rows):
@@ -513,7 +526,7 @@ class KalmanTracker:
         lat, lon = self._to_geodetic(self.x[rows, :2])
         v = self.x[rows, 2:]
         P = self.P[rows]
-        own_ne = self._to_plane(np.array([own.lat_deg]), np.array([own.lon_deg]))[0]
+        own_ne = self._own_ne
         rel_v = v - velocity_ne(own.sog_mps, own.cog_rad)[None, :]
         cpa, tcpa = cpa_tcpa(self.x[rows, :2] - own_ne, rel_v)
         speed = np.hypot(v[:, 0], v[:, 1])
@@ -521,7 +534,7 @@ class KalmanTracker:
         vel_sig = np.sqrt(np.maximum(P[:, 2, 2], P[:, 3, 3]))
         axis = self._hull_axis()[rows]
         orient = np.arctan2(axis[:, 1], axis[:, 0]) % (2 * math.pi)
-        rng, brg = range_bearing(own.lat_deg, own.lon_deg, lat, lon)
+        rng, brg = self._range_bearing(self.x[rows, :2] - own_ne, own)
         votes = self.votes[rows]
         names = [*self._classes, "unknown"]
         cls = np.where(votes.max(axis=1, initial=0.0) > 0,
@@ -561,6 +574,39 @@ def _target(t_ns: int, values: tuple) -> Target:  # type: ignore[type-arg]
     d["t_ns"] = t_ns
     d.update(zip(_MINE, values, strict=True))
     return t
+
+
+class _Plane:
+    """The tangent plane at an anchor: WGS84 <-> (north, east) metres, exact (through
+    ECEF), with the anchor's ECEF position and rotation computed once."""
+
+    def __init__(self, lat_deg: float, lon_deg: float) -> None:
+        self.lat, self.lon = lat_deg, lon_deg
+        la, lo = math.radians(lat_deg), math.radians(lon_deg)
+        sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
+        self.rot = np.array([[-sla * clo, -sla * slo, cla], [-slo, clo, 0.0]])  # N, E rows
+        self.ecef0 = geodetic_to_ecef(lat_deg, lon_deg, 0.0).reshape(3)
+
+    def to_plane(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        out: np.ndarray = (geodetic_to_ecef(lat, lon, 0.0).reshape(-1, 3) - self.ecef0) @ self.rot.T
+        return out
+
+    def point(self, lat_deg: float, lon_deg: float) -> np.ndarray:
+        """One point, without numpy's per-call overhead."""
+        la, lo = math.radians(lat_deg), math.radians(lon_deg)
+        sla = math.sin(la)
+        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sla * sla)
+        e = (n * math.cos(la) * math.cos(lo) - self.ecef0[0],
+             n * math.cos(la) * math.sin(lo) - self.ecef0[1],
+             n * (1.0 - WGS84_E2) * sla - self.ecef0[2])
+        r = self.rot
+        return np.array([r[0, 0] * e[0] + r[0, 1] * e[1] + r[0, 2] * e[2],
+                         r[1, 0] * e[0] + r[1, 1] * e[1]])
+
+    def to_geodetic(self, ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ecef = ne @ self.rot + self.ecef0
+        la, lo, _ = ecef_to_geodetic(ecef[:, 0], ecef[:, 1], ecef[:, 2])
+        return np.asarray(la, np.float64), np.asarray(lo, np.float64)
 
 
 def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

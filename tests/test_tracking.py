@@ -312,3 +312,28 @@ def test_a_ship_sliding_out_of_view_keeps_its_speed():
             (target,) = out
             assert target.speed_mps == pytest.approx(3.0, abs=0.3), (k, target.speed_mps)
             assert target.length_m > 35.0
+
+
+def test_range_and_bearing_from_the_plane_are_the_geodetic_ones():
+    """The tracker takes range and bearing from its tangent plane (cheap) turned by the
+    meridians' convergence: within 1 mm and 1e-4 deg of edge.geo's anywhere within the
+    plane's re-anchoring distance, at any latitude."""
+    from edge.geo import range_bearing
+
+    rng = np.random.default_rng(0)
+    for lat0 in (10.0, 45.0, 63.44, -50.0):
+        from edge.tracking import _Plane
+
+        tr = NearestTracker(TrackerConfig())
+        tr._anchor, tr._plane = (lat0, 10.0), _Plane(lat0, 10.0)
+        for _ in range(50):
+            o = rng.uniform(-1900, 1900, 2)
+            la, lo, _ = ned_to_geodetic(np.array([[o[0], o[1], 0.0]]), lat0, 10.0, 0.0)
+            own = NavState(0, float(la[0]), float(lo[0]), 0.0, 0.0)
+            tla, tlo = tr._to_geodetic(o[None] + rng.uniform(-500, 500, (1, 2)))
+            r0, b0 = range_bearing(own.lat_deg, own.lon_deg, tla[0], tlo[0])
+            rel = tr._to_plane(tla, tlo) - tr._to_plane(np.array([own.lat_deg]),
+                                                       np.array([own.lon_deg]))
+            r1, b1 = tr._range_bearing(rel, own)
+            assert abs(r1[0] - r0) < 1e-3
+            assert abs((b1[0] - b0 + math.pi) % (2 * math.pi) - math.pi) < math.radians(1e-4)
