@@ -104,6 +104,11 @@ nav: {position: [gnss, autopilot], max_dead_reckoning_error_m: 10.0}
 #  thermal: {driver: camera, url: "http://192.168.1.211/radiometric", mode: thermal16,
 #            kelvin_gain: 0.01, mount: {x: 2.4, y: 0.0, z: -3.3}}
 
+# The Kalman tracker (README "Tracking"; every key in edge/config.py TrackerConfig):
+# M-of-N confirmation, ARPA's 5-of-10 continuity, collision risk within 100 m in 5 min
+tracker: {confirm_hits: 3, confirm_frames: 5, hold_hits: 5, hold_scans: 10, max_age_s: 3.0,
+          accel_sigma_mps2: 0.15, risk_cpa_m: 100.0, risk_tcpa_s: 300.0}
+
 recording: {enabled: false, dir: /var/lib/edge/recordings, rotate_mb: 512}
 
 scheduler: {profile: orin_nx_16gb}
