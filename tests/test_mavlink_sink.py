@@ -113,15 +113,19 @@ def test_ranges_are_clipped_to_the_sensor_limits_and_the_uint16() -> None:
         MavlinkSinkOptions(max_distance_m=700.0)
 
 
-def test_a_hull_fills_the_sectors_its_width_covers_at_its_nearest_range() -> None:
-    # a 40 m ship broadside on, 30 m off the starboard beam: the near side at 28 m
+def test_a_hull_fills_the_sectors_it_crosses_at_its_own_distance_there() -> None:
+    # a 40 m ship broadside on, 30 m off the starboard beam: the near side at 28 m abeam,
+    # farther off in the sectors towards its bow and stern (the nearest of its side within
+    # each sector, not the nearest point's 28 m everywhere)
     ship = target(5, 90.0, 30.0, length_m=40.0, width_m=4.0, orientation_rad=OWN.heading_rad)
     pic = picture(TargetReport(T, OWN, (ship,), sectors=no_lidar()), T)
     got = np.flatnonzero(np.isfinite(pic.ranges_m))
     span = math.degrees(math.atan2(20.0, 28.0))  # 35.5 deg either side of the beam
     want = [j for j in range(72) if abs(j * 5 - 90) - 2.5 < span]
     assert got.tolist() == want
-    assert np.allclose(pic.ranges_m[got], 28.0, atol=0.01)
+    off = np.radians(np.maximum(np.abs(np.array(want) * 5.0 - 90.0) - 2.5, 0.0))
+    assert np.allclose(pic.ranges_m[got], 28.0 / np.cos(off), atol=0.3)
+    assert pic.ranges_m[18] == pytest.approx(28.0, abs=0.01)
     # an extent without a known axis: a square of its longer side
     odd = target(9, 90.0, 30.0, length_m=40.0, width_m=4.0, orientation_rad=math.nan)
     pic = picture(TargetReport(T, OWN, (odd,), sectors=no_lidar()), T)

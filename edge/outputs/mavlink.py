@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -143,6 +143,8 @@ class BodyTargets:
     centre: np.ndarray  # (M, 2)
     nearest: np.ndarray  # (M, 2)
     arcs: Arcs
+    axis: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # (M, 2) the hull's long axis
+    half: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # (M, 2) half length, width
 
 
 def body_targets(targets: Sequence[Target], own: NavState, t_ns: int) -> BodyTargets:
@@ -183,7 +185,7 @@ def body_targets(targets: Sequence[Target], own: NavState, t_ns: int) -> BodyTar
         lo, hi = arcs.lo_deg.copy(), arcs.hi_deg.copy()
         lo[inside], hi[inside] = -180.0, 180.0
         arcs = Arcs(arcs.az_deg, lo, hi, arcs.range_m)
-    return BodyTargets(tg, centre, nearest, arcs)
+    return BodyTargets(tg, centre, nearest, arcs, u, half)
 
 
 def blind_mask(arcs_deg: Sequence[tuple[float, float]], n: int = N_SECTORS) -> np.ndarray:
@@ -226,8 +228,45 @@ def picture(report: TargetReport, t_ns: int, blind: np.ndarray | None = None) ->
     body = BodyTargets((), np.empty((0, 2)), np.empty((0, 2)), Arcs.empty())
     if own is not None and present:
         body = body_targets(present, own, t_ns)
-    ranges = np.minimum(lidar, cover(body.arcs))
+    ranges = np.minimum(lidar, hull_ranges(body))
     return Picture(t_ns, ranges, seen, body)
+
+
+OUTLINE_STEP_M = 0.5  # hull outlines sampled this finely for their per-sector distances
+
+
+def hull_ranges(body: BodyTargets, n: int = N_SECTORS) -> np.ndarray:
+    """The nearest hull per sector: each hull's outline (its rectangle's edges, sampled
+    every ``OUTLINE_STEP_M`` and at least 8 points an edge) binned by azimuth, so a long
+    hull seen obliquely reads its own distance in every sector it crosses (a quay face 100 m
+    off at the bow and 140 m off 40 deg aside), not its nearest point's everywhere; the
+    sector holding the hull's nearest point reads that, and a hull the body origin is in
+    reads 0 all round."""
+    out = np.full(n, np.inf)
+    if not len(body.targets):
+        return out
+    width = 360.0 / n
+    near_r = np.hypot(body.nearest[:, 0], body.nearest[:, 1])
+    if (near_r < 1e-6).any():
+        return np.zeros(n)
+    pts = [body.nearest]
+    u, half = body.axis, body.half
+    v = np.column_stack([-u[:, 1], u[:, 0]])
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]], np.float64)
+    per_edge = np.maximum(8, np.ceil(2.0 * half.max(axis=1) / OUTLINE_STEP_M)).astype(int)
+    k = int(per_edge.max())
+    f = np.linspace(0.0, 1.0, k)[:, None]
+    for e in range(4):
+        a = (body.centre + corners[e, 0] * half[:, :1] * u + corners[e, 1] * half[:, 1:] * v)
+        b = (body.centre + corners[e + 1, 0] * half[:, :1] * u
+             + corners[e + 1, 1] * half[:, 1:] * v)
+        pts.append((a[None] + f[:, :, None] * (b - a)[None]).reshape(-1, 2))
+    p = np.concatenate(pts)
+    r = np.hypot(p[:, 0], p[:, 1])
+    j = np.floor((np.degrees(np.arctan2(p[:, 1], p[:, 0])) + width / 2) / width).astype(
+        np.int64) % n
+    np.minimum.at(out, j, r)
+    return out
 
 
 def distances_cm(ranges_m: np.ndarray, seen: np.ndarray, min_m: float, max_m: float
