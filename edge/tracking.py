@@ -549,7 +549,7 @@ class KalmanTracker:
         cols = zip(self.ids[rows].tolist(), self.numbers[rows].tolist(), lat.tolist(),
                    lon.tolist(), np.atleast_1d(rng).tolist(), np.atleast_1d(brg).tolist(),
                    course.tolist(), speed.tolist(), [names[c] for c in cls.tolist()], states,
-                   self.n_points[rows].tolist(), [_SOURCES[c] for c in self.source[rows]],
+                   self.n_points[rows].tolist(), [_SOURCES[c] for c in self.source[rows].tolist()],
                    self.seen_ns[rows].tolist(),
                    zip(P[:, 0, 0].tolist(), P[:, 0, 1].tolist(), P[:, 1, 1].tolist(), strict=True),
                    zip(P[:, 2, 2].tolist(), P[:, 2, 3].tolist(), P[:, 3, 3].tolist(), strict=True),
