@@ -17,6 +17,7 @@ targets:
     position: {range: 60, bearing_deg: 45}
     course_deg: 180.0          # crossing ahead, port to starboard
     speed_mps: 4.0
+    ais: {mmsi: 257123450, name: SJOLIV, class: B}   # a class B transponder (type 18 + 24)
   - id: sailing_boat
     class: sailing_boat
     position: {range: 90, bearing_deg: 100}
@@ -27,6 +28,7 @@ targets:
     position: {range: 140, bearing_deg: 65}
     course_deg: 140.0          # oblique to our line of sight
     speed_mps: 3.0
+    ais: {mmsi: 257987650, name: NORDIC STAR, class: A, antenna_x: -15.0}  # bridge aft
   - id: quay
     class: quay
     position: {range: 110, bearing_deg: 165}
@@ -80,6 +82,10 @@ devices:
     netd_k: 0.05
     trigger_aligned: true
     latency_ms: 30
+  - name: ais                  # the own ship's AIS receiver (a dAISy box): the ship and the
+    sim: ais_transponder       # motor boat transmit; the sailing boat, buoys and quay are dark
+    target: "127.0.0.1:10113"
+    first_report_within_s: 3.0 # every vessel heard soon after the start, for the demo
   - name: autopilot
     sim: mavlink_autopilot
     target: "127.0.0.1:14555"  # MAVLink 2 to the companion computer, as ArduPilot's telemetry
