@@ -184,9 +184,9 @@ class TrackerConfig(StrictModel):
     hold_scans: int = Field(10, ge=1, le=60, description="...of its last scans (tracker "
                             "updates); it then coasts unreported until seen or max_age_s")
     fragment_m: float = Field(8.0, ge=0, description="a new detection this near a track is part of it")
-    accel_sigma_mps2: float = Field(0.15, gt=0, description="process noise: the white "
+    accel_sigma_mps2: float = Field(0.1, gt=0, description="process noise: the white "
                                     "acceleration (1 sigma) of the constant-velocity model")
-    lidar_sigma_m: float = Field(0.7, gt=0, description="1 sigma of a LiDAR-grade detection's "
+    lidar_sigma_m: float = Field(1.0, gt=0, description="1 sigma of a LiDAR-grade detection's "
                                  "centre (cluster centres jitter as the view changes)...")
     size_sigma_share: float = Field(0.1, ge=0, description="...or this share of its length if "
                                     "more: which parts of a hull the beams hit changes with "

@@ -107,7 +107,7 @@ nav: {position: [gnss, autopilot], max_dead_reckoning_error_m: 10.0}
 # The Kalman tracker (README "Tracking"; every key in edge/config.py TrackerConfig):
 # M-of-N confirmation, ARPA's 5-of-10 continuity, collision risk within 100 m in 5 min
 tracker: {confirm_hits: 3, confirm_frames: 5, hold_hits: 5, hold_scans: 10, max_age_s: 3.0,
-          accel_sigma_mps2: 0.15, risk_cpa_m: 100.0, risk_tcpa_s: 300.0}
+          accel_sigma_mps2: 0.1, risk_cpa_m: 100.0, risk_tcpa_s: 300.0}
 
 recording: {enabled: false, dir: /var/lib/edge/recordings, rotate_mb: 512}
 

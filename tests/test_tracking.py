@@ -101,7 +101,9 @@ def test_a_young_track_learns_a_ships_speed_as_least_squares_would():
         n = target.range_m * math.cos(target.bearing_rad)
         e = target.range_m * math.sin(target.bearing_rad)
         errors.append(math.hypot(n - 63.0, e - 20.0))
-    assert abs(np.median(speeds) - np.median(fits)) < 0.1, (np.median(speeds), np.median(fits))
+    # within the shrink of the start's velocity prior (init_speed_sigma_mps 5 m/s against the
+    # fit's ~1 m/s: 4 %)
+    assert abs(np.median(speeds) - np.median(fits)) < 0.15, (np.median(speeds), np.median(fits))
     assert abs(np.median(speeds) - 3.0) < 0.25
     assert np.median(errors) < 0.3, np.median(errors)
 
@@ -337,3 +339,24 @@ def test_range_and_bearing_from_the_plane_are_the_geodetic_ones():
             r1, b1 = tr._range_bearing(rel, own)
             assert abs(r1[0] - r0) < 1e-3
             assert abs((b1[0] - b0 + math.pi) % (2 * math.pi) - math.pi) < math.radians(1e-4)
+
+
+def test_a_boat_turning_hard_keeps_its_track():
+    """The constant-velocity model's process noise is small (straight runs are smooth), but
+    not so small that a turn loses the boat: 90 deg at 6 deg/s at 5 m/s (0.5 m/s^2 across),
+    one track throughout, within 2.5 m of the boat."""
+    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=3, confirm_hits=3, confirm_frames=5))
+    rng = np.random.default_rng(0)
+    p, crs = np.array([80.0, -40.0]), math.radians(90.0)
+    ids, errors = set(), []
+    for k in range(300):
+        if 100 <= k < 250 and crs < math.radians(180.0):  # 15 s of turn, 90 deg of it
+            crs += math.radians(6.0) * 0.1
+        p = p + 0.5 * np.array([math.cos(crs), math.sin(crs)])
+        out = tr.update(k * 100_000_000, OWN, [det(*(p + rng.normal(0, 0.5, 2)))])
+        for t in out:
+            ids.add(t.track_id)
+            n, e = t.range_m * math.cos(t.bearing_rad), t.range_m * math.sin(t.bearing_rad)
+            errors.append(math.hypot(n - p[0], e - p[1]))
+    assert len(ids) == 1
+    assert max(errors) < 2.5, max(errors)
