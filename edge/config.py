@@ -204,6 +204,14 @@ class TrackerConfig(StrictModel):
     risk_cpa_m: float = Field(100.0, ge=0, description="collision risk: CPA within this...")
     risk_tcpa_s: float = Field(300.0, ge=0, description="...reached within this many seconds")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _gone(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "report_coast_s" in data:
+            raise ValueError("report_coast_s is gone: ARPA's continuity rule replaced it "
+                             "(hold_hits of the last hold_scans scans, default 5 of 10)")
+        return data
+
     @model_validator(mode="after")
     def _m_of_n(self) -> TrackerConfig:
         if self.confirm_frames is not None and self.confirm_frames < self.confirm_hits:

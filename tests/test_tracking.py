@@ -360,3 +360,10 @@ def test_a_boat_turning_hard_keeps_its_track():
             errors.append(math.hypot(n - p[0], e - p[1]))
     assert len(ids) == 1
     assert max(errors) < 2.5, max(errors)
+
+
+def test_a_config_with_the_old_coast_key_says_what_replaced_it():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="hold_hits"):
+        TrackerConfig(report_coast_s=1.0)
