@@ -12,8 +12,7 @@ from edge.geo import geodetic_to_ned, ned_to_geodetic, rotation_zyx
 from edge.messages import NavState
 from edge.perception.filters import fit_sea_surface, water_mask
 from edge.perception.lidar_pipeline import sea_level
-from edge.tracking import GeoDetection
-from edge.tracking import KalmanTracker as NearestTracker
+from edge.tracking import GeoDetection, KalmanTracker
 
 OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
 
@@ -85,7 +84,7 @@ def test_clutter_that_does_not_persist_never_reaches_the_feed():
     """Sea clutter pops up for a frame or two at random places; a buoy is there every frame.
     M = 3 of N = 5: only the buoy is ever reported, within its first three frames."""
     rng = np.random.default_rng(3)
-    tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3,
+    tr = KalmanTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3,
                                       confirm_frames=5))
     reported: dict[int, int] = {}
     first_buoy = None
@@ -107,7 +106,7 @@ def test_clutter_that_does_not_persist_never_reaches_the_feed():
 def test_a_coasting_track_is_not_reported_for_long():
     """ARPA's continuity rule: reported while seen on 5 of its last 10 scans, then coasting
     unreported (kept for re-association), then lost once when unseen for max_age_s."""
-    tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=2))
     for k in range(5):
         tr.update(k * 100_000_000, OWN, [_det(40.0, 0.0)])
     # last seen at 0.4 s (scan 4): scans 5-9 still hold 5 of the last 10, scan 10 not
@@ -121,7 +120,7 @@ def test_a_coasting_track_is_not_reported_for_long():
 def test_a_quay_seen_in_part_does_not_sail_away():
     """A quay face seen in part: its visible centre slides along the face as the own ship
     passes (1.5 m a frame here). Its track stays on the quay, at zero speed, when it coasts."""
-    tr = NearestTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3,
+    tr = KalmanTracker(TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3,
                                       confirm_frames=5))
     for k in range(8):
         d = _det(60.0, -20.0 + 1.5 * k)

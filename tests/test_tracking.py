@@ -11,8 +11,7 @@ import pytest
 from edge.config import TrackerConfig
 from edge.geo import ned_to_geodetic
 from edge.messages import NavState
-from edge.tracking import GeoDetection
-from edge.tracking import KalmanTracker as NearestTracker
+from edge.tracking import GeoDetection, KalmanTracker
 
 OWN = NavState(t_ns=0, lat_deg=63.44, lon_deg=10.40, alt_m=0.0, heading_rad=0.0)
 
@@ -23,7 +22,7 @@ def det(n, e):
 
 
 def test_numbers_are_stable_and_motion_is_estimated():
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     seen = {}
     for k in range(80):
         t = k * 100_000_000
@@ -39,7 +38,7 @@ def test_numbers_are_stable_and_motion_is_estimated():
 
 
 def test_unconfirmed_tracks_are_not_reported_and_lost_once():
-    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=3))
+    tr = KalmanTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=3))
     assert tr.update(0, OWN, [det(30, 30)]) == []
     assert tr.update(100_000_000, OWN, [det(30, 30)]) == []
     out = tr.update(200_000_000, OWN, [det(30, 30)])
@@ -50,14 +49,14 @@ def test_unconfirmed_tracks_are_not_reported_and_lost_once():
 
 
 def test_lost_reported_exactly_once():
-    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=1))
+    tr = KalmanTracker(TrackerConfig(gate_m=5, max_age_s=0.5, confirm_hits=1))
     tr.update(0, OWN, [det(30, 30)])
     assert [t.status for t in tr.update(1_000_000_000, OWN, [])] == ["L"]
     assert tr.update(1_100_000_000, OWN, []) == []
 
 
 def test_a_fragment_within_a_long_hull_does_not_start_a_target():
-    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1, fragment_m=3))
+    tr = KalmanTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1, fragment_m=3))
     def ship():
         d = det(100, 0)
         d.length_m = 20.0
@@ -73,7 +72,7 @@ def test_a_fragment_within_a_long_hull_does_not_start_a_target():
 
 
 def test_the_class_is_voted_over_sightings():
-    tr = NearestTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1))
+    tr = KalmanTracker(TrackerConfig(gate_m=5, max_age_s=2, confirm_hits=1))
     seen = []
     for k, (cls, p) in enumerate([("sailing_boat", 0.9), ("motor_boat", 0.6),
                                   ("sailing_boat", 0.8), ("motor_boat", 0.55)]):
@@ -90,7 +89,7 @@ def test_a_young_track_learns_a_ships_speed_as_least_squares_would():
     rng = np.random.default_rng(5)
     errors, speeds, fits = [], [], []
     for _ in range(40):
-        tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+        tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
         jitter = rng.uniform(-0.7, 0.7, (11, 2))
         for k in range(11):
             out = tr.update(k * 100_000_000, OWN,
@@ -113,7 +112,7 @@ def test_a_partial_sighting_of_a_long_ship_moves_its_track_little():
     that centre may lie anywhere along the 24 m unseen, so the track moves under a quarter
     as far as a whole sighting at that place moves it."""
     def run(length_m: float) -> float:
-        tr = NearestTracker(TrackerConfig(gate_m=12, max_age_s=2, confirm_hits=1, fragment_m=3))
+        tr = KalmanTracker(TrackerConfig(gate_m=12, max_age_s=2, confirm_hits=1, fragment_m=3))
         whole = det(100, 0)
         whole.length_m = 30.0
         for k in range(12):
@@ -137,7 +136,7 @@ def cam_det(n, e, sigma_m):
 def test_a_camera_only_detection_joins_the_track_its_range_error_allows():
     """A camera-only range is metres uncertain: 18 m off a LiDAR track with sigma 8 m it is
     that obstacle (gate widened to 3 sigma), not a new target; the track says what saw it."""
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(3):
         out = tr.update(k * 100_000_000, OWN, [det(80, 0)])
     assert [t.source for t in out] == ["lidar"]
@@ -146,12 +145,12 @@ def test_a_camera_only_detection_joins_the_track_its_range_error_allows():
         out = tr.update(k * 100_000_000, OWN, [cam_det(98, 0, 8.0)])
     assert [(t.number, t.source) for t in out] == [(number, "camera")]
     # a camera-only detection beside a track (not matched: another took it) is a fragment
-    tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr2 = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(6):
         out = tr2.update(k * 100_000_000, OWN, [det(80, 0), cam_det(100, 4, 10.0)])
     assert len(out) == 1
     # with a LiDAR-grade sigma the same offset is a second target
-    tr3 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr3 = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(6):
         out = tr3.update(k * 100_000_000, OWN, [det(80, 0), cam_det(100, 4, 0.0)])
     assert len(out) == 2
@@ -161,14 +160,14 @@ def test_a_camera_only_detection_never_moves_a_track_the_lidar_holds():
     """Far out a camera-only range is tens of metres uncertain (sigma 80 m at 230 m): a track
     a LiDAR detection placed moments ago is not pulled by it (it is that obstacle's
     fragment)."""
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(4):
         out = tr.update(k * 100_000_000, OWN, [det(200, 0), cam_det(230, 0, 80.0)])
     assert len(out) == 1
     assert out[0].source == "lidar"
     assert math.isclose(out[0].range_m, 200.0, abs_tol=0.5)
     # 80 m off with sigma 10 m: beyond its 3 sigma from any track, a target of its own
-    tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr2 = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(4):
         out = tr2.update(k * 100_000_000, OWN, [det(120, 0), cam_det(200, 0, 10.0)])
     assert len(out) == 2
@@ -183,11 +182,11 @@ def test_camera_only_targets_side_by_side_are_two_however_uncertain_their_ranges
         return GeoDetection(d.lat_deg, d.lon_deg, 0, "buoy", 1.0, 0.8, source="camera",
                             sigma_m=sigma_m)
 
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(6):
         out = tr.update(k * 100_000_000, OWN, [cam_det(90, 0, 12.0), buoy(90, 10, 12.0)])
     assert sorted(t.class_name for t in out) == ["buoy", "motor_boat"]
-    tr2 = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr2 = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(6):
         out = tr2.update(k * 100_000_000, OWN, [cam_det(90, 0, 12.0), buoy(110, 1, 12.0)])
     assert [t.class_name for t in out] == ["motor_boat"]
@@ -197,7 +196,7 @@ def test_a_track_a_camera_placed_is_taken_over_by_the_lidar_when_it_reaches_it()
     """A boat at 125 m first seen by the camera alone, its range 10 m long (sigma 8 m): when
     the LiDAR's detections arrive at its true place they are that target (same number, now
     LiDAR-grade at the LiDAR's position), not a second one beside a phantom."""
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     for k in range(5):
         out = tr.update(k * 100_000_000, OWN, [cam_det(135, 0, 8.0)])
     assert [t.source for t in out] == ["camera"]
@@ -220,7 +219,7 @@ def test_the_filter_is_filterpys_kalman_filter():
     from filterpy.kalman import KalmanFilter
 
     cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, huber_k=1e6)
-    tr = NearestTracker(cfg)
+    tr = KalmanTracker(cfg)
     rng = np.random.default_rng(2)
     truth = np.array([80.0, -30.0])
     kf = KalmanFilter(dim_x=4, dim_z=2)
@@ -259,7 +258,7 @@ def test_the_fast_target_is_the_constructors():
 
     from edge.messages import Target
 
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=1))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=1))
     (fast,) = tr.update(0, OWN, [det(50, 10)])
     slow = Target(**{f.name: getattr(fast, f.name) for f in dataclasses.fields(Target)})
     assert fast == slow
@@ -271,7 +270,7 @@ def test_cpa_and_tcpa_of_a_crossing_target_and_its_risk_flag():
     """A boat 40 m north and 40 m east doing 5 m/s west, own ship still: it passes 40 m
     ahead, CPA 40 m; risk within 100 m / 300 s, none once past."""
     cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, risk_cpa_m=100.0)
-    tr = NearestTracker(cfg)
+    tr = KalmanTracker(cfg)
     for k in range(30):
         out = tr.update(k * 100_000_000, OWN, [det(40.0, 40.0 - 0.5 * k)])
     (target,) = out
@@ -286,7 +285,7 @@ def test_cpa_and_tcpa_of_a_crossing_target_and_its_risk_flag():
 
 
 def test_status_is_q_while_acquiring_then_t():
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     states = []
     for k in range(40):
         states += [t.status for t in tr.update(k * 100_000_000, OWN, [det(60.0 + 0.3 * k, 5.0)])]
@@ -299,7 +298,7 @@ def test_a_ship_sliding_out_of_view_keeps_its_speed():
     """A 40 m ship doing 3 m/s east, seen whole for 6 s, then behind an occluder that hides
     more of it each scan (its visible part's centre slows, then stops): the track refers the
     sighting to the end it still sees and keeps the ship's speed."""
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2))
     edge_e = -4.0  # the occluder's edge: the hull east of it is hidden (the bow from k = 60)
     for k in range(120):
         t = k * 100_000_000
@@ -326,7 +325,7 @@ def test_range_and_bearing_from_the_plane_are_the_geodetic_ones():
     for lat0 in (10.0, 45.0, 63.44, -50.0):
         from edge.tracking import _Plane
 
-        tr = NearestTracker(TrackerConfig())
+        tr = KalmanTracker(TrackerConfig())
         tr._anchor, tr._plane = (lat0, 10.0), _Plane(lat0, 10.0)
         for _ in range(50):
             o = rng.uniform(-1900, 1900, 2)
@@ -345,7 +344,7 @@ def test_a_boat_turning_hard_keeps_its_track():
     """The constant-velocity model's process noise is small (straight runs are smooth), but
     not so small that a turn loses the boat: 90 deg at 6 deg/s at 5 m/s (0.5 m/s^2 across),
     one track throughout, within 2.5 m of the boat."""
-    tr = NearestTracker(TrackerConfig(gate_m=8, max_age_s=3, confirm_hits=3, confirm_frames=5))
+    tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=3, confirm_hits=3, confirm_frames=5))
     rng = np.random.default_rng(0)
     p, crs = np.array([80.0, -40.0]), math.radians(90.0)
     ids, errors = set(), []
