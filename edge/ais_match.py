@@ -4,9 +4,10 @@ Once per tick, after the tracker, :class:`AisMatcher` takes the latest AisPictur
 receiver (``bundle.extras["ais"]``). An AIS position is old when it arrives and older by the
 tick (class A reports every 2-10 s under way and every 3 min at anchor, class B every 30 s),
 so each report is moved from its report time to the tick on its SOG/COG, and its uncertainty
-grows with that age: ``sigma_m + hull_fraction * length + speed_sigma * age`` (1 sigma, each
-axis). A track and a vessel are candidates when the position difference is within the
-Mahalanobis gate of the sum of both covariances, and, when either moves, the velocities agree
+grows with that age: ``sigma_m + speed_sigma * age`` (1 sigma, each axis). A track and a
+vessel are candidates when the antenna's distance outside the hull they could share (the
+track's extent, the AIS dimensions: :meth:`AisMatcher.costs`) is within the Mahalanobis
+gate of the sum of both covariances, and, when either moves, the velocities agree
 within theirs. Candidates are assigned optimally (``scipy.optimize.linear_sum_assignment`` on
 the Mahalanobis costs), one MMSI to at most one track and one track to at most one MMSI.
 
@@ -191,8 +192,7 @@ class AisMatcher:
         age = np.array([(t_ns - v.t_ns) * _NS for v in vessels])
         vp = vp + vv * age[:, None]  # each report moved to the tick
         growth = np.where(known, cfg.speed_sigma_mps, cfg.unknown_speed_mps)
-        length = np.array([v.length_m if math.isfinite(v.length_m) else 0.0 for v in vessels])
-        sigma = cfg.sigma_m + cfg.hull_fraction * length + growth * np.abs(age)
+        sigma = cfg.sigma_m + growth * np.abs(age)
         return tp, vp, vv, known, sigma
 
     def reachable(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
@@ -203,20 +203,46 @@ class AisMatcher:
         tp, vp, _, _, sigma = self._frame(t_ns, nav, tracks, vessels)
         pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
         worst = float(np.max(pc[:, 0] + pc[:, 2])) + cfg.track_sigma_m ** 2
-        reach2 = max(cfg.gate_chi2, cfg.keep_chi2) * (sigma ** 2 + worst)
+        reach = np.sqrt(max(cfg.gate_chi2, cfg.keep_chi2) * (sigma ** 2 + worst))
+        # plus the most a shared hull can hold between a track's centre and an antenna
+        lt = max((max(t.length_m, t.width_m, 0.0) for t in tracks), default=0.0)
+        la = np.array([max(v.length_m, v.width_m) if math.isfinite(v.length_m + v.width_m)
+                       else 0.0 for v in vessels])
+        reach += np.maximum(lt / 2, la)
         d2 = np.sum((tp[:, None, :] - vp[None, :, :]) ** 2, axis=-1)
-        return np.any(d2 <= reach2[None, :], axis=0)
+        return np.any(d2 <= (reach ** 2)[None, :], axis=0)
 
     def costs(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
               vessels: Sequence[AisVessel]) -> Costs:
-        """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``."""
+        """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``.
+
+        The position term is the antenna's distance outside the hull the two could share:
+        a track's centre is that of the part of the hull its sensors see, somewhere on the
+        real hull, and the antenna anywhere on that. Along the track's axis the antenna may
+        then lie up to ``max(L_track / 2, L_ais - L_track / 2)`` from the track's centre,
+        across it ``max(W_track / 2, W_ais - W_track / 2)``; only what lies beyond counts,
+        against the report's sigma and the track's covariance."""
         cfg = self.config
         tp, vp, vv, known, sigma = self._frame(t_ns, nav, tracks, vessels)
         sog = np.array([v.sog_mps for v in vessels], dtype=np.float64)
         pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
         s2 = sigma[None, :] ** 2 + cfg.track_sigma_m ** 2
-        d = tp[:, None, :] - vp[None, :, :]
-        pos = _mahalanobis2(d, pc[:, None, 0] + s2, pc[:, None, 1] + 0 * s2, pc[:, None, 2] + s2)
+        d = vp[None, :, :] - tp[:, None, :]  # (n, m, 2) antenna from track centre
+        ori = np.array([t.orientation_rad if math.isfinite(t.orientation_rad) else 0.0
+                        for t in tracks], dtype=np.float64)
+        u = np.stack([np.cos(ori), np.sin(ori)], axis=1)[:, None, :]
+        v = np.stack([-np.sin(ori), np.cos(ori)], axis=1)[:, None, :]
+        along, across = np.sum(d * u, axis=-1), np.sum(d * v, axis=-1)
+        lt = np.array([max(t.length_m, 0.0) for t in tracks])[:, None]
+        wt = np.array([max(t.width_m, 0.0) for t in tracks])[:, None]
+        la = np.array([v.length_m if math.isfinite(v.length_m) else 0.0 for v in vessels])
+        wa = np.array([v.width_m if math.isfinite(v.width_m) else 0.0 for v in vessels])
+        slack_a = np.maximum(lt / 2, la[None, :] - lt / 2)
+        slack_c = np.maximum(wt / 2, wa[None, :] - wt / 2)
+        ea = np.sign(along) * np.maximum(np.abs(along) - slack_a, 0.0)
+        ec = np.sign(across) * np.maximum(np.abs(across) - slack_c, 0.0)
+        e = ea[..., None] * u + ec[..., None] * v  # back to north/east
+        pos = _mahalanobis2(e, pc[:, None, 0] + s2, pc[:, None, 1] + 0 * s2, pc[:, None, 2] + s2)
 
         tv = _velocity(np.array([t.speed_mps for t in tracks], dtype=np.float64),
                        np.array([t.course_rad for t in tracks], dtype=np.float64))

@@ -254,9 +254,9 @@ class AisConfig(StrictModel):
     (:mod:`edge.ais_match`).
 
     Each report is moved from its report time to the tick on its SOG/COG; its position
-    uncertainty (1 sigma) is ``sigma_m + hull_fraction * length + speed_sigma_mps * age``
-    (the antenna is somewhere on the hull, not at the track's centre; an old report has
-    drifted), added to the track's own covariance (plus ``track_sigma_m``). A pair is a
+    uncertainty (1 sigma) is ``sigma_m + speed_sigma_mps * age`` (an old report has
+    drifted), added to the track's own covariance (plus ``track_sigma_m``), against the
+    antenna's distance outside the hull the track and the vessel could share. A pair is a
     candidate within ``gate_chi2`` (Mahalanobis squared, 2 dof); when either moves faster
     than ``moving_mps`` their velocities must agree too (``velocity_gate_chi2``, with
     ``velocity_sigma_mps`` on AIS and ``track_velocity_sigma_mps`` more on the track).
@@ -264,10 +264,9 @@ class AisConfig(StrictModel):
     released after failing it for ``release_s``.
     """
 
-    sigma_m: float = Field(10.0, gt=0, description="AIS position 1-sigma at report time: "
-                           "the transponder's GNSS and where its antenna sits")
-    hull_fraction: float = Field(0.3, ge=0, description="of the vessel's AIS length added "
-                                 "to sigma_m (the antenna may be anywhere along the hull)")
+    sigma_m: float = Field(5.0, gt=0, description="AIS position 1-sigma at report time: "
+                           "the transponder's GNSS (where its antenna sits on the hull is "
+                           "the hull's extent, matched as such)")
     speed_sigma_mps: float = Field(0.5, ge=0, description="growth of the position sigma per "
                                    "second of report age (speed and course error, turns)")
     unknown_speed_mps: float = Field(5.0, ge=0, description="growth per second when the "
@@ -277,8 +276,9 @@ class AisConfig(StrictModel):
     track_sigma_m: float = Field(2.0, gt=0, description="added to the track's position "
                                  "sigma (its centre against the hull's; a tracker without "
                                  "covariance reports 0)")
-    track_velocity_sigma_mps: float = Field(1.0, gt=0, description="added to the track's "
-                                            "velocity sigma (a young track's is poor)")
+    track_velocity_sigma_mps: float = Field(0.3, gt=0, description="added to the track's "
+                                            "velocity covariance (its centre's motion is not "
+                                            "quite the hull's)")
     moving_mps: float = Field(1.0, ge=0, description="velocities are gated when either "
                               "speed is above this")
     gate_chi2: float = Field(13.8, gt=0, description="position gate, Mahalanobis squared "

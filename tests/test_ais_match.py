@@ -117,10 +117,12 @@ def test_identity_is_sticky_within_the_loose_gate_and_released_after_release_s()
     v = vessel(257000001, 50, 0, name="NORDLYS")
     out, _ = m.associate(T, NAV, [track(1, 50, 0)], pics(v))
     assert out[0].mmsi == 257000001
-    # the track's centre jumps 45 m (a new view of the hull): past the gate, in the keep gate
-    sigma2 = (cfg.sigma_m + cfg.hull_fraction * 10.0) ** 2 + cfg.track_sigma_m ** 2 + 1.0
-    east = math.sqrt(0.5 * (cfg.gate_chi2 + cfg.keep_chi2) * sigma2)
-    assert cfg.gate_chi2 < east ** 2 / sigma2 < cfg.keep_chi2
+    # the track's centre jumps east (a new view of the hull): past the gate, in the keep
+    # gate; the antenna may be anywhere across the 3 m beam (the track has no extent)
+    sigma2 = cfg.sigma_m ** 2 + cfg.track_sigma_m ** 2 + 1.0
+    excess = math.sqrt(0.5 * (cfg.gate_chi2 + cfg.keep_chi2) * sigma2)
+    east = 3.0 + excess
+    assert cfg.gate_chi2 < excess ** 2 / sigma2 < cfg.keep_chi2
     fresh = AisMatcher(cfg).associate(T, NAV, [track(1, 50, east)], pics(v))[0]
     assert fresh[0].ais == "dark"  # a new pair would not be made there
     for k in range(1, 6):
@@ -129,7 +131,7 @@ def test_identity_is_sticky_within_the_loose_gate_and_released_after_release_s()
         assert out[0].mmsi == 257000001
         assert only == []
     # out of the keep gate: held for release_s, then released
-    far = east * 2
+    far = 3.0 + excess * 2
     for k in range(6, 13):
         out, only = m.associate(T + k * NS, NAV, [track(1, 50, far)],
                                 pics(dataclasses.replace(v, t_ns=T + k * NS), t_ns=T + k * NS))
@@ -210,3 +212,23 @@ def test_without_a_nav_state_the_pipeline_forwards_every_vessel_as_ais_only():
     assert m.bindings == {1: 257000001}  # untouched
     assert tick(pics(a, t_ns=T - 60 * NS)).ais == ()  # the receiver fell silent
     assert tick({}).ais == ()
+
+
+def test_the_antenna_may_be_anywhere_on_the_hull_but_not_beside_it():
+    """A 60 m ship whose antenna is 20 m aft of its centre, its track centred on the 24 m of
+    hull the LiDAR sees near the bow: matched (the antenna is on the hull they could share);
+    a sailing boat 40 m abeam of the ship on the same heading is not the ship, however loose
+    a centre-to-centre gate would have been."""
+    m = AisMatcher()
+    ship = AisVessel(257000002, T, *_ll(100.0, 0.0), 3.0, math.radians(90.0),
+                     name="NORDIC STAR", msg_type=1, length_m=60.0, width_m=12.0)
+    seen = dataclasses.replace(track(6, 100.0, 38.0, 3.0, 90.0), length_m=24.0, width_m=8.0,
+                               orientation_rad=math.radians(90.0))
+    boat = dataclasses.replace(track(5, 140.0, 5.0, 3.0, 90.0), length_m=9.0, width_m=3.0,
+                               orientation_rad=math.radians(90.0))
+    out, only = m.associate(T, NAV, [seen, boat], pics(ship))
+    assert {t.track_id: t.mmsi for t in out} == {6: 257000002, 5: 0}
+    assert only == []
+    out, only = AisMatcher().associate(T, NAV, [boat], pics(ship))
+    assert out[0].ais == "dark"
+    assert [v.mmsi for v in only] == [257000002]
