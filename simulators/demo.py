@@ -163,18 +163,25 @@ def scenario_for(path: Path, directory: Path, drop: Sequence[str] = (),
 
 
 def format_table(report: TargetReport) -> str:
-    """The live target table: id, class, range, bearing, lat, lon."""
+    """The live target table: id, class, range, bearing, speed, CPA/TCPA (* at risk), AIS
+    identity (name, or "dark" when the receiver hears nothing from it), status."""
     lines = [f"{'id':>4} {'no':>3} {'class':<12} {'range m':>8} {'brg deg':>8} "
-             f"{'lat':>12} {'lon':>12} {'st':>2}"]
+             f"{'kn':>5} {'cpa m':>7} {'tcpa s':>7} {'ais':<16} {'st':>2}"]
     for t in sorted(report.targets, key=lambda t: t.range_m):
+        ais = t.ship_name or (str(t.mmsi) if t.mmsi else t.ais)
+        cpa = f"{t.cpa_m:7.0f}" if math.isfinite(t.cpa_m) else f"{'-':>7}"
+        tcpa = f"{t.tcpa_s:7.0f}" if math.isfinite(t.tcpa_s) else f"{'-':>7}"
         lines.append(f"{t.track_id:>4} {t.number:>3} {t.class_name:<12} {t.range_m:>8.1f} "
-                     f"{math.degrees(t.bearing_rad):>8.1f} {t.lat_deg:>12.6f} "
-                     f"{t.lon_deg:>12.6f} {t.status:>2}")
+                     f"{math.degrees(t.bearing_rad):>8.1f} {t.speed_mps / KNOT:>5.1f} {cpa} "
+                     f"{tcpa} {ais[:16]:<16} {t.status:>1}{'*' if t.risk else ' '}")
     own = report.own
     head = "own ship: unknown" if own is None else (
         f"own ship {own.lat_deg:.6f} {own.lon_deg:.6f} hdg {math.degrees(own.heading_rad):.1f}")
     head += f"  level {report.level or '?'}"
     return "\n".join([head, *lines])
+
+
+KNOT = 1852.0 / 3600.0
 
 
 def _start_simulator(truth: Path | None,
