@@ -41,7 +41,7 @@ from edge.messages import Attitude, AttitudeSource, GnssFix, Message, TimeQualit
 from edge.outputs.nmea import KNOT, checksum
 from edge.serial_port import fail_once, serial_reader
 from edge.timebase import ClockModel, judge_sensor_clock
-from edge.udp import parse_hostport, udp_listener
+from edge.udp import one_source, parse_hostport, udp_listener
 
 _LOG = logging.getLogger(__name__)
 
@@ -116,10 +116,7 @@ class NmeaGnssOptions(BaseModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> NmeaGnssOptions:
-        if (self.listen is None) == (self.port is None):
-            got = "both" if self.listen is not None else "neither"
-            raise ValueError("set exactly one of 'listen' (UDP host:port) or 'port' "
-                             f"(serial device); got {got}")
+        one_source(self.listen, self.port)
         return self
 
 

@@ -21,6 +21,15 @@ _LOG = logging.getLogger(__name__)
 DEFAULT_RCVBUF = 8 * 1024 * 1024
 
 
+def one_source(listen: str | None, port: str | None) -> None:
+    """The rule of every driver that reads either a UDP port (``listen``, host:port) or a
+    serial device (``port``): exactly one of them; ValueError naming both otherwise."""
+    if (listen is None) == (port is None):
+        got = "both" if listen is not None else "neither"
+        raise ValueError("set exactly one of 'listen' (UDP host:port) or 'port' "
+                         f"(serial device); got {got}")
+
+
 def parse_hostport(text: str, default_port: int | None = None) -> tuple[str, int]:
     """``"host:port"`` (or ``"host"`` with a default port, or ``"[v6]:port"``) as a tuple."""
     text = text.strip()

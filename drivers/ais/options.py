@@ -7,7 +7,7 @@ from typing import ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from edge.udp import parse_hostport
+from edge.udp import one_source, parse_hostport
 
 DEFAULT_UDP_PORT = 10110  # the NMEA-over-UDP convention AIS receivers (dAISy, Quark-elec) use
 
@@ -67,8 +67,5 @@ class AisOptions(BaseModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> AisOptions:
-        if (self.listen is None) == (self.port is None):
-            got = "both" if self.listen is not None else "neither"
-            raise ValueError("set exactly one of 'listen' (UDP host:port) or 'port' "
-                             f"(serial device); got {got}")
+        one_source(self.listen, self.port)
         return self

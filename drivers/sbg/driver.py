@@ -13,7 +13,7 @@ from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DriverError
 from edge.serial_port import fail_once, serial_reader
-from edge.udp import parse_hostport, udp_listener
+from edge.udp import one_source, parse_hostport, udp_listener
 
 DEFAULT_UDP_PORT = 1234  # the Ellipse-E's default UDP output port
 
@@ -45,10 +45,7 @@ class SbgEllipseOptions(BaseModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> SbgEllipseOptions:
-        if (self.listen is None) == (self.port is None):
-            got = "both" if self.listen is not None else "neither"
-            raise ValueError("set exactly one of 'port' (serial device) or 'listen' (UDP "
-                             f"host:port); got {got}")
+        one_source(self.listen, self.port)
         return self
 
 
