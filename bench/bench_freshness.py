@@ -40,6 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.common import cpu_model  # noqa: E402
+from plugins.tools.feed_score import range_bearing_truth  # noqa: E402
 
 NM = 1852.0
 RECEIVER = r"""
@@ -74,19 +75,6 @@ def read_feed(path: Path) -> list[tuple[int, str]]:
         rx, _, text = line.partition(" ")
         if rx.isdigit():
             out.append((int(rx), text))
-    return out
-
-
-def truth_table(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per target id: times (ns), range (m) and unwrapped bearing (deg) from the own ship."""
-    rows: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
-    for line in path.read_text().splitlines():
-        r = json.loads(line)
-        rows[r["id"]].append((r["t_ns"], r["range_m"], r["bearing_deg"]))
-    out = {}
-    for tid, rs in rows.items():
-        a = np.array(sorted(rs), dtype=np.float64)
-        out[tid] = (a[:, 0], a[:, 1], np.degrees(np.unwrap(np.radians(a[:, 2]))))
     return out
 
 
@@ -234,7 +222,7 @@ def run(seconds: float, rate_hz: float, slow_ms: float, work: Path,
         rx.wait(5)
     if code != 0:
         raise SystemExit(f"the demo exited {code}")
-    truth = truth_table(truth_path) if truth_path.exists() else None
+    truth = range_bearing_truth(truth_path) if truth_path.exists() else None
     out = score(ttm_rows(read_feed(feed_path)), truth)
     lag_ms = np.array(lags) * 1e3
     if len(lag_ms):

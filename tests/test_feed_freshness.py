@@ -10,32 +10,18 @@ already a rotation and a tick old when it left.
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from plugins.tools.feed_score import range_bearing_truth
 from tests.test_integration import Harness, _utc_ns
 
 pytestmark = pytest.mark.integration
 NM = 1852.0
-
-
-def _truth(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per target: time (ns), range (m), unwrapped bearing (deg) from the own ship."""
-    rows: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
-    for line in path.read_text().splitlines():
-        r = json.loads(line)
-        rows[r["id"]].append((r["t_ns"], r["range_m"], r["bearing_deg"]))
-    out = {}
-    for tid, rs in rows.items():
-        a = np.array(sorted(rs), dtype=np.float64)
-        out[tid] = (a[:, 0], a[:, 1], np.degrees(np.unwrap(np.radians(a[:, 2]))))
-    return out
 
 
 def test_ttm_describes_the_instant_it_arrives(tmp_path):
@@ -53,7 +39,7 @@ def test_ttm_describes_the_instant_it_arrives(tmp_path):
         got = h.collect(15.0)
     finally:
         h.close()
-    truth = _truth(h.truth)
+    truth = range_bearing_truth(h.truth)
     lags, errors = [], defaultdict(list)
     for rx_s, s in got:
         f = s.split("*", 1)[0].split(",")

@@ -102,6 +102,20 @@ def load_truth(path: Path) -> Truth:
                      *sorted((t, a, o) for t, (a, o) in own.items()), strict=True)))
 
 
+def range_bearing_truth(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per target id of a simulator truth file: times (ns), range (m) and unwrapped bearing
+    (deg) from the own ship, for scoring what a TTM says against what was there."""
+    rows: dict[str, list[tuple[int, float, float]]] = {}
+    for line in path.read_text().splitlines():
+        r = json.loads(line)
+        rows.setdefault(r["id"], []).append((r["t_ns"], r["range_m"], r["bearing_deg"]))
+    out = {}
+    for tid, rs in rows.items():
+        a = np.array(sorted(rs), dtype=np.float64)
+        out[tid] = (a[:, 0], a[:, 1], np.degrees(np.unwrap(np.radians(a[:, 2]))))
+    return out
+
+
 def _dm(value: str, hemi: str) -> float:
     deg_len = 2 if hemi in "NS" else 3
     v = int(value[:deg_len]) + float(value[deg_len:]) / 60.0
