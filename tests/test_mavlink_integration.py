@@ -190,17 +190,18 @@ def test_the_autopilot_sees_every_demo_target_in_its_sector_at_10_hz(tmp_path, m
                    "messages": len(e), "hidden": hidden[tid]}
              for tid, e in errors.items()}
     print("sector within 5 deg, distance error:", table)
-    # the buoys and the boats: in their sector, within 3 % (the median message, and four
-    # in five: the crossing boat passes 17 m off at 4 m/s, 13 deg/s across the sectors)
-    for tid in ("buoy_red", "buoy_green", "motor_boat", "sailing_boat"):
+    # the buoys, the boats and the quay: in their sector, within 3 % (the median message,
+    # and four in five: the crossing boat passes 17 m off at 4 m/s, 13 deg/s across the
+    # sectors; the quay's sectors read its face where the LiDAR sees it)
+    for tid in ("buoy_red", "buoy_green", "motor_boat", "sailing_boat", "quay"):
         e = np.array(errors[tid])
         assert len(e) >= 20, (tid, table)
         assert np.median(e) <= 0.03, (tid, table)
         assert np.mean(e <= 0.03) >= 0.8, (tid, table)
-    # The 80 m quay and the 60 m ship beyond the crossing boat: the picture is only as good
-    # as the pipeline's occupancy and the tracker's extents, and today both put obstacles
-    # up to 5 m in front of the quay's face (see the issue note); this says so, loudly.
-    long_ok = {tid: len(errors[tid]) >= 5 and np.mean(np.array(errors[tid]) <= 0.03) >= 0.8
-               for tid in ("quay", "ship")}
-    if not all(long_ok.values()):
-        pytest.xfail(f"long hulls not within 3 % yet: {table}")
+    # The 60 m ship, 140 m out beyond the crossing boat, is behind it in most messages (the
+    # picture is the nearest obstacle per sector); the few it is judged in read the boat's
+    # hull in an edge sector: that says so, loudly, rather than passing quietly.
+    e = np.array(errors["ship"])
+    if len(e) >= 5 and np.mean(e <= 0.03) < 0.8:
+        pytest.xfail(f"the ship, mostly hidden, read within 3 % in under 80 % of the "
+                     f"messages it is judged in: {table}")

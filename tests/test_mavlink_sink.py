@@ -430,3 +430,23 @@ def test_targets_move_as_target_motion_at_moves_them_all_at_once() -> None:
         b = m.bearing_rad - heading
         assert (x, y) == pytest.approx((m.range_m * math.cos(b), m.range_m * math.sin(b)),
                                        abs=0.01)
+
+
+def test_a_still_hull_yields_to_the_lidar_where_the_lidar_sees_it() -> None:
+    """A quay's track stands 3 m nearer than its face (its centre is that of the part the
+    LiDAR saw): where the LiDAR sees the face, the sector reads the face; where the LiDAR saw
+    nothing, or only something far behind, the hull counts. A moving boat's hull counts as
+    moved, however far the tick's LiDAR put it."""
+    quay = target(1, 90.0, 40.0, length_m=60.0, width_m=10.0,
+                  orientation_rad=OWN.heading_rad)  # near side 35 m abeam
+    r = np.full(72, np.inf)
+    r[18] = 38.0  # the face, abeam
+    r[20] = 150.0  # beyond the hull: the LiDAR missed the quay there this scan
+    pic = picture(TargetReport(T, OWN, (quay,), sectors=SectorRanges(T, r)), T)
+    assert pic.ranges_m[18] == pytest.approx(38.0)
+    assert pic.ranges_m[20] < 40.0
+    boat = target(2, 90.0, 40.0, speed_mps=3.0, length_m=6.0, width_m=2.0,
+                  orientation_rad=OWN.heading_rad)
+    r[18] = 42.0  # where the tick's LiDAR saw it, before it came nearer
+    pic = picture(TargetReport(T, OWN, (boat,), sectors=SectorRanges(T, r)), T)
+    assert pic.ranges_m[18] == pytest.approx(39.0, abs=0.05)  # its near side, as moved

@@ -213,7 +213,8 @@ class Picture:
 
 def picture(report: TargetReport, t_ns: int, blind: np.ndarray | None = None) -> Picture:
     """The report's world at ``t_ns``: its LiDAR sectors compensated for the own ship's
-    motion, its tracks moved and rasterised, the nearest of both. Every track that is not
+    motion, its tracks moved and rasterised, the nearest of both (:func:`nearest`). Every
+    track that is not
     lost is an obstacle, acquiring (Q) as much as tracking (T): the status says how settled
     its velocity is, not whether it is there. The LiDAR sees all round (but ``blind``) when
     the report has sectors; without them only the tracks' sectors are known. Tracks need
@@ -228,45 +229,68 @@ def picture(report: TargetReport, t_ns: int, blind: np.ndarray | None = None) ->
     body = BodyTargets((), np.empty((0, 2)), np.empty((0, 2)), Arcs.empty())
     if own is not None and present:
         body = body_targets(present, own, t_ns)
-    ranges = np.minimum(lidar, hull_ranges(body))
-    return Picture(t_ns, ranges, seen, body)
+    return Picture(t_ns, nearest(lidar, hull_ranges(body), body), seen, body)
 
 
 OUTLINE_STEP_M = 0.5  # hull outlines sampled this finely for their per-sector distances
 
 
 def hull_ranges(body: BodyTargets, n: int = N_SECTORS) -> np.ndarray:
-    """The nearest hull per sector: each hull's outline (its rectangle's edges, sampled
-    every ``OUTLINE_STEP_M`` and at least 8 points an edge) binned by azimuth, so a long
-    hull seen obliquely reads its own distance in every sector it crosses (a quay face 100 m
-    off at the bow and 140 m off 40 deg aside), not its nearest point's everywhere; the
-    sector holding the hull's nearest point reads that, and a hull the body origin is in
-    reads 0 all round."""
-    out = np.full(n, np.inf)
-    if not len(body.targets):
+    """The distance of each hull per sector, (M, n) (inf where it is not): each hull's
+    outline (its rectangle's edges, sampled every ``OUTLINE_STEP_M`` and at least 8 points
+    an edge) binned by azimuth, so a long hull seen obliquely reads its own distance in
+    every sector it crosses (a quay face 100 m off at the bow and 140 m off 40 deg aside),
+    not its nearest point's everywhere; the sector holding the hull's nearest point reads
+    that, and a hull the body origin is in reads 0 all round."""
+    m = len(body.targets)
+    out = np.full((m, n), np.inf)
+    if not m:
         return out
     width = 360.0 / n
     near_r = np.hypot(body.nearest[:, 0], body.nearest[:, 1])
-    if (near_r < 1e-6).any():
-        return np.zeros(n)
-    pts = [body.nearest]
+    out[near_r < 1e-6] = 0.0
     u, half = body.axis, body.half
     v = np.column_stack([-u[:, 1], u[:, 0]])
     corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]], np.float64)
-    per_edge = np.maximum(8, np.ceil(2.0 * half.max(axis=1) / OUTLINE_STEP_M)).astype(int)
-    k = int(per_edge.max())
+    k = int(np.maximum(8, np.ceil(2.0 * half.max(axis=1) / OUTLINE_STEP_M)).max())
     f = np.linspace(0.0, 1.0, k)[:, None]
+    pts, owner = [body.nearest], [np.arange(m)]
     for e in range(4):
         a = (body.centre + corners[e, 0] * half[:, :1] * u + corners[e, 1] * half[:, 1:] * v)
         b = (body.centre + corners[e + 1, 0] * half[:, :1] * u
              + corners[e + 1, 1] * half[:, 1:] * v)
         pts.append((a[None] + f[:, :, None] * (b - a)[None]).reshape(-1, 2))
-    p = np.concatenate(pts)
+        owner.append(np.tile(np.arange(m), k))
+    p, who = np.concatenate(pts), np.concatenate(owner)
     r = np.hypot(p[:, 0], p[:, 1])
     j = np.floor((np.degrees(np.arctan2(p[:, 1], p[:, 0])) + width / 2) / width).astype(
         np.int64) % n
-    np.minimum.at(out, j, r)
+    np.minimum.at(out, (who, j), r)
     return out
+
+
+STILL_MPS = 0.5  # a track slower than this is taken where the LiDAR sees it
+LIDAR_AGREES_M = 3.0  # a LiDAR reading this far either side of a still hull is that hull
+
+
+def nearest(lidar: np.ndarray, hulls: np.ndarray, body: BodyTargets) -> np.ndarray:
+    """The nearest obstacle per sector from the LiDAR and the hulls. A moving track's hull
+    counts as it is (the LiDAR's points are the world of the tick; the track moves it to
+    now). A still one (a quay, a buoy, a moored boat) yields to the LiDAR where the LiDAR
+    sees its hull: a track's rectangle stands on the centre of the part of the hull the
+    sensors saw, nearer the sensor than the real one, and a quay's face is where its points
+    are; it counts where the LiDAR missed it this scan or sees only what lies behind it."""
+    if not len(body.targets):
+        return lidar.copy()
+    still = np.array([t.speed_mps < STILL_MPS for t in body.targets])
+    moving = hulls[~still].min(axis=0, initial=np.inf)
+    # how far behind its rectangle's near side a still hull's real face may lie: its beam
+    depth = 2.0 * body.half[still].min(axis=1, initial=np.inf)[:, None]
+    sh = hulls[still]
+    agrees = (lidar[None, :] >= sh - LIDAR_AGREES_M) & (lidar[None, :] <= sh + depth
+                                                        + LIDAR_AGREES_M)
+    still_r = np.where(agrees, lidar[None, :], sh).min(axis=0, initial=np.inf)
+    return np.minimum(np.minimum(lidar, moving), still_r)
 
 
 def distances_cm(ranges_m: np.ndarray, seen: np.ndarray, min_m: float, max_m: float
