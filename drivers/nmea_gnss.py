@@ -31,7 +31,7 @@ from collections import Counter
 from typing import Any, ClassVar
 
 import pynmea2
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator
 
 from edge.config import SensorSpec
 from edge.driver import Driver, Publish
@@ -41,7 +41,7 @@ from edge.messages import Attitude, AttitudeSource, GnssFix, Message, TimeQualit
 from edge.outputs.nmea import KNOT, checksum
 from edge.serial_port import fail_once, serial_reader
 from edge.timebase import ClockModel, judge_sensor_clock
-from edge.udp import one_source, parse_hostport, udp_listener
+from edge.udp import ListenOrPort, udp_listener
 
 _LOG = logging.getLogger(__name__)
 
@@ -74,10 +74,11 @@ _GNS_QUALITY = {"A": 1, "P": 1, "D": 2, "R": 4, "F": 5, "E": 6, "M": 7, "S": 8}
 _EPOCH = dt.date(1970, 1, 1)
 
 
-class NmeaGnssOptions(BaseModel):
+class NmeaGnssOptions(ListenOrPort):
     """Exactly one of ``listen`` (UDP) or ``port`` (serial)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+    UDP_PORT: ClassVar[int | None] = DEFAULT_UDP_PORT
     ROLE: ClassVar[str] = "gnss"
 
     listen: str | None = Field(None, description="UDP host:port to receive on, e.g. 0.0.0.0:10110")
@@ -97,13 +98,6 @@ class NmeaGnssOptions(BaseModel):
         description="magnetic variation (E positive): turns HDM, and HDG without its own "
                     "variation, into true heading")
 
-    @field_validator("listen")
-    @classmethod
-    def _hostport(cls, v: str | None) -> str | None:
-        if v is not None:
-            parse_hostport(v, DEFAULT_UDP_PORT)
-        return v
-
     @field_validator("talkers")
     @classmethod
     def _talker_ids(cls, v: list[str] | None) -> list[str] | None:
@@ -114,10 +108,6 @@ class NmeaGnssOptions(BaseModel):
             raise ValueError(f"talker ids are two letters (GP, GN, ...), got {bad}")
         return [t.upper() for t in v]
 
-    @model_validator(mode="after")
-    def _one_source(self) -> NmeaGnssOptions:
-        one_source(self.listen, self.port)
-        return self
 
 
 def _tod_ns(text: str) -> int:

@@ -12,7 +12,9 @@ from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, field_validator, model_validator
 
 from edge.errors import DeviceOpenError
 
@@ -28,6 +30,26 @@ def one_source(listen: str | None, port: str | None) -> None:
         got = "both" if listen is not None else "neither"
         raise ValueError("set exactly one of 'listen' (UDP host:port) or 'port' "
                          f"(serial device); got {got}")
+
+
+class ListenOrPort(BaseModel):
+    """Options of a driver that reads either UDP or a serial device: the subclass declares
+    ``listen`` (host:port, checked, ``UDP_PORT`` the port when only a host is given) and
+    ``port``; exactly one of them must be set (:func:`one_source`)."""
+
+    UDP_PORT: ClassVar[int | None] = None
+
+    @field_validator("listen", check_fields=False)
+    @classmethod
+    def _hostport(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_hostport(v, cls.UDP_PORT)
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self) -> ListenOrPort:
+        one_source(getattr(self, "listen", None), getattr(self, "port", None))
+        return self
 
 
 def parse_hostport(text: str, default_port: int | None = None) -> tuple[str, int]:

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field
 
-from edge.udp import one_source, parse_hostport
+from edge.udp import ListenOrPort
 
 DEFAULT_UDP_PORT = 10110  # the NMEA-over-UDP convention AIS receivers (dAISy, Quark-elec) use
 
 
-class AisOptions(BaseModel):
+class AisOptions(ListenOrPort):
     """Exactly one of ``listen`` (UDP) or ``port`` (serial).
 
     The expiry defaults follow ITU-R M.1371's reporting intervals: a class A ship at anchor or
@@ -24,6 +24,7 @@ class AisOptions(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+    UDP_PORT: ClassVar[int | None] = DEFAULT_UDP_PORT
     ROLE: ClassVar[str] = "ais"
 
     listen: str | None = Field(None, description="UDP host:port the receiver's NMEA comes to, "
@@ -58,14 +59,3 @@ class AisOptions(BaseModel):
                                               "status (never a target)")
     max_vessels: int = Field(2000, gt=0, description="table size; the oldest go first")
 
-    @field_validator("listen")
-    @classmethod
-    def _hostport(cls, v: str | None) -> str | None:
-        if v is not None:
-            parse_hostport(v, DEFAULT_UDP_PORT)
-        return v
-
-    @model_validator(mode="after")
-    def _one_source(self) -> AisOptions:
-        one_source(self.listen, self.port)
-        return self

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field
 
 from drivers.sbg.decoder import STREAM, SbgDecoder
 from edge.config import SensorSpec
@@ -13,17 +13,18 @@ from edge.decode_guard import DEFAULT_MAX_CONSECUTIVE, DecodeGuard
 from edge.driver import Driver, Publish
 from edge.errors import DriverError
 from edge.serial_port import fail_once, serial_reader
-from edge.udp import one_source, parse_hostport, udp_listener
+from edge.udp import ListenOrPort, udp_listener
 
 DEFAULT_UDP_PORT = 1234  # the Ellipse-E's default UDP output port
 
 
-class SbgEllipseOptions(BaseModel):
+class SbgEllipseOptions(ListenOrPort):
     """Exactly one of ``port`` (serial) or ``listen`` (UDP: the Ethernet Ellipse-E, or a
     serial-to-UDP bridge). The device must output the EKF_EULER, EKF_NAV, IMU_DATA and
     UTC_TIME logs (sbgCenter, or the sbgECom output commands)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+    UDP_PORT: ClassVar[int | None] = DEFAULT_UDP_PORT
     ROLE: ClassVar[str] = "gnss"  # it gives positions (EKF_NAV) besides attitude
 
     port: str | None = Field(None, description="serial device, e.g. /dev/ttyUSB0")
@@ -36,17 +37,6 @@ class SbgEllipseOptions(BaseModel):
                                                                  "the host's is not trusted")
     max_decode_exceptions: int = Field(DEFAULT_MAX_CONSECUTIVE, ge=1)
 
-    @field_validator("listen")
-    @classmethod
-    def _hostport(cls, v: str | None) -> str | None:
-        if v is not None:
-            parse_hostport(v, DEFAULT_UDP_PORT)
-        return v
-
-    @model_validator(mode="after")
-    def _one_source(self) -> SbgEllipseOptions:
-        one_source(self.listen, self.port)
-        return self
 
 
 class SbgEllipseDriver(Driver):
