@@ -60,6 +60,7 @@ CAMERA_BEARING_SIGMA_RAD = math.radians(0.5)
 REANCHOR_M = 2000.0  # the tangent plane follows the own ship in steps of this
 MOVING_MPS = 1.0  # faster than this a hull points along its course
 _SOURCES = ("lidar", "fused", "camera")
+_POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
 
 
 @dataclass
@@ -221,8 +222,8 @@ class KalmanTracker:
         s = self.static
         if s.any():
             self.x[s, 2:] = 0.0
-            self.P[np.ix_(s, [0, 1, 2, 3], [2, 3])] = 0.0
-            self.P[np.ix_(s, [2, 3], [0, 1])] = 0.0
+            self.P[np.ix_(s, _ALL4, _VEL)] = 0.0
+            self.P[np.ix_(s, _VEL, _POS)] = 0.0
 
     def _measurements(self, detections: list[GeoDetection], own_ne: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:

@@ -83,7 +83,7 @@ def traffic_scenarios() -> list[dict[str, Any]]:
     ]
     out = []
     for name, targets in scenes:
-        sc = dict(base, own_ship=own, targets=targets, name=name, seed=int(rng.integers(1e9)))
+        sc = dict(base, own_ship=own, targets=targets, name=name, seed=int(rng.integers(10**9)))
         out.append(_lidar_only(sc))
     return out
 
