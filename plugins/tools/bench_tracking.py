@@ -104,7 +104,6 @@ class DetectionStream:
     ticks: list[tuple[int, Any, list[Any]]] = field(default_factory=list)
     truth: list[fs.TickTruth] = field(default_factory=list)
     speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    to_ne_origin: tuple[float, float] = (0.0, 0.0)
 
     @property
     def traffic(self) -> bool:
@@ -335,9 +334,8 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot(results: dict[str, dict[str, Any]], streams: list[DetectionStream], worlds: list[Any],
-         path: Path) -> None:
-    """Speed error against time tracked, both trackers (PNG)."""
+def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
+    """The p95 speed and course errors of both trackers beside the issue's bars (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -387,7 +385,7 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "tracking.json").write_text(json.dumps(report, indent=1))
     print(format_table(results))
-    plot(results, streams, frames, out / "tracking.png")
+    plot(results, out / "tracking.png")
     print(f"wrote {out / 'tracking.json'} and {out / 'tracking.png'} in "
           f"{time.monotonic() - t0:.0f} s")
     return 0
