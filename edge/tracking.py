@@ -9,16 +9,18 @@ travels), so a track's velocity is over ground and the own ship's motion does no
 
 What the measurements are:
 
-- a LiDAR-grade detection's centre has ``lidar_sigma_m`` (or its own ``sigma_m`` if larger);
+- a LiDAR-grade detection's centre has ``lidar_sigma_m``, or ``size_sigma_share`` of its
+  length, or its own ``sigma_m``, whichever is largest (which parts of a hull the beams hit
+  changes with the view);
 - a camera-only one is a bearing (0.5 deg) with a range from where its box meets the sea:
   its covariance is long along the line of sight. That range is biased, not noisy (the same
   error frame after frame), so it moves the track's velocity only across the line of sight;
-- a sighting much shorter than the track's hull (a superstructure above a hull the beams
-  miss, a bow beside an occluder, a ship half out of view) saw part of it: its centre may
-  lie anywhere along the unseen part, and frame after frame on the same side: its centre is
-  referred to whichever of its readings (its centre, either end) agrees with the track
-  (:meth:`KalmanTracker._reference`), and the track's length shrinks only slowly
-  (``extent_shrink_s``) when seen shorter.
+- a sighting shorter than the hull of a track over ``PARTIAL_MIN_LENGTH_M`` (a
+  superstructure above a hull the beams miss, a bow beside an occluder, a ship half out of
+  view) saw part of it: its centre may lie anywhere along the unseen part, and frame after
+  frame on the same side, so it is referred to whichever of its readings (its centre,
+  either end) agrees with the track (:meth:`KalmanTracker._reference`); the track's length
+  shrinks only slowly (``extent_shrink_s``) when seen shorter.
 
 An innovation beyond ``huber_k`` sigmas moves its track as one at ``huber_k`` would (Huber's
 bounded influence); a class that never moves (``quay``) keeps zero velocity. An unmatched
