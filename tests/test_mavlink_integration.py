@@ -72,6 +72,23 @@ def _outline(rec: dict, heading: float) -> np.ndarray:
     return c + box @ rot.T
 
 
+def _phantom_sectors(got_m: np.ndarray, outline: np.ndarray) -> int:
+    """Sectors with a reading that no true hull explains: the nearest true outline point in
+    the sector or either neighbour (a hull may reach into the next sector) is not within
+    3 m or 5 % of it."""
+    r = np.hypot(outline[:, 0], outline[:, 1])
+    j = np.floor((np.degrees(np.arctan2(outline[:, 1], outline[:, 0])) + 2.5) / 5.0
+                 ).astype(int) % 72
+    near = np.full(72, np.inf)
+    np.minimum.at(near, j, r)
+    count = 0
+    for k in np.flatnonzero(np.isfinite(got_m)):
+        cand = near[[(k - 1) % 72, k, (k + 1) % 72]]
+        if not np.any(np.abs(cand - got_m[k]) <= np.maximum(3.0, 0.05 * cand)):
+            count += 1
+    return count
+
+
 def _truth_at(rows: dict[str, list[dict]], t_ns: int) -> list[dict]:
     out = []
     for recs in rows.values():
@@ -160,6 +177,7 @@ def test_the_autopilot_sees_every_demo_target_in_its_sector_at_10_hz(tmp_path, m
     errors: dict[str, list[float]] = defaultdict(list)  # per target and message, unhidden
     hidden: dict[str, int] = defaultdict(int)
     centres = np.arange(72) * 5.0
+    phantom, claimed = 0, 0  # sectors saying "obstacle" where no true hull lies
     for _, m in od:
         t_ns = m.time_usec * 1000  # the instant the message describes: its send time
         d = np.array(m.distances, np.float64)
@@ -167,6 +185,8 @@ def test_the_autopilot_sees_every_demo_target_in_its_sector_at_10_hz(tmp_path, m
         got_m = np.where(valid, d / 100.0, np.inf)
         truth = _truth_at(rows, t_ns)
         outlines = [_outline(r, heading) for r in truth]
+        phantom += _phantom_sectors(got_m, np.concatenate(outlines))
+        claimed += int(np.isfinite(got_m).sum())
         for i, (rec, pts) in enumerate(zip(truth, outlines, strict=True)):
             r = np.hypot(pts[:, 0], pts[:, 1])
             k = int(np.argmin(r))
@@ -190,6 +210,12 @@ def test_the_autopilot_sees_every_demo_target_in_its_sector_at_10_hz(tmp_path, m
                    "messages": len(e), "hidden": hidden[tid]}
              for tid, e in errors.items()}
     print("sector within 5 deg, distance error:", table)
+    # and the other way: an obstacle reported in a sector is a real hull there (the nearest
+    # true outline point of that sector or a neighbour, within 3 m or 5 %), not clutter or a
+    # hull drawn where no boat is
+    print(f"sectors claiming an obstacle with no hull there: {phantom} of {claimed}")
+    assert claimed > 0
+    assert phantom <= 0.02 * claimed, (phantom, claimed)
     # the buoys, the boats and the quay: in their sector, within 3 % (the median message,
     # and four in five: the crossing boat passes 17 m off at 4 m/s, 13 deg/s across the
     # sectors; the quay's sectors read its face where the LiDAR sees it)
