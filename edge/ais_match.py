@@ -41,6 +41,9 @@ _NS = 1e-9
 _BIG = 1e12  # cost of a pair outside the gates (never accepted)
 
 
+_Frame = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 @dataclass
 class _Binding:
     mmsi: int
@@ -111,15 +114,19 @@ class AisMatcher:
         # AIS hears for miles, a LiDAR sees hundreds of metres: only the vessels some track
         # could gate (or already holds) go into the cost matrices
         bound = {b.mmsi for b in self._bound.values()}
-        reach = self.reachable(t_ns, nav, tracks, heard)
-        vessels = [v for v, r in zip(heard, reach, strict=True) if r or v.mmsi in bound]
-        far = [v for v, r in zip(heard, reach, strict=True) if not (r or v.mmsi in bound)]
+        frame = self._frame(t_ns, nav, tracks, heard)  # once: the gates take subsets of it
+        reach = self.reachable(t_ns, nav, tracks, heard, frame)
+        take = np.array([bool(r) or v.mmsi in bound for v, r in zip(heard, reach, strict=True)])
+        vessels = [v for v, k in zip(heard, take, strict=True) if k]
+        far = [v for v, k in zip(heard, take, strict=True) if not k]
         by_mmsi = {v.mmsi: j for j, v in enumerate(vessels)}
         if not vessels:
             self._bound.clear()
             return [dataclasses.replace(t, mmsi=0, ship_name="", ais="dark") for t in tracks], \
                 far
-        costs = self.costs(t_ns, nav, tracks, vessels)
+        tp, vp, vv, known, sigma = frame
+        costs = self.costs(t_ns, nav, tracks, vessels, (tp, vp[take], vv[take], known[take],
+                                                        sigma[take]))
         age_ok = np.array([(t_ns - v.t_ns) * _NS <= cfg.max_report_age_s for v in vessels])
         live = np.array([t.status != "L" for t in tracks])
         vel_ok = ~costs.moving | (costs.vel <= cfg.velocity_gate_chi2)
@@ -172,8 +179,7 @@ class AisMatcher:
         return out, sorted(only, key=lambda v: v.mmsi)
 
     def _frame(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
-               vessels: Sequence[AisVessel]) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                      np.ndarray, np.ndarray]:
+               vessels: Sequence[AisVessel]) -> _Frame:
         """Track positions, vessel positions moved to ``t_ns``, vessel velocities, whether
         known, and the vessels' position sigmas: north/east metres around the own ship."""
         cfg = self.config
@@ -196,11 +202,12 @@ class AisMatcher:
         return tp, vp, vv, known, sigma
 
     def reachable(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
-                  vessels: Sequence[AisVessel]) -> np.ndarray:
+                  vessels: Sequence[AisVessel], frame: _Frame | None = None) -> np.ndarray:
         """Per vessel: whether some track could be within the wider of the gates (a distance
-        bound: the Mahalanobis distance is at least the metres over the largest sigma)."""
+        bound: the Mahalanobis distance is at least the metres over the largest sigma);
+        ``frame`` is :meth:`_frame` of these tracks and vessels when the caller has it."""
         cfg = self.config
-        tp, vp, _, _, sigma = self._frame(t_ns, nav, tracks, vessels)
+        tp, vp, _, _, sigma = frame or self._frame(t_ns, nav, tracks, vessels)
         pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
         worst = float(np.max(pc[:, 0] + pc[:, 2])) + cfg.track_sigma_m ** 2
         reach = np.sqrt(max(cfg.gate_chi2, cfg.keep_chi2) * (sigma ** 2 + worst))
@@ -213,7 +220,7 @@ class AisMatcher:
         return np.any(d2 <= (reach ** 2)[None, :], axis=0)
 
     def costs(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
-              vessels: Sequence[AisVessel]) -> Costs:
+              vessels: Sequence[AisVessel], frame: _Frame | None = None) -> Costs:
         """The Mahalanobis terms of every (track, vessel) pair at ``t_ns``.
 
         The position term is the antenna's distance outside the hull the two could share:
@@ -223,7 +230,7 @@ class AisMatcher:
         across it ``max(W_track / 2, W_ais - W_track / 2)``; only what lies beyond counts,
         against the report's sigma and the track's covariance."""
         cfg = self.config
-        tp, vp, vv, known, sigma = self._frame(t_ns, nav, tracks, vessels)
+        tp, vp, vv, known, sigma = frame or self._frame(t_ns, nav, tracks, vessels)
         sog = np.array([v.sog_mps for v in vessels], dtype=np.float64)
         pc = np.array([t.pos_cov for t in tracks], dtype=np.float64).reshape(-1, 3)
         s2 = sigma[None, :] ** 2 + cfg.track_sigma_m ** 2
