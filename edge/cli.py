@@ -229,7 +229,8 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
             return EXIT_CONFIG
         mounts.update({name: s.mount for name, s in cfg.sensors.items()})
         source = ReplaySource(files, speed=None if args.fast else args.speed,
-                              on_message=save if args.save else None, sensors=args.sensor)
+                              on_message=save if args.save else None, sensors=args.sensor,
+                              follow_ticks=not args.replan)
         log = _ReportLog(args.targets)
         try:
             code = _daemon_main(Daemon(cfg, registry, replay=source, on_report=log))
@@ -239,7 +240,8 @@ def _replay(args: argparse.Namespace, registry: Registry) -> int:
     print(f"replayed {c['packets']} packets from {c['files']} file(s): {c['messages']} "
           f"messages" + (f", {saved[0]} frames saved" if args.save else "")
           + (f"; {c['truncated']} file(s) cut short, read up to the cut"
-             if c["truncated"] else ""))
+             if c["truncated"] else "")
+          + (f"; followed {c['planned_ticks']} recorded ticks" if c["planned_ticks"] else ""))
     unmapped = {k[len("unmapped_port_"):]: v for k, v in c.items()
                 if k.startswith("unmapped_port_")}
     if unmapped:
@@ -284,7 +286,8 @@ def build_parser(registry: Registry) -> tuple[argparse.ArgumentParser, dict[str,
                    help="configuration (default: the one stored in the recording)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, help="playback rate (1 = recorded)")
-    pace.add_argument("--fast", action="store_true", help="as fast as possible, no frame lost")
+    pace.add_argument("--fast", action="store_true",
+                      help="as fast as possible, no frame lost to the replay's own load")
     p.add_argument("--save", default=None, metavar="PATTERN",
                    help="write each decoded frame, e.g. out/frame_{n:05d}.pcd (or .ply); "
                         "fields {n} {sensor} {frame_id} {stamp_ns}")
@@ -304,6 +307,10 @@ def build_parser(registry: Registry) -> tuple[argparse.ArgumentParser, dict[str,
                    help="the sensor's metadata / calibration file (Ouster JSON, Hesai CSV)")
     p.add_argument("--targets", default=None, help="write every TargetReport as JSONL")
     p.add_argument("--no-outputs", action="store_true", help="run without the configured sinks")
+    p.add_argument("--replan", action="store_true",
+                   help="decide each tick afresh (every frame, the budget's own quality) "
+                        "instead of doing what the recording says the live daemon did: "
+                        "the frames it ticked, at its quality, with its sensors missing")
     handlers["replay"] = lambda a: _replay(a, registry)
 
     p = sub.add_parser("check-config", help="validate a configuration file (exit 2 if invalid)")

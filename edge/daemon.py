@@ -233,6 +233,10 @@ class Daemon:
         # the daemon replaces its extras mapping (never mutates it): each bundle gets one
         # consistent snapshot, taken on the loop when the tick starts
         kwargs["extras"] = lambda: self._extras
+        if self.recorder is not None:  # what each tick did, for a replay to do the same
+            kwargs["on_tick"] = self.recorder.note_tick
+        if self.replay is not None:
+            kwargs["plan"] = self.replay.plan()
         self.scheduler = Scheduler(pipeline, budget_ms / 1e3, self._fan_out, **kwargs)
         self.children["pipeline"] = Supervised("pipeline", self.scheduler.run, policy)
         self._built = True
@@ -465,7 +469,7 @@ class Daemon:
         pipeline = self.children.get("pipeline")
         while sc is not None:
             c = sc.counters
-            if c["frames"] <= c["ticks"] + c["errors"] + sc.dropped:
+            if c["frames"] <= c["ticks"] + c["errors"] + c["skipped_as_recorded"] + sc.dropped:
                 return
             if pipeline is not None and pipeline.state.value == "failed":
                 return

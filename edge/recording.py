@@ -15,6 +15,9 @@ the file (index and summary). An unfinished file is still readable up to the cut
 ``tap`` runs on the event loop for every packet and never blocks: it appends to a queue
 bounded in bytes; a background thread does the writing. When the queue is full the packet
 is dropped and counted.
+
+``note_tick`` adds what the scheduler did with each master frame (``edge.tick_plan``) on the
+``/edge/ticks`` channel, so that a replay ticks the same frames at the same quality.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
+from edge import tick_plan
 from edge.config import Config
 
 _LOG = logging.getLogger(__name__)
@@ -131,7 +135,7 @@ class Recorder:
         # writer-thread state
         self._file: BinaryIO | None = None
         self._writer: Writer | None = None
-        self._ids: dict[tuple[str, str], int] = {}
+        self._ids: dict[tuple[str | None, str], int] = {}  # (None, "ticks"): tick records
         self._seq: Counter[int] = Counter()
         self._opened_mono = 0.0
         self._retry_mono = 0.0  # after a failure, no new file before this
@@ -172,6 +176,18 @@ class Recorder:
                 return
             self._queue.append((sensor, stream, bytes(payload), rx_ns))
             self._queued_bytes += size
+            if len(self._queue) == 1:
+                self._wake.notify()
+
+    def note_tick(self, t_ns: int, quality: str, missing: Iterable[str]) -> None:
+        """Queue the record of one tick (``edge.tick_plan``); never blocks, drops when full."""
+        payload = tick_plan.encode(t_ns, quality, missing)
+        with self._lock:
+            if self._closed or self._queued_bytes + len(payload) > self.queue_bytes:
+                self.counters["ticks_dropped"] += 1
+                return
+            self._queue.append((None, "ticks", payload, time.time_ns()))
+            self._queued_bytes += len(payload)
             if len(self._queue) == 1:
                 self._wake.notify()
 
@@ -245,10 +261,11 @@ class Recorder:
         assert self._file is not None
         os.fsync(self._file.fileno())
 
-    def _write(self, sensor: str, stream: str, payload: bytes, rx_ns: int) -> None:
+    def _write(self, sensor: str | None, stream: str, payload: bytes, rx_ns: int) -> None:
+        """One packet (or, with ``sensor`` None, one tick record)."""
         if self._writer is None and (time.monotonic() < self._retry_mono
                                      or not self._guard(self._open_file)):
-            self.counters["dropped"] += 1
+            self.counters["dropped" if sensor is not None else "ticks_dropped"] += 1
             return
         assert self._writer is not None
         key = (sensor, stream)
@@ -259,14 +276,20 @@ class Recorder:
         self._seq[cid] = seq + 1
         if self._guard(lambda: self._writer.add_message(  # type: ignore[union-attr]
                 cid, log_time=rx_ns, data=payload, publish_time=rx_ns, sequence=seq)):
+            if sensor is None:
+                self.counters["ticks"] += 1
+                return
             self.counters["messages"] += 1
             self._in_file += 1
             self.counters["bytes"] += len(payload)
         else:
-            self.counters["dropped"] += 1
+            self.counters["dropped" if sensor is not None else "ticks_dropped"] += 1
 
-    def _register(self, sensor: str, stream: str) -> int:
+    def _register(self, sensor: str | None, stream: str) -> int:
         assert self._writer is not None
+        if sensor is None:
+            return self._writer.register_channel(tick_plan.TOPIC, tick_plan.ENCODING, 0,
+                                                 tick_plan.CHANNEL_METADATA)
         return self._writer.register_channel(
             topic(sensor, stream), MESSAGE_ENCODING, 0,
             {"sensor": sensor, "stream": stream})

@@ -34,6 +34,7 @@ from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from edge import tick_plan
 from edge.config import Config, validate_config
 from edge.driver import Decoder, Driver, Publish
 from edge.errors import DecodeError
@@ -42,6 +43,7 @@ from edge.messages import PointCloud
 from edge.pcap import PcapReader
 from edge.plugins import Registry
 from edge.recording import METADATA_NAME
+from edge.tick_plan import PlannedTick, TickPlan
 from edge.udp import parse_hostport
 
 _LOG = logging.getLogger(__name__)
@@ -92,24 +94,53 @@ def _records(path: Path, counters: Counter[str], *, emit_chunks: bool = False
             _LOG.info("%s unreadable past this point (%s): read up to it", path, err)
 
 
+def _is_ticks(channel: Channel) -> bool:
+    return channel.topic == tick_plan.TOPIC and channel.metadata.get("edge") == "ticks"
+
+
 def read_mcap(path: Path, counters: Counter[str] | None = None) -> Iterator[RawPacket]:
     """The raw packets of one recording file, in the order they were written."""
     counters = counters if counters is not None else Counter()
     channels: dict[int, tuple[str, str]] = {}
+    ticks: set[int] = set()
     for rec in _records(path, counters):
         if isinstance(rec, Message):
             key = channels.get(rec.channel_id)
             if key is None:
-                counters["unknown_channel"] += 1
+                counters["unknown_channel" if rec.channel_id not in ticks else "tick_records"] += 1
                 continue
             counters["recorded"] += 1
             yield RawPacket(key[0], key[1], rec.data, rec.log_time)
+        elif isinstance(rec, Channel) and _is_ticks(rec):
+            ticks.add(rec.id)
         elif isinstance(rec, Channel):
             sensor = rec.metadata.get("sensor")
             stream = rec.metadata.get("stream")
             if sensor is None or stream is None:
                 _, sensor, stream = (rec.topic.split("/", 2) + ["", ""])[:3]
             channels[rec.id] = (sensor, stream or "data")
+
+
+def read_plan(paths: Sequence[Path], counters: Counter[str] | None = None) -> TickPlan | None:
+    """The live scheduler's ticks recorded in these MCAP files (``edge.tick_plan``), or None
+    when they hold none (an older recording, a pcap). A bad record is counted and skipped."""
+    counters = counters if counters is not None else Counter()
+    ticks: dict[int, PlannedTick] = {}
+    for path in paths:
+        if not is_mcap(path):
+            continue
+        ids: set[int] = set()
+        for rec in _records(path, Counter()):
+            if isinstance(rec, Channel) and _is_ticks(rec):
+                ids.add(rec.id)
+            elif isinstance(rec, Message) and rec.channel_id in ids:
+                try:
+                    t_ns, tick = tick_plan.decode(rec.data)
+                except ValueError:
+                    counters["bad_tick_records"] += 1
+                    continue
+                ticks[t_ns] = tick
+    return TickPlan(ticks) if ticks else None
 
 
 class RecordingInfo(NamedTuple):
@@ -232,11 +263,13 @@ class ReplaySource:
 
     ``speed`` is the playback rate (1.0 = as recorded); None plays as fast as possible.
     ``on_message`` sees every decoded message before it is published (``--save``).
+    ``follow_ticks``: the scheduler follows the live daemon's recorded ticks
+    (``edge.tick_plan``) where the recording has them; False lets it decide afresh.
     """
 
     def __init__(self, paths: Sequence[str | Path], *, speed: float | None = 1.0,
                  on_message: Callable[[EdgeMessage], None] | None = None,
-                 sensors: Iterable[str] | None = None) -> None:
+                 sensors: Iterable[str] | None = None, follow_ticks: bool = True) -> None:
         self.paths = expand(paths)
         if speed is not None and speed <= 0:
             raise ValueError("speed must be positive (or None for as fast as possible)")
@@ -249,6 +282,17 @@ class ReplaySource:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._anchor: tuple[int, float] | None = None  # (recorded ns, loop time) of pacing
         self._last_ns: int | None = None  # receive time of the latest packet fed
+        self.follow_ticks = follow_ticks
+        self._plan: TickPlan | None = None
+        self._plan_read = False
+
+    def plan(self) -> TickPlan | None:
+        """The recorded ticks to follow (read once, before the replay starts), or None."""
+        if self.follow_ticks and not self._plan_read:
+            self._plan_read = True
+            self._plan = read_plan(self.paths, self.counters)
+            self.counters["planned_ticks"] = len(self._plan) if self._plan is not None else 0
+        return self._plan
 
     def now_ns(self) -> int:
         """The recording's "now" (ns on its receive-time scale); the host clock before the

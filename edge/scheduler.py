@@ -29,6 +29,7 @@ from typing import Any, Protocol
 from edge.channel import Latest
 from edge.messages import Bundle, ImageFrame, NavState, PointCloud, PoseFn, TargetReport
 from edge.strategy import StageClock
+from edge.tick_plan import PlannedTick, TickPlan
 
 _LOG = logging.getLogger(__name__)
 
@@ -210,6 +211,11 @@ class Scheduler:
     running (the bundle then has no clouds and names the master missing). The level each tick
     ran (``TargetReport.level``, chosen by the strategy from the sensors present) is recorded;
     a change is counted and logged once, with what was missing, never per tick.
+
+    ``on_tick(t_ns, quality, missing)`` hears what each tick did (the recorder keeps it);
+    with a ``plan`` (``edge.tick_plan``, a replay of such a recording) the ticks do the same:
+    a frame the plan's span holds but the plan does not is skipped, a planned one runs at its
+    recorded quality with its recorded sensors missing.
     """
 
     def __init__(
@@ -236,7 +242,11 @@ class Scheduler:
         ring: int = 32,
         monotonic: Callable[[], float] = time.monotonic,
         timer: Callable[[], float] = time.perf_counter,
+        on_tick: Callable[[int, str, tuple[str, ...]], None] | None = None,
+        plan: TickPlan | None = None,
     ) -> None:
+        self._on_tick = on_tick
+        self._plan = plan
         self.pipeline = pipeline
         self.levels: tuple[str, ...] = tuple(pipeline.quality_levels) or ("full",)
         self.budget_s = budget_s
@@ -350,10 +360,15 @@ class Scheduler:
             self._pending_since = None
             await self._tick(loop, trig)
 
-    def _bundle(self, trig: _Trigger) -> Bundle:
+    def _bundle(self, trig: _Trigger, planned: PlannedTick | None = None) -> Bundle:
         t, cloud = trig.t_ns, trig.cloud
         clouds = {cloud.sensor: cloud} if cloud is not None else {}
-        missing = set(self._missing()) if self._missing is not None else set()
+        # following a recorded tick: what the live tick had missing, this one has missing too
+        gone = set(planned.missing) if planned is not None else set()
+        if planned is not None:
+            missing = set(gone)
+        else:
+            missing = set(self._missing()) if self._missing is not None else set()
         if cloud is None and self._master is not None:
             missing.add(self._master)
         for name in self._lidars:
@@ -361,10 +376,12 @@ class Scheduler:
             if other is None or abs(other.stamp_ns - t) > self._tol_ns:
                 missing.add(name)
         for name, other in self._clouds.items():
-            if name not in clouds and abs(other.stamp_ns - t) <= self._tol_ns:
+            if name not in clouds and name not in gone and abs(other.stamp_ns - t) <= self._tol_ns:
                 clouds[name] = other
                 missing.discard(name)
         images = self._nearest_images(t)
+        if gone:
+            images = {k: v for k, v in images.items() if k.split("/")[0] not in gone}
         for name in self._cameras:
             if not any(s == name or s.startswith(name + "/") for s in images):
                 missing.add(name)
@@ -406,13 +423,29 @@ class Scheduler:
         report = self.pipeline.run_tick(bundle, quality, clock)
         return report, self._timer() - t0
 
+    def _planned(self, t_ns: int) -> tuple[bool, PlannedTick | None]:
+        """(skip this frame, the recorded tick to follow) under the plan."""
+        if self._plan is None:
+            return False, None
+        planned = self._plan.get(t_ns)
+        return planned is None and self._plan.skips(t_ns), planned
+
     async def _tick(self, loop: asyncio.AbstractEventLoop, trig: _Trigger) -> None:
+        skip, planned = self._planned(trig.t_ns)
+        if skip:
+            self.counters["skipped_as_recorded"] += 1
+            return
         seq = self.counters["ticks"] + self.counters["errors"]
         q = self.quality
+        if planned is not None:
+            if planned.quality in self.levels:
+                q = self.levels.index(planned.quality)
+            else:
+                self.counters["plan_unknown_quality"] += 1
         clock = StageClock()
         self._busy_since = self._mono()
         try:
-            bundle = self._bundle(trig)
+            bundle = self._bundle(trig, planned)
             report, cost = await loop.run_in_executor(self._executor, self._timed, bundle, q,
                                                       clock)
         except Exception as exc:
@@ -443,6 +476,13 @@ class Scheduler:
                                       bundle.missing, ran=ran))
         self._note_level(ran, bundle.missing)
         self._adapt()
+        if self._on_tick is not None:
+            try:
+                self._on_tick(bundle.t_ns, self.levels[q], bundle.missing)
+            except Exception:  # the recorder's bug must not stop the ticks
+                self.counters["on_tick_errors"] += 1
+                if self.counters["on_tick_errors"] == 1:
+                    _LOG.exception("on_tick failed (counted from now on)")
         try:
             self._on_report(report)
         except Exception:  # a consumer's bug must not stop the ticks

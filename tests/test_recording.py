@@ -92,6 +92,37 @@ def test_rotation_makes_a_numbered_set_that_reads_as_one(tmp_path):
     assert counters["truncated"] == 0
 
 
+def test_tick_records_ride_beside_the_packets_and_read_back_as_a_plan(tmp_path):
+    from edge.replay import read_plan
+
+    pkts = packets(3000, seed=2)
+    rec = Recorder(tmp_path, metadata={"format": "edge-raw/1", "config": "{}"}, rotate_mb=0.25,
+                   chunk_kib=16)
+    rec.start()
+    for i, p in enumerate(pkts):
+        rec.tap(*p)
+        if i % 100 == 99:  # a tick after every hundred packets, across the rotations
+            k = i // 100
+            rec.note_tick(p.rx_ns, "full" if k % 2 else "coarse", [] if k % 3 == 2 else ["gnss"])
+    rec.close()
+    assert rec.counters["ticks"] == 30
+    assert rec.counters["messages"] == 3000
+    assert len(rec.files) >= 4
+    counters: Counter[str] = Counter()
+    assert [p for f in rec.files for p in read_mcap(f, counters)] == pkts  # not a packet
+    assert counters["tick_records"] == 30
+    assert counters["unknown_channel"] == 0
+    plan = read_plan(rec.files)
+    assert plan is not None
+    assert len(plan) == 30
+    assert plan.get(pkts[199].rx_ns) == ("full", ("gnss",))
+    assert plan.get(pkts[299].rx_ns) == ("coarse", ())
+    assert plan.skips(pkts[150].rx_ns)
+    assert plan.skips(pkts[50].rx_ns)
+    assert not plan.skips(pkts[2999].rx_ns + 1)  # after the last record: the replay's call
+    assert read_plan([]) is None
+
+
 def test_a_full_queue_drops_and_counts_without_blocking(tmp_path):
     rec = Recorder(tmp_path, queue_mib=1000 / 2**20)  # 1000 bytes
     for i in range(10):  # the writer thread is not running yet: nothing drains

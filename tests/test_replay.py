@@ -30,7 +30,14 @@ from edge.messages import Bundle, Message, PointCloud, TargetReport
 from edge.pcap import write_pcap
 from edge.plugins import build_registry
 from edge.recording import Recorder
-from edge.replay import ReplaySource, config_from_recording, expand, read_mcap, stream_ports
+from edge.replay import (
+    ReplaySource,
+    config_from_recording,
+    expand,
+    read_mcap,
+    read_plan,
+    stream_ports,
+)
 from edge.strategy import StageClock
 from tests.conftest import free_udp_port
 
@@ -468,14 +475,19 @@ def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
                               cwd=Path(__file__).resolve().parents[1], capture_output=True,
                               text=True, timeout=60)
         assert proc.returncode == 0, proc.stdout + proc.stderr
+        said.append(proc.stdout)
         return _reports(log)
 
+    said: list[str] = []
     live = _reports(live_log)
-    again = replay(str(rec_dir), out="replay.jsonl")  # the configuration from the recording
+    # the configuration from the recording, and the live daemon's ticks: the frames it took
+    # (a busy CPU drops some), each at the quality its budget chose
+    again = replay(str(rec_dir), out="replay.jsonl")
+    assert "recorded ticks" in said[-1], said[-1]
     assert len(live) >= 20, h.logs()
     assert max(len(t) for t in live.values()) >= 3, h.logs()
     common = [t for t in live if t in again]
-    assert len(common) >= 0.9 * len(live)  # (live may drop a frame when the CPU is busy)
+    assert len(common) >= 0.9 * len(live)
     same = sum(_same_targets(live[t], again[t], tol_m=0.5) for t in common)
     assert same >= 0.9 * len(common), (same, len(common))
 
@@ -490,9 +502,13 @@ def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
     part = replay(str(cut), out="cut.jsonl")
     whole = replay(str(files[0]), out="first.jsonl")
     assert 1 <= len(part) <= len(whole), f"cut at byte {at} of {len(data)}"
-    order = sorted(again)
-    assert list(part) == order[:len(part)], f"cut at byte {at} of {len(data)}"
-    assert all(part[t] == again[t] for t in part)  # every report up to the cut, the same
+    # every report up to the last tick recorded before the cut, the same (the frames after
+    # it, whose records the cut lost, are the replay's own to tick)
+    plan = read_plan([cut])
+    assert plan is not None, f"cut at byte {at} of {len(data)}"
+    planned = [t for t in part if t <= plan.last_ns]
+    assert planned == [t for t in sorted(again) if t <= plan.last_ns], f"cut at byte {at}"
+    assert all(part[t] == again[t] for t in planned)
 
 
 OUSTER = ["OS-1-32-G_v2.1.1_1024x10", "OS-2-128-U1_v2.3.0_1024x10",

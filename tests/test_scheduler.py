@@ -454,3 +454,50 @@ def test_quality_steps_down_for_a_worker_that_cannot_keep_up_and_back_when_it_ca
     assert qs[30:] == [1] * 2 + [0] * 13
     assert snap["quality_changes"] == 1
     assert snap["background_load"] is None  # late runs no worker
+
+
+def test_ticks_are_told_and_a_recorded_plan_is_followed():
+    """What each tick did goes to ``on_tick``; a plan of such records makes another scheduler
+    tick the same frames at the same quality with the same sensors missing, whatever its own
+    budget says (a replay on an idle desk doing what the loaded boat did)."""
+    from edge.tick_plan import PlannedTick, TickPlan
+
+    told: list[tuple[int, str, tuple[str, ...]]] = []
+    plan = TickPlan({T0 + 100 * MS: PlannedTick("half", ("port",)),
+                     T0 + 300 * MS: PlannedTick("full", ()),
+                     T0 + 400 * MS: PlannedTick("no such level", ())})
+
+    async def main() -> tuple[Scheduler, FakePipeline]:
+        timer = FakeTimer()
+        pipe = FakePipeline(timer, cost=lambda q: 0.5)  # far over budget: would step down
+        sched, reports = make(pipe, timer, lidars=["port"], missing=lambda: ["gnss"],
+                              on_tick=lambda *a: told.append(a), plan=plan, dwell_ticks=1,
+                              sync_tolerance_s=0.05)
+        task = asyncio.create_task(sched.run())
+        sched.on_cloud(cloud("port", T0 + 100 * MS))
+        for i in range(7):  # frames 0 and 2 skipped (not ticked live), 5 and 6 after the plan
+            sched.on_master_frame(cloud("bow", T0 + i * 100 * MS))
+            await asyncio.sleep(0)
+            if i not in (0, 2):
+                await asyncio.wait_for(reports.get(), 5)
+        await asyncio.sleep(0.01)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        sched.close()
+        return sched, pipe
+
+    sched, pipe = asyncio.run(main())
+    ticked = [(t - T0) // (100 * MS) for t, _ in pipe.calls]
+    assert ticked == [1, 3, 4, 5, 6]
+    qualities = dict(zip(ticked, (q for _, q in pipe.calls), strict=True))
+    assert qualities[1] == 1
+    assert qualities[3] == 0
+    assert sched.counters["skipped_as_recorded"] == 2
+    assert sched.counters["plan_unknown_quality"] == 1
+    bundles = {(b.t_ns - T0) // (100 * MS): b for b in pipe.bundles}
+    assert bundles[1].missing == ("port",)
+    assert "port" not in bundles[1].clouds
+    assert bundles[6].missing == ("gnss", "port")  # its own health (port out of sync)
+    assert [(t - T0) // (100 * MS) for t, _, _ in told] == ticked
+    assert told[0][1:] == ("half", ("port",))
+    assert {q for _, q, _ in told} <= set(pipe.quality_levels)
