@@ -40,7 +40,10 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
+from itertools import chain, repeat
+from operator import attrgetter
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -62,6 +65,9 @@ CAMERA_BEARING_SIGMA_RAD = math.radians(0.5)
 REANCHOR_M = 2000.0  # the tangent plane follows the own ship in steps of this
 MOVING_MPS = 1.0  # faster than this a hull points along its course
 _SOURCES = ("lidar", "fused", "camera")
+_SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k-d tree
+_SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
+_EYE4 = np.eye(4)
 _POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
 
 
@@ -79,6 +85,13 @@ class GeoDetection:
     sigma_m: float = 0.0  # 1-sigma horizontal position error (0: LiDAR-grade)
     width_m: float = 0.0  # the box's other horizontal extent
     orientation_rad: float = math.nan  # its long axis, true (nan: not known)
+
+
+_NUMERIC = attrgetter("lat_deg", "lon_deg", "sigma_m", "length_m", "width_m", "orientation_rad",
+                      "class_prob", "n_points")  # a GeoDetection's numbers, as _measurements reads
+_N_NUMERIC = 8
+_CLASS_NAME, _SOURCE = attrgetter("class_name"), attrgetter("source")
+_SOURCE_INDEX = {s: i for i, s in enumerate(_SOURCES)}
 
 
 def _inv2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +120,7 @@ class KalmanTracker:
         self._plane: _Plane | None = None
         self._t_ns: int | None = None
         self._dt = 0.0  # of the latest scan
+        self._model_dt: tuple[float, np.ndarray, np.ndarray] | None = None  # see _model
         self._own_ne = np.zeros(2)  # the own ship in the plane at the latest scan
         self._next_id = 1
         self._classes: list[str] = []
@@ -193,9 +207,9 @@ class KalmanTracker:
         matched = np.zeros(len(self.x), bool)
         used = np.zeros(len(z), bool)
         if len(self.x) and len(z):
-            rows, cols, S, y = self._associate(z, R, dets)
+            rows, cols, S, Sinv, d2, y = self._associate(z, R, dets)
             if len(rows):
-                self._correct(rows, cols, y, S, dets, t_ns)
+                self._correct(rows, cols, y, S, Sinv, d2, dets, t_ns)
                 matched[rows] = True
                 used[cols] = True
         self.hist = (self.hist << np.uint64(1)) | matched.astype(np.uint64)
@@ -209,16 +223,24 @@ class KalmanTracker:
         self._t_ns = t_ns if self._t_ns is None else max(self._t_ns, t_ns)
         if dt == 0.0 or not len(self.x):
             return
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = dt
-        q = self.cfg.accel_sigma_mps2 ** 2
-        Q = np.zeros((4, 4))
-        Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
-        Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
-        Q[[2, 3], [2, 3]] = q * dt
+        F, Q = self._model(dt)
         self.x = self.x @ F.T
         self.P = F @ self.P @ F.T + Q
         self._pin_static()
+
+    def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The transition and process noise over ``dt`` (the latest pair kept: scans come
+        at one rate)."""
+        if self._model_dt is None or self._model_dt[0] != dt:
+            F = np.eye(4)
+            F[0, 2] = F[1, 3] = dt
+            q = self.cfg.accel_sigma_mps2 ** 2
+            Q = np.zeros((4, 4))
+            Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
+            Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
+            Q[[2, 3], [2, 3]] = q * dt
+            self._model_dt = (dt, F, Q)
+        return self._model_dt[1], self._model_dt[2]
 
     def _pin_static(self) -> None:
         s = self.static
@@ -233,18 +255,21 @@ class KalmanTracker:
         n = len(detections)
         if n == 0:
             return np.zeros((0, 2)), np.zeros((0, 2, 2)), {}
+        names = list(map(_CLASS_NAME, detections))
         cls_index = {c: i for i, c in enumerate(self._classes)}
-        for d in detections:  # classes new to the tracker first (rare)
-            if d.class_name not in cls_index and d.class_name != "unknown":
-                cls_index[d.class_name] = self._class_index(d.class_name)
         cls_index["unknown"] = -1
-        src_index = {s: i for i, s in enumerate(_SOURCES)}
-        a = np.array([(d.lat_deg, d.lon_deg, d.sigma_m, d.length_m, d.width_m, d.orientation_rad,
-                       d.class_prob, d.n_points, cls_index[d.class_name],
-                       src_index.get(d.source, 0)) for d in detections], np.float64)
+        if not cls_index.keys() >= set(names):  # classes new to the tracker first (rare)
+            for c in dict.fromkeys(names):
+                if c not in cls_index:
+                    cls_index[c] = self._class_index(c)
+        # attribute by attribute in C (map, attrgetter, fromiter): no tuple per detection
+        a = np.fromiter(chain.from_iterable(map(_NUMERIC, detections)), np.float64,
+                        n * _N_NUMERIC).reshape(n, _N_NUMERIC)
+        cls = np.fromiter(map(cls_index.__getitem__, names), np.int64, n)
+        source = np.fromiter(map(_SOURCE_INDEX.get, map(_SOURCE, detections), repeat(0)),
+                             np.int8, n)
         z = self._to_plane(a[:, 0], a[:, 1])
         sigma = a[:, 2]
-        source = a[:, 9].astype(np.int8)
         camera = source == _SOURCES.index("camera")
         los = z - own_ne
         rng = np.maximum(np.hypot(los[:, 0], los[:, 1]), 1e-6)
@@ -259,7 +284,7 @@ class KalmanTracker:
             "sigma": np.maximum(sigma, floor), "extra": sigma, "camera": camera, "los": los,
             "length": length, "width": np.maximum(a[:, 4], 0.0), "orient": a[:, 5],
             "prob": np.maximum(a[:, 6], 1e-3), "n_points": a[:, 7].astype(np.int64),
-            "class": a[:, 8].astype(np.int64), "source": source,
+            "class": cls, "source": source,
         }
         return z, R, dets
 
@@ -267,16 +292,13 @@ class KalmanTracker:
         """(T, 2) unit vectors along each track's hull (north/east), zero where unknown."""
         v = self.x[:, 2:]
         speed = np.hypot(v[:, 0], v[:, 1])
-        out = np.zeros_like(v)
         fast = speed > MOVING_MPS
-        out[fast] = v[fast] / speed[fast, None]
-        w = np.hypot(self.axis[:, 0], self.axis[:, 1])
-        slow = ~fast & (w > 0)
-        ang = 0.5 * np.arctan2(self.axis[slow, 1], self.axis[slow, 0])
-        out[slow] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        return out
+        ang = 0.5 * np.arctan2(self.axis[:, 1], self.axis[:, 0])
+        slow = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        slow[~(np.hypot(self.axis[:, 0], self.axis[:, 1]) > 0)] = 0.0  # not known
+        return np.where(fast[:, None], v / np.where(fast, speed, 1.0)[:, None], slow)
 
-    def _reference(self, tr: np.ndarray, di: np.ndarray, z: np.ndarray,
+    def _reference(self, tr: np.ndarray, di: np.ndarray, z: np.ndarray, y: np.ndarray,
                    length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where sightings ``di`` put track ``tr``'s centre, and the extra covariance that
         leaves: a sighting shorter than the hull saw part of it, and along the hull's axis
@@ -284,24 +306,27 @@ class KalmanTracker:
         hull end (the other an occluder's edge, the field of view): the centre is taken
         half a hull from whichever reading (its centre, either end) lies nearest the
         prediction, which holds frame after frame as the visible part slides. Without an
-        axis, the unseen part's offset is a uniform variance both ways."""
+        axis, the unseen part's offset is a uniform variance both ways.
+
+        ``y``: the sightings' innovations; returns them referred so, and the variance (K,)
+        the unseen part adds on both axes."""
         lt, ld = self.length[tr], length[di]
         short = np.maximum(lt - ld, 0.0) * (lt > PARTIAL_MIN_LENGTH_M)
-        zc = z[di].copy()
         axis = self._hull_axis()[tr]
         known = np.hypot(axis[:, 0], axis[:, 1]) > 0
-        along = np.sum((zc - self.x[tr, :2]) * axis, axis=1)  # innovation along the hull
-        shift = np.stack([np.zeros_like(along), short / 2.0, -short / 2.0], axis=1)
+        along = y[:, 0] * axis[:, 0] + y[:, 1] * axis[:, 1]  # innovation along the hull
+        shift = (short / 2.0)[:, None] * _SHIFTS  # to the centre from the centre, either end
         best = np.argmin(np.abs(along[:, None] + shift), axis=1)
-        chosen = shift[np.arange(len(tr)), best] * known
-        zc += axis * chosen[:, None]
+        chosen = np.take_along_axis(shift, best[:, None], axis=1)[:, 0] * known
         var = np.where(known, 0.0, short ** 2 / 12.0)
-        return zc, _cov_along(np.tile([1.0, 0.0], (len(tr), 1)), var, var)
+        return (z[di] + axis * chosen[:, None]) - self.x[tr, :2], var
 
     def _associate(self, z: np.ndarray, R: np.ndarray, dets: dict[str, np.ndarray]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]:
         """Optimal gated assignment: (track rows, detection cols, their 2x2 innovation
-        covariances, their innovations)."""
+        covariances and its inverses, their squared Mahalanobis distances, their
+        innovations)."""
         cfg = self.cfg
         pred = self.x[:, :2]
         track_sig = np.sqrt(np.maximum(self.P[:, 0, 0], self.P[:, 1, 1]))
@@ -315,58 +340,64 @@ class KalmanTracker:
                      + np.maximum(self.length[tr] - dets["length"][di], 0.0) / 2.0)
             ok = np.hypot(y[:, 0], y[:, 1]) <= reach
             tr, di = tr[ok], di[ok]
+        else:
+            y, ok = np.zeros((0, 2)), np.zeros(0, bool)
         if not len(tr):
-            return tr, di, np.zeros((0, 2, 2)), np.zeros((0, 2))
-        zc, extra = self._reference(tr, di, z, dets["length"])
-        S = self.P[tr][:, :2, :2] + R[di] + extra
+            return tr, di, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2))
+        y, var = self._reference(tr, di, z, y[ok], dets["length"])
+        S = self.P[tr, :2, :2] + R[di]
+        S[:, 0, 0] += var
+        S[:, 1, 1] += var
         Sinv, det = _inv2(S)
-        y = zc - pred[tr]
         d2 = np.einsum("ki,kij,kj->k", y, Sinv, y)
         ok = d2 <= cfg.gate_chi2
-        tr, di, S, d2, det, y = tr[ok], di[ok], S[ok], d2[ok], det[ok], y[ok]
+        tr, di, S, Sinv, d2, det, y = tr[ok], di[ok], S[ok], Sinv[ok], d2[ok], det[ok], y[ok]
         if not len(tr):
-            return tr, di, S, y
+            return tr, di, S, Sinv, d2, y
         cost = d2 + np.log(det)
-        # a track whose candidates no other track wants takes its cheapest one: no solver
+        # a track whose candidates no other track wants takes its cheapest one (ties: the
+        # earlier detection): no solver
         cols_n = np.bincount(di, minlength=len(z))
         shared = np.bincount(tr, weights=cols_n[di] > 1, minlength=len(self.x)) > 0
         own = ~shared[tr]
-        order = np.lexsort((cost, tr))
+        order = np.lexsort((di, cost, tr))
         first = order[own[order]]
-        first = first[np.r_[True, tr[first][1:] != tr[first][:-1]]] if len(first) else first
-        pick = list(first)
+        if len(first):
+            first = first[np.concatenate([[True], tr[first][1:] != tr[first][:-1]])]
+        pick = [first]
         rest = np.flatnonzero(~own)
         if len(rest):
-            ur, rr = np.unique(tr[rest], return_inverse=True)
-            uc, cc = np.unique(di[rest], return_inverse=True)
-            m = np.full((len(ur), len(uc)), _BIG)
+            ur, rr = _compact(tr[rest], len(self.x))
+            uc, cc = _compact(di[rest], len(z))
+            m = np.full((ur, uc), _BIG)
             m[rr, cc] = cost[rest] - cost[rest].min() + 1.0  # positive, finite
-            index = np.full((len(ur), len(uc)), -1)
+            index = np.full((ur, uc), -1)
             index[rr, cc] = rest
             a, b = linear_sum_assignment(m)
             good = m[a, b] < _BIG
-            pick += list(index[a[good], b[good]])
-        sel = np.array(sorted(pick), dtype=np.int64)
-        return tr[sel], di[sel], S[sel], y[sel]
+            pick.append(index[a[good], b[good]])
+        sel = np.sort(np.concatenate(pick))
+        return tr[sel], di[sel], S[sel], Sinv[sel], d2[sel], y[sel]
 
     def _correct(self, rows: np.ndarray, cols: np.ndarray, y: np.ndarray, S: np.ndarray,
-                 dets: dict[str, np.ndarray], t_ns: int) -> None:
+                 Sinv: np.ndarray, d2: np.ndarray, dets: dict[str, np.ndarray], t_ns: int
+                 ) -> None:
         """Kalman update of the matched tracks (Joseph form: the gain is not always the
         optimal one, see the camera rule in the module docstring)."""
         cfg = self.cfg
         P = self.P[rows]
-        Sinv, _ = _inv2(S)
         K = P[:, :, :2] @ Sinv  # (K, 4, 2)
         cam = dets["camera"][cols]
         if cam.any():  # a camera-only range says nothing of the motion along its sight line
             n = np.stack([-dets["los"][cols, 1], dets["los"][cols, 0]], axis=1)
             proj = n[:, :, None] * n[:, None, :]
             K[cam, 2:, :] = proj[cam] @ K[cam, 2:, :]
-        d = np.sqrt(np.einsum("ki,kij,kj->k", y, Sinv, y))
+        d = np.sqrt(d2)
         scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
         self.x[rows] += np.einsum("kij,kj->ki", K, y * scale[:, None])
-        IKH = np.broadcast_to(np.eye(4), P.shape).copy()
-        IKH[:, :, :2] -= K
+        IKH = np.empty_like(P)
+        IKH[:, :, 2:] = _EYE4[:, 2:]
+        np.subtract(_EYE4[:, :2], K, out=IKH[:, :, :2])
         Rm = S - P[:, :2, :2]  # the measurement's covariance, partial sightings included
         self.P[rows] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
         self._absorb(rows, cols, dets, t_ns)
@@ -402,8 +433,8 @@ class KalmanTracker:
         if voted.any():
             np.add.at(self.votes, (rows[voted], c[voted]), dets["prob"][cols[voted]])
             static = np.array([name in STATIC_CLASSES for name in self._classes], bool)
-            self.static[rows] = static[np.argmax(self.votes[rows], axis=1)] & \
-                (self.votes[rows].max(axis=1) > 0)
+            votes = self.votes[rows]
+            self.static[rows] = static[np.argmax(votes, axis=1)] & (votes.max(axis=1) > 0)
 
     def _spawn(self, free: np.ndarray, z: np.ndarray, R: np.ndarray,
                dets: dict[str, np.ndarray], own_ne: np.ndarray, t_ns: int) -> None:
@@ -508,7 +539,9 @@ class KalmanTracker:
         held = self.confirmed & ~unseen & (window - seen_in <= cfg.hold_scans - cfg.hold_hits)
         out = self._targets(np.flatnonzero(held), t_ns, own)
         out += self._targets(np.flatnonzero(lost), t_ns, own, status="L")
-        self._keep(~(hopeless | unseen))
+        keep = ~(hopeless | unseen)
+        if not keep.all():
+            self._keep(keep)
         return out
 
     def _range_bearing(self, rel_ne: np.ndarray, own: NavState) -> tuple[np.ndarray, np.ndarray]:
@@ -558,7 +591,7 @@ class KalmanTracker:
                    zip(P[:, 2, 2].tolist(), P[:, 2, 3].tolist(), P[:, 3, 3].tolist(), strict=True),
                    self.length[rows].tolist(), self.width[rows].tolist(), orient.tolist(),
                    cpa.tolist(), tcpa.tolist(), risk.tolist(), strict=True)
-        return [_target(t_ns, row) for row in cols]
+        return _targets_from(t_ns, cols)
 
 
 _MINE = ("track_id", "number", "lat_deg", "lon_deg", "range_m", "bearing_rad", "course_rad",
@@ -566,17 +599,24 @@ _MINE = ("track_id", "number", "lat_deg", "lon_deg", "range_m", "bearing_rad", "
          "vel_cov", "length_m", "width_m", "orientation_rad", "cpa_m", "tcpa_s", "risk")
 _REST = {f.name: f.default for f in dataclasses.fields(Target)
          if f.name not in _MINE and f.name != "t_ns"}
+_FIELDS = dict.fromkeys(f.name for f in dataclasses.fields(Target))  # the constructor's order
 
 
-def _target(t_ns: int, values: tuple) -> Target:  # type: ignore[type-arg]
-    """A Target without its frozen dataclass ``__init__`` (27 ``object.__setattr__`` calls,
-    10 us: 2 ms of a 200-track scan); the test suite checks it equals the constructor's."""
-    t = object.__new__(Target)
-    d = t.__dict__
-    d.update(_REST)
-    d["t_ns"] = t_ns
-    d.update(zip(_MINE, values, strict=True))
-    return t
+def _targets_from(t_ns: int, rows: Iterable[tuple]) -> list[Target]:  # type: ignore[type-arg]
+    """Targets without the frozen dataclass's ``__init__`` (27 ``object.__setattr__`` calls,
+    10 us each: 2 ms of a 200-track scan): each gets a fresh ``__dict__`` (the defaults it
+    does not set, then ``_MINE`` from ``rows``); the test suite checks they equal the
+    constructor's."""
+    base = {**_FIELDS, **_REST, "t_ns": t_ns}  # all keys there: the update resizes nothing
+    new, put = object.__new__, object.__setattr__
+    out = []
+    for values in rows:
+        d = base.copy()
+        d.update(zip(_MINE, values, strict=True))
+        t = new(Target)
+        put(t, "__dict__", d)
+        out.append(t)
+    return out
 
 
 class _Plane:
@@ -613,14 +653,41 @@ class _Plane:
 
 
 def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, j) with ``b[j]`` within ``radius[i]`` of ``a[i]`` (a k-d tree: the
-    dense distance matrix of 200 tracks and 300 detections costs more than the filter)."""
+    """Index pairs (i, j) with ``b[j]`` within ``radius[i]`` of ``a[i]``, in no particular
+    order. A sweep: ``b`` sorted along the axis it spreads most on, each ``a[i]`` takes the
+    slice within its radius there (two binary searches) and those are checked in full; the
+    dense distance matrix of 200 tracks and 300 detections costs more than the filter, two
+    k-d trees five times the sweep. Where the slices hold many more pairs than points
+    (points along two crossing lines), a k-d tree pair."""
     if not len(a) or not len(b):
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), float(np.max(radius)),
-                                              output_type="ndarray")
-    ok = pairs["v"] <= radius[pairs["i"]]
-    return pairs["i"][ok].astype(np.int64), pairs["j"][ok].astype(np.int64)
+    spread = b.max(axis=0) - b.min(axis=0)
+    ax = int(spread[1] > spread[0])
+    order = np.argsort(b[:, ax], kind="stable")
+    key = b[order, ax]
+    pad = radius + 1e-6  # the full check below decides
+    lo = np.searchsorted(key, a[:, ax] - pad, "left")
+    n = np.searchsorted(key, a[:, ax] + pad, "right") - lo
+    total = int(n.sum())
+    if total > _SWEEP_MAX_SHARE * (len(a) + len(b)):
+        pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), float(np.max(radius)),
+                                                  output_type="ndarray")
+        ok = pairs["v"] <= radius[pairs["i"]]
+        return pairs["i"][ok].astype(np.int64), pairs["j"][ok].astype(np.int64)
+    i = np.repeat(np.arange(len(a)), n)
+    j = order[np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)]
+    d = b[j] - a[i]
+    ok = np.hypot(d[:, 0], d[:, 1]) <= radius[i]
+    return i[ok], j[ok]
+
+
+def _compact(v: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """How many distinct values ``v`` (in 0..n-1) holds, and each one's rank among them
+    (``np.unique``'s inverse, without its sort)."""
+    there = np.zeros(n, bool)
+    there[v] = True
+    rank = np.cumsum(there) - 1
+    return int(rank[-1]) + 1, rank[v]
 
 
 def _popcount(a: np.ndarray) -> np.ndarray:

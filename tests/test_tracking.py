@@ -366,3 +366,26 @@ def test_a_config_with_the_old_coast_key_says_what_replaced_it():
 
     with pytest.raises(ValidationError, match="hold_hits"):
         TrackerConfig(report_coast_s=1.0)
+
+
+@pytest.mark.parametrize("layout", ["scattered", "crossing lines"])
+def test_candidate_pairs_are_every_pair_within_reach_sweep_or_tree(layout, monkeypatch):
+    """The sweep and the k-d tree it falls back on (many pairs per point) both find
+    exactly the pairs a dense distance matrix finds."""
+    from edge import tracking
+
+    rng = np.random.default_rng(3)
+    if layout == "scattered":
+        a, b = rng.uniform(-500, 500, (200, 2)), rng.uniform(-500, 500, (300, 2))
+    else:  # along a north line and an east line: slices on either axis hold one line
+        s = rng.uniform(-500, 500, (500, 1))
+        pts = np.where(np.arange(500)[:, None] % 2, np.c_[s, 0 * s], np.c_[0 * s, s])
+        a, b = pts[:200] + rng.normal(0, 1, (200, 2)), pts[200:]
+    radius = rng.uniform(5, 30, len(a))
+    dense = np.hypot(*(b[None] - a[:, None]).transpose(2, 0, 1)) <= radius[:, None]
+    want = set(zip(*np.nonzero(dense), strict=True))
+    for share in (tracking._SWEEP_MAX_SHARE, 0, 10**9):  # as set, tree only, sweep only
+        monkeypatch.setattr(tracking, "_SWEEP_MAX_SHARE", share)
+        i, j = tracking._pairs(a, b, radius)
+        assert set(zip(i.tolist(), j.tolist(), strict=True)) == want
+        assert len(i) == len(want)
