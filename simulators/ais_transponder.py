@@ -2,8 +2,10 @@
 for every scenario target with an ``ais:`` block (the others are dark).
 
 Schedules follow ITU-R M.1371's autonomous reporting intervals: class A sends type 1 every
-10 s at 0-14 kn, 6 s at 14-23 kn, 2 s above, and every 3 min when still (at anchor, moored);
-class B "CS" sends type 18 every 30 s above 2 kn and every 3 min below. Static data goes out
+10 s at 0-14 kn, 6 s at 14-23 kn, 2 s above, every 3 1/3 s at 0-14 kn and 2 s above while
+changing course, and every 3 min when still (at anchor, moored); class B "CS" sends type 18
+every 30 s above 2 kn and every 3 min below. Speed, course and rate of turn are the world's at
+the fix (``World.target_course`` and friends), so a manoeuvring target reports its turn. Static data goes out
 at start and every ``static_interval_s`` (6 min): class A type 5 (two sentences, a
 multi-part message), class B type 24 part A and part B. Each transmission lands in a slot
 jittered by ``slot_jitter_s``; its position is the antenna's (truth plus ``position_noise_m``
@@ -61,14 +63,23 @@ class AisSimOptions(BaseModel):
     source_port: int = Field(0, ge=0, le=65535)
 
 
-def report_interval_s(ais: AisTransponder, speed_mps: float) -> float:
-    """ITU-R M.1371 autonomous reporting interval of a vessel going straight."""
+def report_interval_s(ais: AisTransponder, speed_mps: float, turning: bool = False) -> float:
+    """ITU-R M.1371 autonomous reporting interval of a vessel going straight or (class A)
+    changing course."""
     kn = speed_mps * KNOTS_PER_MPS
     if ais.cls == "B":
         return 30.0 if kn > 2.0 else 180.0
     if speed_mps <= STILL_MPS:
         return 180.0
+    if turning:
+        return 10.0 / 3.0 if kn <= 14.0 else 2.0
     return 10.0 if kn <= 14.0 else 6.0 if kn <= 23.0 else 2.0
+
+
+def rate_of_turn(turn_rad_s: float) -> float:
+    """The type 1 ROT field in degrees per minute (pyais encodes it as ITU's 4.733 sqrt(ROT)),
+    within the +-708 deg/min the field carries with a turn indicator; 0: not turning."""
+    return max(-708.0, min(708.0, math.degrees(turn_rad_s) * 60.0))
 
 
 class AisTransponderSim(SimDevice):
@@ -105,7 +116,7 @@ class AisTransponderSim(SimDevice):
         ais = target.ais
         assert ais is not None
         ne = self.world.target_ned(t_ns)[index]
-        c = math.radians(target.course_deg)
+        c = float(self.world.target_course(t_ns)[index])
         n = ne[0] + math.cos(c) * ais.antenna_x - math.sin(c) * ais.antenna_y
         e = ne[1] + math.sin(c) * ais.antenna_x + math.cos(c) * ais.antenna_y
         sigma = self.opts.position_noise_m / math.sqrt(2.0)
@@ -120,18 +131,21 @@ class AisTransponderSim(SimDevice):
         fix = t_tx_ns - t_tx_ns % NS
         lat, lon = self.antenna(index, target, fix)
         o = self.opts
-        speed = max(0.0, target.speed_mps + self.rng.normal(0.0, o.speed_noise_mps))
-        still = target.speed_mps <= STILL_MPS
-        course = 360.0 if still else (target.course_deg + self.rng.normal(
+        true_speed = float(self.world.target_speed(fix)[index])
+        true_course = float(self.world.target_course_deg(fix)[index])
+        speed = max(0.0, true_speed + self.rng.normal(0.0, o.speed_noise_mps))
+        still = true_speed <= STILL_MPS
+        course = 360.0 if still else (true_course + self.rng.normal(
             0.0, o.course_noise_deg)) % 360.0
-        heading = int(round(target.course_deg)) % 360
+        heading = int(round(true_course)) % 360
+        turn = rate_of_turn(float(self.world.target_turn_rate(fix)[index]))
         second = int(fix // NS % 60)
         common = {"repeat": 0, "mmsi": ais.mmsi, "speed": round(speed * KNOTS_PER_MPS, 1),
                   "accuracy": 1, "lon": lon, "lat": lat, "course": round(course, 1),
                   "heading": heading, "second": second, "raim": 0, "radio": 0}
         if ais.cls == "A":
             status = ais.nav_status if ais.nav_status is not None else (1 if still else 0)
-            data = {"msg_type": 1, "status": status, "turn": 0, "maneuver": 0, "spare_1": b"",
+            data = {"msg_type": 1, "status": status, "turn": turn, "maneuver": 0, "spare_1": b"",
                     **common}
         else:
             data = {"msg_type": 18, "reserved_1": 0, "reserved_2": 0, "cs": 1, "display": 0,
@@ -184,9 +198,11 @@ class AisTransponderSim(SimDevice):
         lines = [(s + "\r\n").encode("ascii") for m in messages for s in self._faults(m)]
         sender.send(lines if self.opts.one_sentence_per_datagram else [b"".join(lines)])
 
-    def _interval(self, target: TargetSpec) -> float:
+    def _interval(self, index: int, target: TargetSpec, t_ns: int) -> float:
         assert target.ais is not None
-        return report_interval_s(target.ais, target.speed_mps)
+        turning = bool(self.world.target_turn_rate(t_ns)[index] != 0)
+        return report_interval_s(target.ais, float(self.world.target_speed(t_ns)[index]),
+                                 turning)
 
     async def run(self) -> None:
         self.clock.join()
@@ -198,7 +214,7 @@ class AisTransponderSim(SimDevice):
         # nominal grid, so the reporting intervals do not stretch
         due: list[tuple[int, int, int, str]] = []
         for index, target in self.fitted:
-            window = o.first_report_within_s or self._interval(target)
+            window = o.first_report_within_s or self._interval(index, target, now)
             first = now + int(self.rng.uniform(0.0, window) * NS)
             heapq.heappush(due, (first, first, index, "pos"))
             static = first + int(self.rng.uniform(0.05, 1.0) * NS)
@@ -212,7 +228,7 @@ class AisTransponderSim(SimDevice):
                 if kind == "pos":
                     self._send(sender, [self.position_report(index, target, t)])
                     self.counters["position_reports"] += 1
-                    period = self._interval(target)
+                    period = self._interval(index, target, t)
                 else:
                     self._send(sender, self.static_reports(target))
                     self.counters["static_reports"] += 1

@@ -87,12 +87,14 @@ def visible_lights(world: World, t_ns: int, centre: np.ndarray, rot: np.ndarray,
     """(u, v, radius px, colour) of every light in its sector, in the image and not hidden
     behind a solid (checked against the z-buffer ``depth``, H x W)."""
     pos = world.target_ned(t_ns)
+    course = world.target_course_deg(t_ns)
     pts, cols, sizes = [], [], []
     for i, tgt in enumerate(world.targets):
-        c = math.radians(tgt.course_deg)
+        c_deg = float(course[i])
+        c = math.radians(c_deg)
         cc, sc = math.cos(c), math.sin(c)
         rel = (math.degrees(math.atan2(centre[1] - pos[i, 1], centre[0] - pos[i, 0]))
-               - tgt.course_deg)
+               - c_deg)
         for lt in lights_of(tgt.cls, tgt.id, *tgt.dims(), deck=deck):
             if (rel - lt.sector[0]) % 360.0 > lt.sector[1]:
                 continue

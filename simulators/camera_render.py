@@ -377,7 +377,7 @@ def _local_points(world: World, t_ns: int, centre: np.ndarray, g: _Geometry,
     label = g.mask[tgt]
     d = g.depth[tgt].astype(np.float64)
     pos = world.target_ned(t_ns)[label]
-    crs = np.radians([t.course_deg for t in world.targets])[label]
+    crs = world.target_course(t_ns)[label]
     dn = centre[0] + d * g.rays[0, tgt] - pos[:, 0]
     de = centre[1] + d * g.rays[1, tgt] - pos[:, 1]
     c, s = np.cos(crs), np.sin(crs)

@@ -4,6 +4,14 @@ Kinematics run in a local tangent plane (NED, metres) around ``origin``, the own
 position at t = 0; positions are turned into WGS84 through ECEF, exact for points of that
 plane (centimetres over many kilometres). Times are UTC integer nanoseconds; scenario time
 zero is ``World.start_ns``.
+
+A target holds its ``course_deg`` and ``speed_mps`` unless it has ``manoeuvres``: segments from
+a start time, each either a turn at a constant rate for a while (a coordinated-turn arc: the
+hull points along its track, no drift) or a linear speed change to a new speed on a straight
+line. A segment does one or the other, never both: each then integrates exactly in closed form
+(sin/cos on an arc, quadratic on a line), and a turn that also slows is two segments, one
+after the other. :meth:`World.target_ned`, :meth:`World.target_course` and
+:meth:`World.target_velocity` are the one source every renderer and the truth take them from.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from edge.config import Mount
 from simulators.raycast import Scene
@@ -148,6 +156,67 @@ class AisTransponder(_Strict):
     antenna_y: float = 0.0
 
 
+class Manoeuvre(_Strict):
+    """One segment of a target's manoeuvre plan, starting ``at_s`` seconds into the scenario.
+
+    A turn: ``turn_rate_deg_s`` (positive to starboard: the course grows) for ``duration_s``,
+    at the speed the target has. Or a speed change: to ``speed_mps`` at ``accel_mps2``
+    (speeding up or slowing down), on the course it has; it lasts |change| / ``accel_mps2``.
+    Between and after segments the target holds its course and speed."""
+
+    at_s: float = Field(ge=0, le=86400, description="start, seconds after the scenario start")
+    turn_rate_deg_s: float | None = Field(None, ge=-20, le=20, description=(
+        "a turn: degrees per second, positive to starboard"))
+    duration_s: float | None = Field(None, gt=0, le=3600, description="how long the turn lasts")
+    speed_mps: float | None = Field(None, ge=0, le=40, description="a speed change: the new speed")
+    accel_mps2: float = Field(0.5, gt=0, le=5, description="how fast the speed changes")
+
+    @model_validator(mode="after")
+    def _turn_or_speed(self) -> Manoeuvre:
+        turn, speed = self.turn_rate_deg_s is not None, self.speed_mps is not None
+        if turn == speed:
+            raise ValueError("a manoeuvre is a turn (turn_rate_deg_s with duration_s) or a "
+                             "speed change (speed_mps, accel_mps2): give exactly one of "
+                             "turn_rate_deg_s and speed_mps (two segments turn and change "
+                             "speed one after the other)")
+        if turn and self.turn_rate_deg_s == 0:
+            raise ValueError("turn_rate_deg_s must not be 0 (a target holds its course "
+                             "between manoeuvres)")
+        if turn and self.duration_s is None:
+            raise ValueError("a turn needs duration_s")
+        if turn and "accel_mps2" in self.model_fields_set:
+            raise ValueError("accel_mps2 belongs to a speed change (speed_mps), not a turn")
+        if speed and self.duration_s is not None:
+            raise ValueError("duration_s belongs to a turn: a speed change lasts "
+                             "|speed_mps - speed before| / accel_mps2")
+        return self
+
+
+def _segments(plan: list[Manoeuvre], speed_mps: float) -> list[tuple[float, float, float, float]]:
+    """(start s, end s, turn rate deg/s, signed accel m/s^2) per segment, checked: in time
+    order, none starting before the one before ends, every speed change changing the speed."""
+    out: list[tuple[float, float, float, float]] = []
+    end, v = -math.inf, speed_mps
+    for i, m in enumerate(plan):
+        if m.at_s < end:
+            raise ValueError(f"manoeuvres[{i}].at_s: {m.at_s:g} s is before manoeuvre {i - 1} "
+                             f"ends ({end:g} s); list them in time order, none overlapping")
+        if m.turn_rate_deg_s is not None:
+            assert m.duration_s is not None
+            out.append((m.at_s, m.at_s + m.duration_s, m.turn_rate_deg_s, 0.0))
+        else:
+            assert m.speed_mps is not None
+            dv = m.speed_mps - v
+            if dv == 0:
+                raise ValueError(f"manoeuvres[{i}].speed_mps: the target already does "
+                                 f"{v:g} m/s then")
+            out.append((m.at_s, m.at_s + abs(dv) / m.accel_mps2, 0.0,
+                        math.copysign(m.accel_mps2, dv)))
+            v = m.speed_mps
+        end = out[-1][1]
+    return out
+
+
 class TargetSpec(_Strict):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -163,12 +232,27 @@ class TargetSpec(_Strict):
         "matte: Lambertian; dark: dark paint (a fifth of the reflectivity); wet: strong "
         "only near normal incidence"))
     ais: AisTransponder | None = Field(None, description="its AIS transponder; none: dark")
+    manoeuvres: list[Manoeuvre] = Field([], description=(
+        "turns and speed changes, in time order, none overlapping the one before"))
+
+    @field_validator("manoeuvres")
+    @classmethod
+    def _plan(cls, v: list[Manoeuvre], info: ValidationInfo) -> list[Manoeuvre]:
+        if "speed_mps" in info.data:
+            _segments(v, info.data["speed_mps"])
+        return v
 
     @model_validator(mode="after")
     def _static_quay(self) -> TargetSpec:
         if self.cls == "quay" and self.speed_mps != 0:
             raise ValueError("a quay is static: speed_mps must be 0")
+        if self.cls in ("quay", "buoy") and self.manoeuvres:
+            raise ValueError(f"a {self.cls} does not manoeuvre: drop manoeuvres")
         return self
+
+    def segments(self) -> list[tuple[float, float, float, float]]:
+        """The plan as (start s, end s, turn rate deg/s, signed accel m/s^2) per segment."""
+        return _segments(self.manoeuvres, self.speed_mps)
 
     def north_east(self) -> tuple[float, float]:
         p = self.position
@@ -306,6 +390,31 @@ def _follow(cls: str, length: float, k: np.ndarray) -> np.ndarray:
     return hull_average(k, length)
 
 
+# --- target kinematics -------------------------------------------------------------------------
+
+_CRUISE, _TURN, _SPEED = 0, 1, 2  # phase kinds: straight at constant speed, arc, speed change
+
+
+def _motion(kind: np.ndarray, pn: np.ndarray, pe: np.ndarray, c_deg: np.ndarray,
+            v: np.ndarray, w_deg: np.ndarray, a: np.ndarray, vn: np.ndarray, ve: np.ndarray,
+            dt: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed-form state ``dt`` s into a phase that starts at (pn, pe) on course ``c_deg``
+    at speed ``v``: (north, east, course deg, speed, v_north, v_east). A cruise moves by its
+    velocity (vn, ve) times dt (exactly the constant-velocity formula); an arc at turn rate
+    ``w_deg`` has radius v / w; a speed change at ``a`` covers v dt + a dt^2 / 2."""
+    turn, cruise = kind == _TURN, kind == _CRUISE
+    course = c_deg + w_deg * dt
+    speed = v + a * dt
+    c0, c1 = np.radians(c_deg), np.radians(course)
+    r = v / np.radians(np.where(turn, w_deg, 1.0))
+    s = v * dt + 0.5 * a * dt * dt
+    dn = np.where(turn, r * (np.sin(c1) - np.sin(c0)), s * np.cos(c0))
+    de = np.where(turn, r * (np.cos(c0) - np.cos(c1)), s * np.sin(c0))
+    return (np.where(cruise, pn + vn * dt, pn + dn), np.where(cruise, pe + ve * dt, pe + de),
+            course, speed, np.where(cruise, vn, speed * np.cos(c1)),
+            np.where(cruise, ve, speed * np.sin(c1)))
+
+
 # --- the world ---------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -349,6 +458,11 @@ class World:
         crs = np.radians([t.course_deg for t in self.targets])
         spd = np.array([t.speed_mps for t in self.targets], dtype=np.float64)
         self._tvel = np.stack([spd * np.cos(crs), spd * np.sin(crs)], axis=-1).reshape(-1, 2)
+        self._course0 = np.array([t.course_deg for t in self.targets], dtype=np.float64)
+        self._speed0 = spd
+        self._manoeuvring = any(t.manoeuvres for t in self.targets)
+        if self._manoeuvring:
+            self._phases()
         self._parts = [shape(t.cls, *t.dims()) for t in self.targets]
         self.sea: SeaComponents | None = (None if scenario.sea is None else
                                           discretise(scenario.sea, scenario.seed))
@@ -409,10 +523,80 @@ class World:
         return st["ned"] + r @ np.asarray(lever, dtype=np.float64)
 
     # targets
+    def _phases(self) -> None:
+        """Each target's plan as a table of phases (n targets, P phases, padded): start time,
+        kind and the state at the start, each phase's start state the end of the one before
+        (closed form, so the table is exact). Phase 0 is the spec's course and speed, from
+        minus infinity: before its first manoeuvre a target is where it was without one."""
+        rows: list[list[tuple[float, ...]]] = []
+        for i, t in enumerate(self.targets):
+            n0, e0 = self._t0[i]
+            vn0, ve0 = self._tvel[i]
+            row = [(0.0, _CRUISE, n0, e0, t.course_deg, t.speed_mps, 0.0, 0.0, vn0, ve0)]
+            for start, end, w, a in t.segments():
+                for t_from, kind, ww, aa in ((start, _TURN if w else _SPEED, w, a),
+                                             (end, _CRUISE, 0.0, 0.0)):
+                    t_prev, *prev = row[-1]
+                    n, e, c, v, vn, ve = (float(x) for x in _motion(
+                        *(np.asarray(x) for x in prev), dt=np.asarray(t_from - t_prev)))
+                    row.append((t_from, kind, n, e, c, v, ww, aa, vn, ve))
+            rows.append(row)
+        width = max(len(r) for r in rows)
+        table = np.zeros((len(rows), width, 10))
+        for i, row in enumerate(rows):
+            table[i, :len(row)] = row
+            table[i, len(row):, 0] = np.inf  # padding: never reached
+        self._ph = table
+        self._ph_from = table[:, :, 0].copy()
+        self._ph_from[:, 0] = -np.inf
+
+    def _kinematics(self, t_ns: npt.ArrayLike) -> tuple[np.ndarray, ...]:
+        """(north, east, course deg, speed, v_north, v_east, turn rate deg/s), each
+        (..., n_targets), at ``t_ns``."""
+        t = self.seconds(t_ns)[..., None]
+        nt = len(self.targets)
+        if not self._manoeuvring:
+            shape = t.shape[:-1] + (nt,)
+            pos = self.target_ned(t_ns)
+            vel = np.broadcast_to(self._tvel, shape + (2,))
+            return (pos[..., 0], pos[..., 1], np.broadcast_to(self._course0, shape),
+                    np.broadcast_to(self._speed0, shape), vel[..., 0], vel[..., 1],
+                    np.zeros(shape))
+        j = np.sum(t[..., None] >= self._ph_from, axis=-1) - 1
+        ph = self._ph[np.arange(nt), j]  # (..., n, 10)
+        kind = ph[..., 1].astype(np.int64)
+        out = _motion(kind, *np.moveaxis(ph[..., 2:], -1, 0), dt=t - ph[..., 0])
+        return (*out, ph[..., 6])
+
     def target_ned(self, t_ns: npt.ArrayLike) -> np.ndarray:
         """(..., n_targets, 2) north/east of every target's waterline centre."""
-        t = self.seconds(t_ns)[..., None, None]
-        return self._t0 + self._tvel * t
+        if not self._manoeuvring:
+            t = self.seconds(t_ns)[..., None, None]
+            return self._t0 + self._tvel * t
+        n, e, *_ = self._kinematics(t_ns)
+        return np.stack([n, e], axis=-1)
+
+    def target_course_deg(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets) course over ground in degrees, not wrapped: the spec's course
+        plus the turns so far (the hull points along it)."""
+        return np.asarray(self._kinematics(t_ns)[2])
+
+    def target_course(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets) course over ground (rad, not wrapped)."""
+        return np.radians(self.target_course_deg(t_ns))
+
+    def target_speed(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets) speed over ground (m/s)."""
+        return np.asarray(self._kinematics(t_ns)[3])
+
+    def target_velocity(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets, 2) north/east velocity (m/s)."""
+        k = self._kinematics(t_ns)
+        return np.stack([k[4], k[5]], axis=-1)
+
+    def target_turn_rate(self, t_ns: npt.ArrayLike) -> np.ndarray:
+        """(..., n_targets) rate of turn (rad/s, positive to starboard)."""
+        return np.radians(self._kinematics(t_ns)[6])
 
     def target_heave(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """(n_targets,) heave (m, up) of every target's waterline centre and its rate (m/s):
@@ -422,34 +606,42 @@ class World:
         if self.sea is None or nt == 0:
             return np.zeros(nt), np.zeros(nt)
         sea, t = self.sea, float(self.seconds(t_ns))
-        pos = self.target_ned(t_ns)
+        pos, vel = self.target_ned(t_ns), self.target_velocity(t_ns)
         arg = pos[:, :1] * sea.kn + pos[:, 1:] * sea.ke - sea.omega * t + sea.phase
-        k_dot_v = self._tvel[:, :1] * sea.kn + self._tvel[:, 1:] * sea.ke
+        k_dot_v = vel[:, :1] * sea.kn + vel[:, 1:] * sea.ke
         heave = np.sum(self._bob_amp * np.sin(arg), axis=1)
         rate = np.sum(self._bob_amp * np.cos(arg) * (k_dot_v - sea.omega), axis=1)
         return heave, rate
 
     def scene(self, t_ns: int) -> Scene:
-        """Every target's solids in NED at ``t_ns``, with their velocities (heave rate as v_d),
-        for the ray caster; the sea surface as the sea's components (or the single regular
-        wave of ``water``)."""
+        """Every target's solids in NED at ``t_ns``, turned to the course of that instant,
+        with their velocities (heave rate as v_d), for the ray caster; the sea surface as the
+        sea's components (or the single regular wave of ``water``). In a turn each part moves
+        with the hull's velocity plus the turn's (w x r, r from the hull centre to the part);
+        the caster translates the solids over a frame and does not turn them (0.6 deg in a
+        0.1 s frame at 6 deg/s)."""
         pos = self.target_ned(t_ns)
+        _, _, course, _, vn_all, ve_all, turn = self._kinematics(t_ns)
         heave, rate = self.target_heave(t_ns)
         boxes: list[list[float]] = []
         cyls: list[list[float]] = []
-        for i, (t, parts) in enumerate(zip(self.targets, self._parts, strict=True)):
-            c = math.radians(t.course_deg)
+        for i, parts in enumerate(self._parts):
+            c = math.radians(float(course[i]))
             cc, sc = math.cos(c), math.sin(c)
-            vn, ve = self._tvel[i]
+            vn, ve = float(vn_all[i]), float(ve_all[i])
+            w = math.radians(float(turn[i]))
             vd = -float(rate[i])
             for kind, cx, cy, ztop, zbot, a, b in parts:
                 n = pos[i, 0] + cc * cx - sc * cy
                 e = pos[i, 1] + sc * cx + cc * cy
+                pvn, pve = vn, ve
+                if w:
+                    pvn, pve = vn - w * (sc * cx + cc * cy), ve + w * (cc * cx - sc * cy)
                 z, hz = (ztop + zbot) / 2 - float(heave[i]), (zbot - ztop) / 2
                 if kind == "box":
-                    boxes.append([n, e, z, a / 2, b / 2, hz, c, vn, ve, i, vd])
+                    boxes.append([n, e, z, a / 2, b / 2, hz, c, pvn, pve, i, vd])
                 else:
-                    cyls.append([n, e, z, hz, a, vn, ve, i, vd])
+                    cyls.append([n, e, z, hz, a, pvn, pve, i, vd])
         boxes_a, cyls_a = np.array(boxes).reshape(-1, 11), np.array(cyls).reshape(-1, 9)
         t_s = float(self.seconds(t_ns))
         if self.sea is not None:
@@ -468,9 +660,11 @@ class World:
                            wave_phase=float(-omega * t_s) % (2 * math.pi))
 
     def truth_records(self, t_ns: int) -> list[dict[str, Any]]:
-        """One dict per target: id, time, WGS84 position, class, and where it is from us."""
+        """One dict per target: id, time, WGS84 position, class, where it is from us, and its
+        course and speed over ground at that instant."""
         t_ns = int(t_ns)
         pos = self.target_ned(t_ns)
+        _, _, course, speed, *_ = self._kinematics(t_ns)
         own = self.own_state(t_ns)["ned"]
         heave, _ = self.target_heave(t_ns)
         lat, lon, _ = self.frame.ned_to_geodetic(np.column_stack([pos, np.zeros(len(pos))]))
@@ -485,7 +679,7 @@ class World:
                 "class": t.cls, "north_m": float(dn), "east_m": float(de),
                 "range_m": float(math.hypot(dn, de)),
                 "bearing_deg": float(math.degrees(math.atan2(de, dn)) % 360.0),
-                "course_deg": t.course_deg % 360.0, "speed_mps": t.speed_mps,
+                "course_deg": float(course[i]) % 360.0, "speed_mps": float(speed[i]),
                 "length_m": L, "width_m": W, "height_m": H, "heave_m": float(heave[i])})
         return out
 
