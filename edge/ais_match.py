@@ -18,6 +18,13 @@ jumps as its view of a hull changes; an AIS report may be 10 s old). A matched t
 receiver is heard; with no fresh picture (no receiver, or it fell silent) targets pass
 unchanged. Vessels no track matched are returned for ``TargetReport.ais``, as heard.
 
+A LiDAR sees the near side of a long hull, sometimes a third of it; the AIS static report
+gives the whole (length, width, and where the antenna sits). A matched track that is shorter
+than that reports the AIS hull (``hull_from_ais``, :func:`ais_hull`): placed where the
+antenna's offsets put it along the AIS heading, then moved the least needed to cover what the
+sensors see (the LiDAR's part is certain, the AIS position is metres off), so that the
+autopilot's obstacle sectors and a plotter's outline hold the whole ship.
+
 Distances are in the local level frame around the own ship (a flat plane: the gates are tens
 of metres, the ranges a few kilometres).
 """
@@ -34,7 +41,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from edge.config import AisConfig
-from edge.geo import geodetic_to_ned
+from edge.geo import geodetic_to_ned, ned_to_geodetic
 from edge.messages import AisPicture, AisVessel, NavState, Target
 
 _NS = 1e-9
@@ -168,13 +175,30 @@ class AisMatcher:
                         taken_v.add(j)
 
         out = []
-        for t in tracks:
+        vp_taken = vp[take]
+        for i, t in enumerate(tracks):
             pair = self._bound.get(t.track_id)
             if pair is None:
                 out.append(dataclasses.replace(t, mmsi=0, ship_name="", ais="dark"))
-            else:
-                v = vessels[by_mmsi[pair.mmsi]]
-                out.append(dataclasses.replace(t, mmsi=v.mmsi, ship_name=v.name, ais="matched"))
+                continue
+            j = by_mmsi[pair.mmsi]
+            v = vessels[j]
+            matched = dataclasses.replace(t, mmsi=v.mmsi, ship_name=v.name, ais="matched")
+            hull = ais_hull(t, v, vp_taken[j], tp[i]) if cfg.hull_from_ais else None
+            if hull is not None:
+                centre, length, width, axis = hull
+                ref = self._ref(nav, tracks)
+                lat, lon, _ = ned_to_geodetic(np.array([[centre[0], centre[1], 0.0]]), ref[0],
+                                              ref[1], 0.0)
+                matched = dataclasses.replace(matched, lat_deg=float(lat[0]),
+                                              lon_deg=float(lon[0]),
+                                              length_m=length, width_m=width,
+                                              orientation_rad=axis)
+                if nav is not None:  # the plane's origin is the own ship
+                    matched = dataclasses.replace(
+                        matched, range_m=float(math.hypot(centre[0], centre[1])),
+                        bearing_rad=float(math.atan2(centre[1], centre[0]) % (2 * math.pi)))
+            out.append(matched)
         only = [v for j, v in enumerate(vessels) if j not in taken_v] + far
         return out, sorted(only, key=lambda v: v.mmsi)
 
@@ -183,8 +207,7 @@ class AisMatcher:
         """Track positions, vessel positions moved to ``t_ns``, vessel velocities, whether
         known, and the vessels' position sigmas: north/east metres around the own ship."""
         cfg = self.config
-        ref = (nav.lat_deg, nav.lon_deg) if nav is not None else (tracks[0].lat_deg,
-                                                                 tracks[0].lon_deg)
+        ref = self._ref(nav, tracks)
         tp = np.asarray(geodetic_to_ned(np.array([t.lat_deg for t in tracks]),
                                         np.array([t.lon_deg for t in tracks]),
                                         np.zeros(len(tracks)), ref[0], ref[1], 0.0))[:, :2]
@@ -200,6 +223,12 @@ class AisMatcher:
         growth = np.where(known, cfg.speed_sigma_mps, cfg.unknown_speed_mps)
         sigma = cfg.sigma_m + growth * np.abs(age)
         return tp, vp, vv, known, sigma
+
+    @staticmethod
+    def _ref(nav: NavState | None, tracks: Sequence[Target]) -> tuple[float, float]:
+        """The plane's origin: the own ship, or the first track without a nav state."""
+        return (nav.lat_deg, nav.lon_deg) if nav is not None else (tracks[0].lat_deg,
+                                                                  tracks[0].lon_deg)
 
     def reachable(self, t_ns: int, nav: NavState | None, tracks: Sequence[Target],
                   vessels: Sequence[AisVessel], frame: _Frame | None = None) -> np.ndarray:
@@ -262,3 +291,34 @@ class AisMatcher:
         moving = known[None, :] & ((speeds[:, None] > cfg.moving_mps)
                                    | (np.nan_to_num(sog)[None, :] > cfg.moving_mps))
         return Costs(pos, np.where(moving, vel, 0.0), moving)
+
+
+def ais_hull(track: Target, vessel: AisVessel, antenna_ne: np.ndarray, track_ne: np.ndarray
+             ) -> tuple[np.ndarray, float, float, float] | None:
+    """(centre north/east, length, width, axis) of the hull a matched pair shares, or None
+    when the track already holds as much as the AIS dimensions say (or no axis is known).
+
+    ``antenna_ne``: the AIS position moved to the tick; ``track_ne``: the track's centre, the
+    centre of the part its sensors see (``track.length_m`` by ``track.width_m``). The axis is
+    the AIS true heading, else the track's orientation, else the AIS course. The AIS centre
+    (the antenna moved by its offsets; the antenna itself when they are not known) is moved
+    the least that puts the seen part inside the hull.
+    """
+    length, seen_l = vessel.length_m, max(track.length_m, 0.0)
+    if not (math.isfinite(length) and length > seen_l):
+        return None
+    axis = next((a for a in (vessel.heading_rad, track.orientation_rad, vessel.cog_rad)
+                 if math.isfinite(a)), None)
+    if axis is None:
+        return None
+    seen_w = max(track.width_m, 0.0)
+    width = vessel.width_m if math.isfinite(vessel.width_m) and vessel.width_m > 0 else seen_w
+    width = max(width, seen_w)
+    u = np.array([math.cos(axis), math.sin(axis)])
+    v = np.array([-math.sin(axis), math.cos(axis)])  # to starboard
+    ahead = vessel.to_bow_m - length / 2 if math.isfinite(vessel.to_bow_m) else 0.0
+    aside = width / 2 - vessel.to_port_m if math.isfinite(vessel.to_port_m) else 0.0
+    d = np.asarray(antenna_ne, dtype=np.float64) + ahead * u + aside * v - track_ne
+    along = float(np.clip(d @ u, -(length - seen_l) / 2, (length - seen_l) / 2))
+    across = float(np.clip(d @ v, -(width - seen_w) / 2, (width - seen_w) / 2))
+    return track_ne + along * u + across * v, float(length), float(width), float(axis)

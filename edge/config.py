@@ -293,6 +293,10 @@ class AisConfig(StrictModel):
                                     "matched (still forwarded as AIS-only)")
     picture_stale_s: float = Field(10.0, gt=0, description="a receiver whose latest picture "
                                    "is this old is taken as gone: targets unflagged")
+    hull_from_ais: bool = Field(True, description="a matched track that sees less of its hull "
+                                "than the AIS dimensions say reports the AIS hull (length, "
+                                "width, placed by the antenna's offsets and heading, kept over "
+                                "the part the sensors see)")
 
 
 class SupervisorConfig(StrictModel):

@@ -329,6 +329,10 @@ class AisVessel:
     second: int = 60
     length_m: float = 0.0
     width_m: float = 0.0
+    # where the reported position (the GNSS antenna) sits: metres aft of the bow and to
+    # starboard of the port side (to_bow, to_port of the static report); nan: not known
+    to_bow_m: float = math.nan
+    to_port_m: float = math.nan
     sentences: tuple[str, ...] = ()
 
 

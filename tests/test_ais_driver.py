@@ -97,6 +97,11 @@ def _check_static(msg: Any, gpsd: dict[str, Any]) -> None:
         assert s.ship_type == gpsd["shiptype"]
         assert s.length_m == gpsd["to_bow"] + gpsd["to_stern"]
         assert s.width_m == gpsd["to_port"] + gpsd["to_starboard"]
+        # the antenna's place, where both of its distances are known (0: not available)
+        known_l = gpsd["to_bow"] and gpsd["to_stern"]
+        assert s.to_bow_m == (gpsd["to_bow"] if known_l else None)
+        assert s.to_port_m == (gpsd["to_port"] if gpsd["to_port"] and gpsd["to_starboard"]
+                               else None)
 
 
 @pytest.mark.parametrize("log", LOGS)

@@ -232,3 +232,52 @@ def test_the_antenna_may_be_anywhere_on_the_hull_but_not_beside_it():
     out, only = AisMatcher().associate(T, NAV, [boat], pics(ship))
     assert out[0].ais == "dark"
     assert [v.mmsi for v in only] == [257000002]
+
+
+def _ne(t: Target) -> np.ndarray:
+    from edge.geo import geodetic_to_ned
+
+    return np.asarray(geodetic_to_ned(t.lat_deg, t.lon_deg, 0.0, LAT0, LON0, 0.0)).reshape(-1)[:2]
+
+
+@pytest.mark.parametrize("ais_error_m", [0.0, 6.0, -25.0])
+def test_a_matched_track_reports_the_whole_ais_hull_over_the_part_it_sees(ais_error_m):
+    """The ship of the test above: 60 x 12 m heading east, its hull centre at (100, 20), the
+    antenna 20 m aft of it (to_bow 50) and 2 m to port of the middle (to_port 4); the LiDAR
+    sees the 24 m nearest the bow, centred at (100, 38). Matched, the track reports the
+    60 m hull: where the antenna's offsets put it, however far the AIS position is off along
+    the hull, never so far that the part seen falls outside it."""
+    true_centre = np.array([100.0, 20.0])
+    antenna = true_centre + np.array([2.0, -20.0 + ais_error_m])  # 2 m to port: north
+    ship = AisVessel(257000002, T, *_ll(*antenna), 3.0, math.radians(90.0),
+                     heading_rad=math.radians(90.0), name="NORDIC STAR", msg_type=1,
+                     length_m=60.0, width_m=12.0, to_bow_m=50.0, to_port_m=4.0)
+    seen = dataclasses.replace(track(6, 100.0, 38.0, 3.0, 90.0), length_m=24.0, width_m=12.0,
+                               orientation_rad=math.radians(90.0))
+    out, _ = AisMatcher().associate(T, NAV, [seen], pics(ship))
+    (t,) = out
+    assert t.mmsi == 257000002
+    assert (t.length_m, t.width_m) == (60.0, 12.0)
+    assert t.orientation_rad == pytest.approx(math.radians(90.0))
+    centre = _ne(t)
+    assert centre[0] == pytest.approx(100.0, abs=0.01)  # across: the seen part fills the width
+    # along: the AIS centre, moved no more than needed to cover 26..50 m east
+    expected_east = float(np.clip(20.0 + ais_error_m, 50.0 - 30.0, 26.0 + 30.0))
+    assert centre[1] == pytest.approx(expected_east, abs=0.01)
+    assert t.range_m == pytest.approx(float(np.hypot(*centre)), abs=0.01)
+    assert math.degrees(t.bearing_rad) == pytest.approx(
+        math.degrees(math.atan2(centre[1], centre[0])), abs=0.01)
+
+
+def test_a_track_that_sees_the_whole_hull_keeps_its_own_and_the_hull_is_optional():
+    ship = AisVessel(257000002, T, *_ll(100.0, 20.0), 3.0, math.radians(90.0),
+                     name="NORDIC STAR", msg_type=1, length_m=60.0, width_m=12.0)
+    whole = dataclasses.replace(track(6, 100.0, 21.0, 3.0, 90.0), length_m=61.0, width_m=12.0,
+                                orientation_rad=math.radians(90.0))
+    (t,), _ = AisMatcher().associate(T, NAV, [whole], pics(ship))
+    assert t.mmsi == 257000002
+    assert (t.lat_deg, t.lon_deg, t.length_m) == (whole.lat_deg, whole.lon_deg, 61.0)
+    part = dataclasses.replace(whole, length_m=20.0)
+    (t,), _ = AisMatcher(AisConfig(hull_from_ais=False)).associate(T, NAV, [part], pics(ship))
+    assert t.mmsi == 257000002
+    assert (t.lat_deg, t.lon_deg, t.length_m) == (part.lat_deg, part.lon_deg, 20.0)

@@ -103,6 +103,8 @@ class Static:
     ship_type: int | None = None
     length_m: float | None = None
     width_m: float | None = None
+    to_bow_m: float | None = None  # the antenna's (the reported position's) place on the hull
+    to_port_m: float | None = None
     part: str = ""  # "5", "19", "24A", "24B": which static sentence slot it fills
 
 
@@ -117,13 +119,17 @@ def static_of(msg: Any) -> Static | None:
     if t == 24 and int(msg.partno) != 1:
         return None
     name = None if t == 24 else _text(msg.shipname)
-    length = width = None
+    length = width = to_bow = to_port = None
     # a type 24B of an auxiliary craft (MMSI 98MIDxxxx) carries its mother ship's MMSI there
     if not (t == 24 and 980_000_000 <= int(msg.mmsi) < 990_000_000):
         length = float(int(msg.to_bow) + int(msg.to_stern))
         width = float(int(msg.to_port) + int(msg.to_starboard))
+        if int(msg.to_bow) and int(msg.to_stern):  # both known (M.1371: 0 = not available)
+            to_bow = float(int(msg.to_bow))
+        if int(msg.to_port) and int(msg.to_starboard):
+            to_port = float(int(msg.to_port))
     return Static(name=name, ship_type=int(msg.ship_type), length_m=length, width_m=width,
-                  part={5: "5", 19: "19", 24: "24B"}[t])
+                  to_bow_m=to_bow, to_port_m=to_port, part={5: "5", 19: "19", 24: "24B"}[t])
 
 
 def _text(value: Any) -> str:
@@ -210,6 +216,8 @@ class _Entry:
     ship_type: int = 0
     length_m: float = 0.0
     width_m: float = 0.0
+    to_bow_m: float = math.nan
+    to_port_m: float = math.nan
     static_sentences: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
@@ -398,6 +406,10 @@ class AisDecoder:
             entry.length_m = s.length_m
         if s.width_m:
             entry.width_m = s.width_m
+        if s.length_m:  # a new length comes with its own antenna place (or none known)
+            entry.to_bow_m = s.to_bow_m if s.to_bow_m is not None else math.nan
+        if s.width_m:
+            entry.to_port_m = s.to_port_m if s.to_port_m is not None else math.nan
         if s.part != "19":  # a type 19 is the position report too: kept as that
             entry.static_sentences[s.part] = sentences
         if entry.vessel is not None:
@@ -456,7 +468,8 @@ class AisDecoder:
                            e.static_sentences.get(part, ()))
             vessels.append(dataclasses.replace(
                 e.vessel, name=e.name, ship_type=e.ship_type, length_m=e.length_m,
-                width_m=e.width_m, sentences=e.pos_sentences + static))
+                width_m=e.width_m, to_bow_m=e.to_bow_m, to_port_m=e.to_port_m,
+                sentences=e.pos_sentences + static))
         return AisPicture(self.sensor, utc, tuple(vessels), TimeQuality.HOST)
 
     def _publish(self, now_ns: int, force: bool) -> list[Message]:
