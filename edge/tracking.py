@@ -68,6 +68,7 @@ _SOURCES = ("lidar", "fused", "camera")
 _SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k-d tree
 _SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
 _EYE4 = np.eye(4)
+_COV_ROW, _COV_COL = np.array([0, 0, 1, 2, 2, 3]), np.array([0, 1, 1, 2, 3, 3])  # pos, vel
 _POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
 
 
@@ -330,18 +331,14 @@ class KalmanTracker:
         cfg = self.cfg
         pred = self.x[:, :2]
         track_sig = np.sqrt(np.maximum(self.P[:, 0, 0], self.P[:, 1, 1]))
-        # candidates from a k-d tree at each track's widest reach, then each pair's own
+        # candidates at each track's widest reach (no pair's own is wider), then each pair's
         ball = (cfg.gate_m + 3.0 * np.hypot(dets["sigma"].max(), track_sig)
                 + np.maximum(self.length - dets["length"].min(), 0.0) / 2.0)
-        tr, di = _pairs(pred, z, ball)
-        if len(tr):
-            y = z[di] - pred[tr]
-            reach = (cfg.gate_m + 3.0 * np.hypot(dets["sigma"][di], track_sig[tr])
-                     + np.maximum(self.length[tr] - dets["length"][di], 0.0) / 2.0)
-            ok = np.hypot(y[:, 0], y[:, 1]) <= reach
-            tr, di = tr[ok], di[ok]
-        else:
-            y, ok = np.zeros((0, 2)), np.zeros(0, bool)
+        tr, di, y = _pairs(pred, z, ball)
+        reach = (cfg.gate_m + 3.0 * np.hypot(dets["sigma"][di], track_sig[tr])
+                 + np.maximum(self.length[tr] - dets["length"][di], 0.0) / 2.0)
+        ok = np.flatnonzero(np.hypot(y[:, 0], y[:, 1]) <= reach)
+        tr, di = tr[ok], di[ok]
         if not len(tr):
             return tr, di, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2))
         y, var = self._reference(tr, di, z, y[ok], dets["length"])
@@ -494,10 +491,9 @@ class KalmanTracker:
         the two widths overlap across its line of sight."""
         near = np.zeros((len(centre), len(zf)), bool)
         ball = self.cfg.fragment_m + half + 3.0 * np.hypot(sigma, sig_f.max())
-        i, j = _pairs(centre, zf, ball)
+        i, j, diff = _pairs(centre, zf, ball)  # none of the pairs' own reaches is wider
         if not len(i):
             return near
-        diff = zf[j] - centre[i]
         dist = np.hypot(diff[:, 0], diff[:, 1])
         ok = dist < self.cfg.fragment_m + half[i] + 3.0 * np.hypot(sigma[i], sig_f[j])
         cam = cam_f[j]
@@ -559,38 +555,40 @@ class KalmanTracker:
         if not len(rows):
             return []
         cfg = self.cfg
-        lat, lon = self._to_geodetic(self.x[rows, :2])
-        v = self.x[rows, 2:]
-        P = self.P[rows]
-        own_ne = self._own_ne
-        rel_v = v - velocity_ne(own.sog_mps, own.cog_rad)[None, :]
-        cpa, tcpa = cpa_tcpa(self.x[rows, :2] - own_ne, rel_v)
+        xr, P = self.x[rows], self.P[rows]
+        pos, v = xr[:, :2], xr[:, 2:]
+        lat, lon = self._to_geodetic(pos)
+        rel = pos - self._own_ne
+        cpa, tcpa = cpa_tcpa(rel, v - velocity_ne(own.sog_mps, own.cog_rad)[None, :])
         speed = np.hypot(v[:, 0], v[:, 1])
         course = np.arctan2(v[:, 1], v[:, 0]) % (2 * math.pi)
-        vel_sig = np.sqrt(np.maximum(P[:, 2, 2], P[:, 3, 3]))
         axis = self._hull_axis()[rows]
         orient = np.arctan2(axis[:, 1], axis[:, 0]) % (2 * math.pi)
-        rng, brg = self._range_bearing(self.x[rows, :2] - own_ne, own)
+        rng, brg = self._range_bearing(rel, own)
         votes = self.votes[rows]
         names = [*self._classes, "unknown"]
         cls = np.where(votes.max(axis=1, initial=0.0) > 0,
                        np.argmax(votes, axis=1) if votes.shape[1] else -1, -1)
         if status is None:
-            states = np.where(vel_sig <= cfg.settled_speed_sigma_mps, "T", "Q").tolist()
+            settled = np.sqrt(np.maximum(P[:, 2, 2], P[:, 3, 3])) <= cfg.settled_speed_sigma_mps
+            states = list(map(("Q", "T").__getitem__, settled.tolist()))
             risk = (cpa <= cfg.risk_cpa_m) & (tcpa >= 0.0) & (tcpa <= cfg.risk_tcpa_s)
         else:
             states = [status] * len(rows)
             cpa = tcpa = np.full(len(rows), math.nan)
             risk = np.zeros(len(rows), bool)
-        cols = zip(self.ids[rows].tolist(), self.numbers[rows].tolist(), lat.tolist(),
-                   lon.tolist(), np.atleast_1d(rng).tolist(), np.atleast_1d(brg).tolist(),
-                   course.tolist(), speed.tolist(), [names[c] for c in cls.tolist()], states,
-                   self.n_points[rows].tolist(), [_SOURCES[c] for c in self.source[rows].tolist()],
-                   self.seen_ns[rows].tolist(),
-                   zip(P[:, 0, 0].tolist(), P[:, 0, 1].tolist(), P[:, 1, 1].tolist(), strict=True),
-                   zip(P[:, 2, 2].tolist(), P[:, 2, 3].tolist(), P[:, 3, 3].tolist(), strict=True),
-                   self.length[rows].tolist(), self.width[rows].tolist(), orient.tolist(),
-                   cpa.tolist(), tcpa.tolist(), risk.tolist(), strict=True)
+        # numbers to Python by kind, one tolist each (the per-call cost is the rows' 17)
+        (lat, lon, rng, brg, course, speed, p_nn, p_ne, p_ee, v_nn, v_ne, v_ee, length, width,
+         orient, cpa, tcpa) = np.stack([lat, lon, rng, brg, course, speed,
+                                        *P[:, _COV_ROW, _COV_COL].T, self.length[rows],
+                                        self.width[rows], orient, cpa, tcpa]).tolist()
+        ids, numbers, n_points, seen = np.stack([self.ids[rows], self.numbers[rows],
+                                                 self.n_points[rows], self.seen_ns[rows]]).tolist()
+        cols = zip(ids, numbers, lat, lon, rng, brg, course, speed,
+                   list(map(names.__getitem__, cls.tolist())), states, n_points,
+                   list(map(_SOURCES.__getitem__, self.source[rows].tolist())), seen,
+                   zip(p_nn, p_ne, p_ee, strict=True), zip(v_nn, v_ne, v_ee, strict=True),
+                   length, width, orient, cpa, tcpa, risk.tolist(), strict=True)
         return _targets_from(t_ns, cols)
 
 
@@ -652,33 +650,34 @@ class _Plane:
         return np.asarray(la, np.float64), np.asarray(lo, np.float64)
 
 
-def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, j) with ``b[j]`` within ``radius[i]`` of ``a[i]``, in no particular
-    order. A sweep: ``b`` sorted along the axis it spreads most on, each ``a[i]`` takes the
-    slice within its radius there (two binary searches) and those are checked in full; the
-    dense distance matrix of 200 tracks and 300 detections costs more than the filter, two
-    k-d trees five times the sweep. Where the slices hold many more pairs than points
-    (points along two crossing lines), a k-d tree pair."""
+def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate index pairs (i, j), in no particular order, and ``b[j] - a[i]``: every
+    ``b[j]`` within ``radius[i]`` of ``a[i]`` and some beyond (each caller checks its own,
+    smaller, reach). A sweep: ``b`` sorted along the axis it spreads most on, each ``a[i]``
+    takes the slice within its radius there (two binary searches). The dense distance
+    matrix of 200 tracks and 300 detections costs more than the filter, two k-d trees five
+    times the sweep; where the slices hold many more pairs than there are points (points
+    along two crossing lines), a k-d tree pair."""
     if not len(a) or not len(b):
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2))
     spread = b.max(axis=0) - b.min(axis=0)
     ax = int(spread[1] > spread[0])
     order = np.argsort(b[:, ax], kind="stable")
     key = b[order, ax]
-    pad = radius + 1e-6  # the full check below decides
+    pad = radius + 1e-6  # rounding never drops a pair
     lo = np.searchsorted(key, a[:, ax] - pad, "left")
     n = np.searchsorted(key, a[:, ax] + pad, "right") - lo
     total = int(n.sum())
     if total > _SWEEP_MAX_SHARE * (len(a) + len(b)):
-        pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), float(np.max(radius)),
+        pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), float(np.max(pad)),
                                                   output_type="ndarray")
-        ok = pairs["v"] <= radius[pairs["i"]]
-        return pairs["i"][ok].astype(np.int64), pairs["j"][ok].astype(np.int64)
-    i = np.repeat(np.arange(len(a)), n)
-    j = order[np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)]
-    d = b[j] - a[i]
-    ok = np.hypot(d[:, 0], d[:, 1]) <= radius[i]
-    return i[ok], j[ok]
+        ok = pairs["v"] <= pad[pairs["i"]]
+        i, j = pairs["i"][ok].astype(np.int64), pairs["j"][ok].astype(np.int64)
+    else:
+        i = np.repeat(np.arange(len(a)), n)
+        j = order[np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)]
+    return i, j, b[j] - a[i]
 
 
 def _compact(v: np.ndarray, n: int) -> tuple[int, np.ndarray]:

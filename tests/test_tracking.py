@@ -370,8 +370,8 @@ def test_a_config_with_the_old_coast_key_says_what_replaced_it():
 
 @pytest.mark.parametrize("layout", ["scattered", "crossing lines"])
 def test_candidate_pairs_are_every_pair_within_reach_sweep_or_tree(layout, monkeypatch):
-    """The sweep and the k-d tree it falls back on (many pairs per point) both find
-    exactly the pairs a dense distance matrix finds."""
+    """The sweep and the k-d tree it falls back on (many pairs per point) both find every
+    pair a dense distance matrix finds, once."""
     from edge import tracking
 
     rng = np.random.default_rng(3)
@@ -386,6 +386,9 @@ def test_candidate_pairs_are_every_pair_within_reach_sweep_or_tree(layout, monke
     want = set(zip(*np.nonzero(dense), strict=True))
     for share in (tracking._SWEEP_MAX_SHARE, 0, 10**9):  # as set, tree only, sweep only
         monkeypatch.setattr(tracking, "_SWEEP_MAX_SHARE", share)
-        i, j = tracking._pairs(a, b, radius)
-        assert set(zip(i.tolist(), j.tolist(), strict=True)) == want
-        assert len(i) == len(want)
+        i, j, d = tracking._pairs(a, b, radius)
+        assert np.array_equal(d, b[j] - a[i])
+        within = np.hypot(d[:, 0], d[:, 1]) <= radius[i]  # the callers' check
+        assert set(zip(i[within].tolist(), j[within].tolist(), strict=True)) == want
+        assert within.sum() == len(want)
+        assert len(set(zip(i.tolist(), j.tolist(), strict=True))) == len(i)  # none twice
