@@ -77,3 +77,46 @@ def test_a_short_run_scores_both_trackers_on_the_same_detections(tmp_path):
     assert set(results) == {"kalman", "alpha-beta (before)"}
     assert results["kalman"]["recall_150m"] > 0.3
     assert "speed p95" in bt.format_table(results)
+
+
+def test_manoeuvre_errors_are_scored_apart_with_the_instant_speed():
+    """A target slowing from 4 to 2 m/s between 25 and 30 s: the errors while it slows and
+    in the 20 s after go to their own columns, against the speed of each instant."""
+    own = NavState(0, 0.0, 0.0, 0.0, 0.0)
+    ticks, truth, outputs = [], [], []
+    for k in range(600):
+        t = k * 100_000_000
+        s = k / 10.0
+        speed = 4.0 if s < 25.0 else 2.0 if s > 30.0 else 4.0 - 0.4 * (s - 25.0)
+        ticks.append((t, own, []))
+        tt = _truth(t, [(60.0, 0.0)])
+        truth.append(fs.TickTruth(*[getattr(tt, f) for f in (
+            "t_ns", "own_ne", "ne", "course_rad", "length_m", "width_m", "classes", "ids")],
+            speed_mps=np.array([speed])))
+        outputs.append([_report(1, 60.0, 0.0, 4.0)])  # a filter that never saw it slow
+    stream = bt.DetectionStream("manoeuvre_test", ticks, truth, np.array([4.0]),
+                                manoeuvres=((0, 25 * bt.NS, 30 * bt.NS),))
+    score = bt.Score()
+    bt.score_run(stream, _Frame(), outputs, score)
+    assert len(score.speed_err) == 250 - 200 + 600 - 501  # 20-25 s, and after 50 s
+    assert np.allclose(score.speed_err, [0.0] * 50 + [2.0] * 99)
+    assert len(score.manoeuvre_speed_err) == 51
+    assert max(score.manoeuvre_speed_err) == 2.0
+    assert len(score.after_speed_err) == 200
+    assert np.allclose(score.after_speed_err, 2.0)
+    summary = score.summary()
+    assert summary["after_speed_p95_mps"] == 2.0
+    assert "after: speed p95" in bt.format_table({"kalman": summary})
+
+
+def test_the_manoeuvre_scenes_turn_and_change_speed_and_run_55_s():
+    from simulators.runner import parse_scenario
+
+    scenes = bt.manoeuvre_scenarios()
+    assert [s["name"] for s in scenes] == ["manoeuvre_turn", "manoeuvre_tack", "manoeuvre_slow"]
+    assert [s["name"] for s in bt.all_scenarios(1, 11)][-3:] == [s["name"] for s in scenes]
+    for s in scenes:
+        sc = parse_scenario({k: v for k, v in s.items() if k != "name"})
+        assert sum(len(t.manoeuvres) for t in sc.targets) >= 1
+        assert bt.scene_ticks(s, 450) == 550
+    assert bt.scene_ticks(bt.traffic_scenarios()[0], 450) == 450

@@ -1,6 +1,7 @@
 """``edge bench tracking``: the Kalman tracker against the tracker it replaced, on the same
-detections of the fusion harness's scenarios (own ship under way, in waves) and of crossing
-and overtaking traffic.
+detections of the fusion harness's scenarios (own ship under way, in waves), of crossing
+and overtaking traffic, and of manoeuvring boats (a 90-degree turn, a tack, a boat slowing
+down: :func:`manoeuvre_scenarios`, 55 s each whatever the tick count asked for).
 
 Each scenario's simulated Hesai XT32 is rendered through the real driver's decoder and the
 ``lidar`` strategy (the detections every strategy starts from), geolocated with the true nav
@@ -9,8 +10,12 @@ run on identical detection streams. Scored against the world's truth, matched in
 report belongs to the truth target whose hull footprint lies within 3 m or 5 % of its range,
 one to one by optimal assignment):
 
-- speed and course error of targets faster than 1 m/s within 200 m once they have been
-  tracked (by the same track) for 20 s: p50 and p95 (the issue's bar: 0.3 m/s, 5 deg);
+- speed and course error of targets faster than 1 m/s (at that instant) within 200 m once
+  they have been tracked (by the same track) for 20 s, running straight: p50 and p95 (the
+  issue's bar: 0.3 m/s, 5 deg);
+- the same errors of a manoeuvring target while it turns or changes speed, and in the 20 s
+  after (the track settling on its new course), for tracks that have held it for 10 s: the
+  constant-velocity filter's lag, where a manoeuvre model (IMM, coordinated turn) should pay;
 - identity swaps (a truth target held by a new track: matched to it 10 times running, 1 s)
   per hour of traffic, and per hour of the crossing and overtaking scenes alone;
 - recall within 150 m, and false reports (matched to no target) per minute: both ways.
@@ -41,6 +46,9 @@ FAST_MPS = 1.0
 WITHIN_M = 200.0
 RECALL_M = 150.0
 STABLE_MATCHES = 10  # a track holds a target once matched to it this many times running
+MANOEUVRE_TRACKED_S = 10.0  # a track scored in a manoeuvre has held the target this long
+AFTER_S = 20.0  # "after the manoeuvre": this long past its end
+MANOEUVRE_SCENE_S = 55.0
 
 
 # --- scenarios --------------------------------------------------------------------------------
@@ -52,12 +60,15 @@ def _lidar_only(scenario: dict[str, Any]) -> dict[str, Any]:
 
 
 def _boat(tid: str, cls: str, north: float, east: float, course: float, speed: float,
-          length: float) -> dict[str, Any]:
+          length: float, manoeuvres: list[dict[str, float]] | None = None) -> dict[str, Any]:
     width = length * (0.35 if cls != "ship" else 0.16)
     height = {"motor_boat": 2.0, "sailing_boat": length * 1.3, "ship": 8.0}[cls]
-    return {"id": tid, "class": cls, "position": {"north": north, "east": east},
-            "course_deg": course, "speed_mps": speed,
-            "size": {"length": length, "width": round(width, 2), "height": round(height, 2)}}
+    out = {"id": tid, "class": cls, "position": {"north": north, "east": east},
+           "course_deg": course, "speed_mps": speed,
+           "size": {"length": length, "width": round(width, 2), "height": round(height, 2)}}
+    if manoeuvres:
+        out["manoeuvres"] = manoeuvres
+    return out
 
 
 def traffic_scenarios() -> list[dict[str, Any]]:
@@ -88,9 +99,49 @@ def traffic_scenarios() -> list[dict[str, Any]]:
     return out
 
 
+def manoeuvre_scenarios() -> list[dict[str, Any]]:
+    """Boats that turn and change speed 70-130 m ahead of the own ship doing 3 m/s north,
+    each beside one running straight: a motor boat crossing ahead from port turns 90 degrees
+    to port at 6 deg/s (15 s, radius 48 m) and runs away north of us; a sailing boat
+    tacks (slows from 2.5 to 1.5 m/s, turns 90 degrees to starboard in 10 s, picks up speed
+    again); a motor boat slows from 6 to 2 m/s (8 s) and is overtaken. The manoeuvres start
+    at 12-15 s and end by 32 s, so the 20 s after each fit in the scene's 55 s."""
+    rng = np.random.default_rng(8)
+    base = fs.random_scenario(rng, "open_water", "clear", seed=8)
+    own = {"heading_deg": 0.0, "speed_mps": 3.0, "turn_rate_deg_s": 0.0}
+    scenes = [
+        ("manoeuvre_turn", [
+            _boat("turner", "motor_boat", 100.0, -60.0, 90.0, 5.0, 8.0,
+                  [{"at_s": 12.0, "turn_rate_deg_s": -6.0, "duration_s": 15.0}]),
+            _boat("straight", "motor_boat", 60.0, 70.0, 330.0, 3.0, 7.0)]),
+        ("manoeuvre_tack", [
+            _boat("tacker", "sailing_boat", 120.0, 40.0, 320.0, 2.5, 10.0,
+                  [{"at_s": 15.0, "speed_mps": 1.5, "accel_mps2": 0.5},
+                   {"at_s": 17.0, "turn_rate_deg_s": 9.0, "duration_s": 10.0},
+                   {"at_s": 27.0, "speed_mps": 2.5, "accel_mps2": 0.2}]),
+            _boat("reach", "sailing_boat", 90.0, -60.0, 60.0, 2.0, 9.0)]),
+        ("manoeuvre_slow", [
+            _boat("slower", "motor_boat", 60.0, -30.0, 20.0, 6.0, 8.0,
+                  [{"at_s": 15.0, "speed_mps": 2.0, "accel_mps2": 0.5}]),
+            _boat("ship", "ship", 220.0, -70.0, 180.0, 4.0, 45.0)]),
+    ]
+    out = []
+    for name, targets in scenes:
+        sc = dict(base, own_ship=own, targets=targets, name=name, seed=int(rng.integers(10**9)),
+                  duration_s=MANOEUVRE_SCENE_S)
+        out.append(_lidar_only(sc))
+    return out
+
+
 def all_scenarios(n_random: int, seed: int, traffic: bool = True) -> list[dict[str, Any]]:
     out = [_lidar_only(s) for s in fs.random_scenarios(n_random, seed)]
-    return out + (traffic_scenarios() if traffic else [])
+    return out + (traffic_scenarios() + manoeuvre_scenarios() if traffic else [])
+
+
+def scene_ticks(scenario: dict[str, Any], ticks: int) -> int:
+    """A scene with a ``duration_s`` (the manoeuvres) is rendered whole; the others ``ticks``."""
+    d = scenario.get("duration_s")
+    return int(round(d * 10)) if d else ticks
 
 
 # --- rendering and detections -----------------------------------------------------------------
@@ -98,12 +149,15 @@ def all_scenarios(n_random: int, seed: int, traffic: bool = True) -> list[dict[s
 @dataclass
 class DetectionStream:
     """One scenario as the tracker sees it: per tick the time, the nav state and the
-    geolocated detections; and the truth per tick."""
+    geolocated detections; and the truth per tick (with each instant's speed; ``speeds``,
+    the targets' initial speeds, stand in for truth without it), and the manoeuvres as
+    (target index, start ns, end ns)."""
 
     name: str
     ticks: list[tuple[int, Any, list[Any]]] = field(default_factory=list)
     truth: list[fs.TickTruth] = field(default_factory=list)
     speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    manoeuvres: tuple[tuple[int, int, int], ...] = ()
 
     @property
     def traffic(self) -> bool:
@@ -143,7 +197,11 @@ def detect(scenario: dict[str, Any], ticks: int, registry: Any,
     decoder = fs._decoders(registry, {fs.LIDAR: fs.sensor_blocks(_NO_CALIBRATION)[fs.LIDAR]}
                            )[fs.LIDAR]
     scene = fs.RenderedScene(str(scenario.get("name", "scenario")), scenario, world)
-    stream = DetectionStream(scene.name, speeds=np.array([t.speed_mps for t in world.targets]))
+    stream = DetectionStream(scene.name, speeds=np.array([t.speed_mps for t in world.targets]),
+                             manoeuvres=tuple((i, fs.START_NS + round(a * NS),
+                                               fs.START_NS + round(b * NS))
+                                              for i, t in enumerate(world.targets)
+                                              for a, b, _, _ in t.segments()))
     pending: dict[int, PointCloud] = {}
     for rev in range(ticks + 2):
         frame = sim.render_frame(rev)
@@ -196,8 +254,12 @@ def _code_version() -> str:
 
 @dataclass
 class Score:
-    speed_err: list[float] = field(default_factory=list)
+    speed_err: list[float] = field(default_factory=list)  # running straight, after 20 s
     course_err: list[float] = field(default_factory=list)
+    manoeuvre_speed_err: list[float] = field(default_factory=list)  # turning, changing speed
+    manoeuvre_course_err: list[float] = field(default_factory=list)
+    after_speed_err: list[float] = field(default_factory=list)  # the 20 s after a manoeuvre
+    after_course_err: list[float] = field(default_factory=list)
     swaps: int = 0
     traffic_swaps: int = 0
     hours: float = 0.0
@@ -225,7 +287,30 @@ class Score:
                             if self.recall_total else None),
             "false_per_min": round(self.false_reports / self.minutes, 1) if self.minutes else None,
             "update_ms_p50": pct(self.update_ms, 50),
+            "manoeuvre_speed_p95_mps": pct(self.manoeuvre_speed_err, 95),
+            "manoeuvre_speed_p50_mps": pct(self.manoeuvre_speed_err, 50),
+            "manoeuvre_course_p95_deg": pct(self.manoeuvre_course_err, 95),
+            "manoeuvre_course_p50_deg": pct(self.manoeuvre_course_err, 50),
+            "manoeuvre_samples": len(self.manoeuvre_speed_err),
+            "after_speed_p95_mps": pct(self.after_speed_err, 95),
+            "after_speed_p50_mps": pct(self.after_speed_err, 50),
+            "after_course_p95_deg": pct(self.after_course_err, 95),
+            "after_course_p50_deg": pct(self.after_course_err, 50),
+            "after_samples": len(self.after_speed_err),
         }
+
+
+def _phase(stream: DetectionStream, target: int, t_ns: int) -> str:
+    """"manoeuvre" while the target turns or changes speed, "after" in the 20 s after one,
+    else "straight"."""
+    after = False
+    for i, start, end in stream.manoeuvres:
+        if i != target:
+            continue
+        if start <= t_ns <= end:
+            return "manoeuvre"
+        after = after or end < t_ns <= end + AFTER_S * NS
+    return "after" if after else "straight"
 
 
 def score_run(stream: DetectionStream, world_frame: Any, outputs: list[list[Any]],
@@ -271,11 +356,20 @@ def score_run(stream: DetectionStream, world_frame: Any, outputs: list[list[Any]
             if n >= STABLE_MATCHES:
                 stable[c] = tid
             since = first_match.setdefault((c, tid), t_ns)
-            spd = float(stream.speeds[c])
-            if (t_ns - since) / NS >= TRACKED_S and spd > FAST_MPS and rng[c] <= WITHIN_M:
-                score.speed_err.append(abs(tgt.speed_mps - spd))
-                d = (tgt.course_rad - truth.course_rad[c] + math.pi) % (2 * math.pi) - math.pi
-                score.course_err.append(abs(math.degrees(d)))
+            spd = float(stream.speeds[c] if truth.speed_mps is None else truth.speed_mps[c])
+            if spd <= FAST_MPS or rng[c] > WITHIN_M:
+                continue
+            phase = _phase(stream, c, t_ns)
+            held = (t_ns - since) / NS
+            if held < (TRACKED_S if phase == "straight" else MANOEUVRE_TRACKED_S):
+                continue
+            d = (tgt.course_rad - truth.course_rad[c] + math.pi) % (2 * math.pi) - math.pi
+            speed_err, course_err = {
+                "straight": (score.speed_err, score.course_err),
+                "manoeuvre": (score.manoeuvre_speed_err, score.manoeuvre_course_err),
+                "after": (score.after_speed_err, score.after_course_err)}[phase]
+            speed_err.append(abs(tgt.speed_mps - spd))
+            course_err.append(abs(math.degrees(d)))
     dur_h = len(stream.ticks) * period_s / 3600.0
     score.hours += dur_h
     score.minutes += dur_h * 60.0
@@ -326,11 +420,19 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
             ("samples_after_20s", "n (>20 s)"), ("swaps_per_hour", "swaps/h"),
             ("traffic_swaps_per_hour", "swaps/h traffic"), ("recall_150m", "recall 150 m"),
             ("false_per_min", "false/min"), ("update_ms_p50", "update ms p50")]
-    head = f"{'tracker':<22}" + "".join(f"{label:>16}" for _, label in cols)
-    lines = [head, "-" * len(head)]
-    for name, r in results.items():
-        lines.append(f"{name:<22}" + "".join(
-            f"{'-' if r.get(k) is None else r[k]:>16}" for k, _ in cols))
+    man = [("manoeuvre_speed_p95_mps", "speed p95 m/s"), ("manoeuvre_speed_p50_mps", "p50"),
+           ("manoeuvre_course_p95_deg", "course p95 deg"), ("manoeuvre_course_p50_deg", "p50"),
+           ("manoeuvre_samples", "n"), ("after_speed_p95_mps", "after: speed p95"),
+           ("after_speed_p50_mps", "p50"), ("after_course_p95_deg", "course p95"),
+           ("after_course_p50_deg", "p50"), ("after_samples", "n")]
+    lines: list[str] = []
+    for title, table in (("", cols), ("in the manoeuvres, and the 20 s after them", man)):
+        head = f"{'tracker':<22}" + "".join(f"{label:>16}" for _, label in table)
+        lines += [title] if title else []
+        lines += [head, "-" * len(head)]
+        for name, r in results.items():
+            lines.append(f"{name:<22}" + "".join(
+                f"{'-' if r.get(k) is None else r[k]:>16}" for k, _ in table))
     return "\n".join(lines)
 
 
@@ -374,8 +476,10 @@ def main(args: argparse.Namespace) -> int:
     streams, frames = [], []
     for i, spec in enumerate(specs):
         print(f"tracking: scenario {i + 1}/{len(specs)} {spec['name']} "
-              f"({len(spec['targets'])} targets, {ticks} ticks)", file=sys.stderr, flush=True)
-        streams.append(cached_detect(spec, ticks, registry, out / "tracking_cache",
+              f"({len(spec['targets'])} targets, {scene_ticks(spec, ticks)} ticks)",
+              file=sys.stderr, flush=True)
+        streams.append(cached_detect(spec, scene_ticks(spec, ticks), registry,
+                                     out / "tracking_cache",
                                      lambda m: print(f"  {m}", file=sys.stderr, flush=True)))
         body = {k: v for k, v in spec.items() if k != "name"}
         frames.append(World(parse_scenario(body), fs.START_NS).frame)

@@ -243,6 +243,7 @@ class TickTruth:
     classes: tuple[str, ...]
     ids: tuple[str, ...]
     in_view: np.ndarray | None = None  # (n,) bool, inside some camera's image (fusion_view)
+    speed_mps: np.ndarray | None = None  # (n,) speed over ground at this instant
 
     @property
     def range_m(self) -> np.ndarray:
@@ -300,14 +301,18 @@ class RenderedScene:
 
 
 def truth_at(world: Any, t_ns: int) -> TickTruth:
+    """Every target at ``t_ns``: position, course and speed of that instant (a manoeuvring
+    target's change), size, class."""
     own = world.own_state(t_ns)["ned"]
     ts = world.targets
     return TickTruth(int(t_ns), np.asarray(own[:2], dtype=np.float64),
                      np.asarray(world.target_ned(t_ns), dtype=np.float64).reshape(-1, 2),
-                     np.radians([t.course_deg for t in ts]),
+                     np.asarray(world.target_course(t_ns), dtype=np.float64).reshape(-1),
                      np.array([t.dims()[0] for t in ts], dtype=np.float64),
                      np.array([t.dims()[1] for t in ts], dtype=np.float64),
-                     tuple(t.cls for t in ts), tuple(t.id for t in ts))
+                     tuple(t.cls for t in ts), tuple(t.id for t in ts),
+                     speed_mps=np.asarray(world.target_speed(t_ns),
+                                          dtype=np.float64).reshape(-1))
 
 
 def nav_at(world: Any, t_ns: int) -> NavState:
