@@ -395,9 +395,9 @@ def _follow(cls: str, length: float, k: np.ndarray) -> np.ndarray:
 _CRUISE, _TURN, _SPEED = 0, 1, 2  # phase kinds: straight at constant speed, arc, speed change
 
 
-def _motion(kind: np.ndarray, pn: np.ndarray, pe: np.ndarray, c_deg: np.ndarray,
-            v: np.ndarray, w_deg: np.ndarray, a: np.ndarray, vn: np.ndarray, ve: np.ndarray,
-            dt: np.ndarray) -> tuple[np.ndarray, ...]:
+def _motion(dt: np.ndarray, kind: np.ndarray, pn: np.ndarray, pe: np.ndarray,
+            c_deg: np.ndarray, v: np.ndarray, w_deg: np.ndarray, a: np.ndarray,
+            vn: np.ndarray, ve: np.ndarray) -> tuple[np.ndarray, ...]:
     """Closed-form state ``dt`` s into a phase that starts at (pn, pe) on course ``c_deg``
     at speed ``v``: (north, east, course deg, speed, v_north, v_east). A cruise moves by its
     velocity (vn, ve) times dt (exactly the constant-velocity formula); an arc at turn rate
@@ -532,13 +532,14 @@ class World:
         for i, t in enumerate(self.targets):
             n0, e0 = self._t0[i]
             vn0, ve0 = self._tvel[i]
-            row = [(0.0, _CRUISE, n0, e0, t.course_deg, t.speed_mps, 0.0, 0.0, vn0, ve0)]
+            row: list[tuple[float, ...]] = [
+                (0.0, _CRUISE, n0, e0, t.course_deg, t.speed_mps, 0.0, 0.0, vn0, ve0)]
             for start, end, w, a in t.segments():
                 for t_from, kind, ww, aa in ((start, _TURN if w else _SPEED, w, a),
                                              (end, _CRUISE, 0.0, 0.0)):
                     t_prev, *prev = row[-1]
                     n, e, c, v, vn, ve = (float(x) for x in _motion(
-                        *(np.asarray(x) for x in prev), dt=np.asarray(t_from - t_prev)))
+                        np.asarray(t_from - t_prev), *(np.asarray(x) for x in prev)))
                     row.append((t_from, kind, n, e, c, v, ww, aa, vn, ve))
             rows.append(row)
         width = max(len(r) for r in rows)
@@ -565,7 +566,7 @@ class World:
         j = np.sum(t[..., None] >= self._ph_from, axis=-1) - 1
         ph = self._ph[np.arange(nt), j]  # (..., n, 10)
         kind = ph[..., 1].astype(np.int64)
-        out = _motion(kind, *np.moveaxis(ph[..., 2:], -1, 0), dt=t - ph[..., 0])
+        out = _motion(t - ph[..., 0], kind, *np.moveaxis(ph[..., 2:], -1, 0))
         return (*out, ph[..., 6])
 
     def target_ned(self, t_ns: npt.ArrayLike) -> np.ndarray:
@@ -629,14 +630,15 @@ class World:
             c = math.radians(float(course[i]))
             cc, sc = math.cos(c), math.sin(c)
             vn, ve = float(vn_all[i]), float(ve_all[i])
-            w = math.radians(float(turn[i]))
+            omega = math.radians(float(turn[i]))
             vd = -float(rate[i])
             for kind, cx, cy, ztop, zbot, a, b in parts:
                 n = pos[i, 0] + cc * cx - sc * cy
                 e = pos[i, 1] + sc * cx + cc * cy
                 pvn, pve = vn, ve
-                if w:
-                    pvn, pve = vn - w * (sc * cx + cc * cy), ve + w * (cc * cx - sc * cy)
+                if omega:
+                    pvn, pve = (vn - omega * (sc * cx + cc * cy),
+                                ve + omega * (cc * cx - sc * cy))
                 z, hz = (ztop + zbot) / 2 - float(heave[i]), (zbot - ztop) / 2
                 if kind == "box":
                     boxes.append([n, e, z, a / 2, b / 2, hz, c, pvn, pve, i, vd])
