@@ -106,7 +106,7 @@ def test_manoeuvre_errors_are_scored_apart_with_the_instant_speed():
     assert np.allclose(score.after_speed_err, 2.0)
     summary = score.summary()
     assert summary["after_speed_p95_mps"] == 2.0
-    assert "after: speed p95" in bt.format_table({"kalman": summary})
+    assert "after speed p95" in bt.format_table({"kalman": summary})
 
 
 def test_the_manoeuvre_scenes_turn_and_change_speed_and_run_55_s():

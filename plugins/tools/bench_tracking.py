@@ -422,7 +422,7 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
             ("false_per_min", "false/min"), ("update_ms_p50", "update ms p50")]
     man = [("manoeuvre_speed_p95_mps", "speed p95 m/s"), ("manoeuvre_speed_p50_mps", "p50"),
            ("manoeuvre_course_p95_deg", "course p95 deg"), ("manoeuvre_course_p50_deg", "p50"),
-           ("manoeuvre_samples", "n"), ("after_speed_p95_mps", "after: speed p95"),
+           ("manoeuvre_samples", "n"), ("after_speed_p95_mps", "after speed p95"),
            ("after_speed_p50_mps", "p50"), ("after_course_p95_deg", "course p95"),
            ("after_course_p50_deg", "p50"), ("after_samples", "n")]
     lines: list[str] = []
