@@ -42,7 +42,7 @@ import dataclasses
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
-from itertools import chain, repeat
+from itertools import chain
 from operator import attrgetter
 
 import numpy as np
@@ -50,7 +50,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from edge.config import TrackerConfig
-from edge.geo import WGS84_A, WGS84_E2, ecef_to_geodetic, geodetic_to_ecef
+from edge.geo import WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F, geodetic_to_ecef
 from edge.messages import NavState, Target
 from edge.target_motion import cpa_tcpa, velocity_ne
 
@@ -68,6 +68,7 @@ _SOURCES = ("lidar", "fused", "camera")
 _SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k-d tree
 _SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
 _EYE4 = np.eye(4)
+_BOWRING_ITERATIONS = 3  # edge.geo.ecef_to_geodetic's
 _COV_ROW, _COV_COL = np.array([0, 0, 1, 2, 2, 3]), np.array([0, 1, 1, 2, 3, 3])  # pos, vel
 _POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
 
@@ -267,8 +268,11 @@ class KalmanTracker:
         a = np.fromiter(chain.from_iterable(map(_NUMERIC, detections)), np.float64,
                         n * _N_NUMERIC).reshape(n, _N_NUMERIC)
         cls = np.fromiter(map(cls_index.__getitem__, names), np.int64, n)
-        source = np.fromiter(map(_SOURCE_INDEX.get, map(_SOURCE, detections), repeat(0)),
-                             np.int8, n)
+        sources = list(map(_SOURCE, detections))
+        src_index = _SOURCE_INDEX  # an unknown source reads as the first
+        if not src_index.keys() >= set(sources):
+            src_index = {**{s: 0 for s in sources}, **_SOURCE_INDEX}
+        source = np.fromiter(map(src_index.__getitem__, sources), np.int8, n)
         z = self._to_plane(a[:, 0], a[:, 1])
         sigma = a[:, 2]
         camera = source == _SOURCES.index("camera")
@@ -294,10 +298,13 @@ class KalmanTracker:
         v = self.x[:, 2:]
         speed = np.hypot(v[:, 0], v[:, 1])
         fast = speed > MOVING_MPS
-        ang = 0.5 * np.arctan2(self.axis[:, 1], self.axis[:, 0])
-        slow = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        slow[~(np.hypot(self.axis[:, 0], self.axis[:, 1]) > 0)] = 0.0  # not known
-        return np.where(fast[:, None], v / np.where(fast, speed, 1.0)[:, None], slow)
+        out = v / np.where(fast, speed, 1.0)[:, None]
+        out[~fast] = 0.0
+        slow = ~fast & (np.hypot(self.axis[:, 0], self.axis[:, 1]) > 0)
+        if slow.any():  # the trigonometry only where the axis is a hull's seen one
+            ang = 0.5 * np.arctan2(self.axis[slow, 1], self.axis[slow, 0])
+            out[slow] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        return out
 
     def _reference(self, tr: np.ndarray, di: np.ndarray, z: np.ndarray, y: np.ndarray,
                    length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -347,11 +354,11 @@ class KalmanTracker:
         S[:, 1, 1] += var
         Sinv, det = _inv2(S)
         d2 = np.einsum("ki,kij,kj->k", y, Sinv, y)
-        ok = d2 <= cfg.gate_chi2
-        tr, di, S, Sinv, d2, det, y = tr[ok], di[ok], S[ok], Sinv[ok], d2[ok], det[ok], y[ok]
+        gated = np.flatnonzero(d2 <= cfg.gate_chi2)  # S, Sinv, d2 and y are taken at the end
+        tr, di = tr[gated], di[gated]
         if not len(tr):
-            return tr, di, S, Sinv, d2, y
-        cost = d2 + np.log(det)
+            return tr, di, S[gated], Sinv[gated], d2[gated], y[gated]
+        cost = d2[gated] + np.log(det[gated])
         # a track whose candidates no other track wants takes its cheapest one (ties: the
         # earlier detection): no solver
         cols_n = np.bincount(di, minlength=len(z))
@@ -374,7 +381,8 @@ class KalmanTracker:
             good = m[a, b] < _BIG
             pick.append(index[a[good], b[good]])
         sel = np.sort(np.concatenate(pick))
-        return tr[sel], di[sel], S[sel], Sinv[sel], d2[sel], y[sel]
+        g = gated[sel]
+        return tr[sel], di[sel], S[g], Sinv[g], d2[g], y[g]
 
     def _correct(self, rows: np.ndarray, cols: np.ndarray, y: np.ndarray, S: np.ndarray,
                  Sinv: np.ndarray, d2: np.ndarray, dets: dict[str, np.ndarray], t_ns: int
@@ -445,14 +453,16 @@ class KalmanTracker:
         half_f = dets["length"][free] / 2.0
         cam_f = dets["camera"][free]
         if len(self.x):
-            near = self._fragment_of(self.x[:, :2], self._extra_sigma(), self.length / 2.0,
-                                     zf, sig_f, half_f, cam_f, own_ne)
-            keep = ~near.any(axis=0)
+            _, frag = self._fragment_of(self.x[:, :2], self._extra_sigma(), self.length / 2.0,
+                                        zf, sig_f, half_f, cam_f, own_ne)
+            keep = np.ones(len(free), bool)
+            keep[frag] = False
             free, zf, sig_f, half_f, cam_f = (free[keep], zf[keep], sig_f[keep], half_f[keep],
                                               cam_f[keep])
         if not len(free):
             return
-        among = self._fragment_of(zf, sig_f, half_f, zf, sig_f, half_f, cam_f, own_ne)
+        among = np.zeros((len(free), len(free)), bool)
+        among[self._fragment_of(zf, sig_f, half_f, zf, sig_f, half_f, cam_f, own_ne)] = True
         among = np.triu(among, 1)  # [i, j]: j is a fragment of the earlier i
         accept = np.ones(len(free), bool)
         for j in np.flatnonzero(among.any(axis=0)):
@@ -485,15 +495,14 @@ class KalmanTracker:
 
     def _fragment_of(self, centre: np.ndarray, sigma: np.ndarray, half: np.ndarray,
                      zf: np.ndarray, sig_f: np.ndarray, half_f: np.ndarray, cam_f: np.ndarray,
-                     own_ne: np.ndarray) -> np.ndarray:
-        """[i, j]: detection j lies within object i's hull plus ``fragment_m`` and both
-        position errors (3 sigma, root sum square); for a camera-only detection also where
-        the two widths overlap across its line of sight."""
-        near = np.zeros((len(centre), len(zf)), bool)
+                     own_ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i, j): detection j lies within object i's hull plus ``fragment_m`` and
+        both position errors (3 sigma, root sum square); for a camera-only detection also
+        where the two widths overlap across its line of sight."""
         ball = self.cfg.fragment_m + half + 3.0 * np.hypot(sigma, sig_f.max())
         i, j, diff = _pairs(centre, zf, ball)  # none of the pairs' own reaches is wider
         if not len(i):
-            return near
+            return i, j
         dist = np.hypot(diff[:, 0], diff[:, 1])
         ok = dist < self.cfg.fragment_m + half[i] + 3.0 * np.hypot(sigma[i], sig_f[j])
         cam = cam_f[j]
@@ -504,8 +513,7 @@ class KalmanTracker:
             across = np.abs(np.sum(diff * normal, axis=1))
             slack = 3.0 * rng * math.sin(CAMERA_BEARING_SIGMA_RAD)
             ok &= ~cam | (across < half[i] + half_f[j] + slack)
-        near[i[ok], j[ok]] = True
-        return near
+        return i[ok], j[ok]
 
     def _free_numbers(self, start: int, ids: np.ndarray) -> list[int]:
         """NMEA target numbers (00..99) for new tracks, each from its id on, skipping those
@@ -629,7 +637,18 @@ class _Plane:
         self.ecef0 = geodetic_to_ecef(lat_deg, lon_deg, 0.0).reshape(3)
 
     def to_plane(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-        out: np.ndarray = (geodetic_to_ecef(lat, lon, 0.0).reshape(-1, 3) - self.ecef0) @ self.rot.T
+        """``geodetic_to_ecef``'s arithmetic at height 0, bit for bit (the test suite
+        checks), in a third of its numpy calls."""
+        la, lo = np.radians(lat), np.radians(lon)
+        slat = np.sin(la)
+        n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * slat * slat)
+        nc = n * np.cos(la)
+        e = np.empty((len(la), 3))
+        np.multiply(nc, np.cos(lo), out=e[:, 0])
+        np.multiply(nc, np.sin(lo), out=e[:, 1])
+        np.multiply(n * (1.0 - WGS84_E2), slat, out=e[:, 2])
+        e -= self.ecef0
+        out: np.ndarray = e @ self.rot.T
         return out
 
     def point(self, lat_deg: float, lon_deg: float) -> np.ndarray:
@@ -645,9 +664,19 @@ class _Plane:
                          r[1, 0] * e[0] + r[1, 1] * e[1]])
 
     def to_geodetic(self, ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``ecef_to_geodetic``'s Bowring iterations, bit for bit (the test suite checks),
+        without the height and the last iteration's unused reduced latitude."""
         ecef = ne @ self.rot + self.ecef0
-        la, lo, _ = ecef_to_geodetic(ecef[:, 0], ecef[:, 1], ecef[:, 2])
-        return np.asarray(la, np.float64), np.asarray(lo, np.float64)
+        x, y, z = ecef[:, 0], ecef[:, 1], ecef[:, 2]
+        p = np.hypot(x, y)
+        lon = np.arctan2(y, x)
+        beta = np.arctan2(z, (1.0 - WGS84_F) * p)
+        for k in range(_BOWRING_ITERATIONS):
+            sb, cb = np.sin(beta), np.cos(beta)
+            lat = np.arctan2(z + WGS84_EP2 * WGS84_B * sb ** 3, p - WGS84_E2 * WGS84_A * cb ** 3)
+            if k + 1 < _BOWRING_ITERATIONS:
+                beta = np.arctan2((1.0 - WGS84_F) * np.sin(lat), np.cos(lat))
+        return np.degrees(lat), np.degrees(lon)
 
 
 def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray

@@ -392,3 +392,21 @@ def test_candidate_pairs_are_every_pair_within_reach_sweep_or_tree(layout, monke
         assert set(zip(i[within].tolist(), j[within].tolist(), strict=True)) == want
         assert within.sum() == len(want)
         assert len(set(zip(i.tolist(), j.tolist(), strict=True))) == len(i)  # none twice
+
+
+def test_the_planes_conversions_are_edge_geos_bit_for_bit():
+    """_Plane's own arithmetic (fewer numpy calls) is edge.geo's, exactly."""
+    from edge.geo import ecef_to_geodetic, geodetic_to_ecef
+    from edge.tracking import _Plane
+
+    rng = np.random.default_rng(5)
+    for lat0, lon0 in [(63.44, 10.40), (-33.9, 151.2), (0.0, -179.9), (89.9, 45.0)]:
+        plane = _Plane(lat0, lon0)
+        ne = rng.uniform(-3000, 3000, (300, 2))
+        ecef = ne @ plane.rot + plane.ecef0
+        la, lo, _ = ecef_to_geodetic(ecef[:, 0], ecef[:, 1], ecef[:, 2])
+        got_la, got_lo = plane.to_geodetic(ne)
+        assert np.array_equal(got_la, la)
+        assert np.array_equal(got_lo, lo)
+        back = (geodetic_to_ecef(la, lo, 0.0).reshape(-1, 3) - plane.ecef0) @ plane.rot.T
+        assert np.array_equal(plane.to_plane(la, lo), back)
