@@ -68,3 +68,24 @@ def test_phantoms_recall_and_error_in_time(tmp_path: Path):
     assert 7.0 < s.per_target["ship"]["centre_error_p95_m"] < 9.0
     assert 0.3 < s.per_target["buoy"]["centre_error_p95_m"] < 0.6
     assert s.phantoms_per_min == s.phantom_tracks / (s.duration_s / 60)
+
+
+def test_a_turning_target_is_scored_against_its_hull_at_the_instant(tmp_path):
+    """A 20 x 4 m boat heading north, then east: a report 8 m east of its centre is on the
+    hull once it heads east, 6 m off it while it heads north."""
+    from plugins.tools.feed_score import footprint_distance, load_truth
+
+    path = tmp_path / "truth.jsonl"
+    lat, lon = _ll(50.0, 0.0)
+    rows = [{"id": "boat", "t_ns": T0 + k * NS, "lat": lat, "lon": lon, "range_m": 50.0,
+             "course_deg": 0.0 if k < 5 else 90.0, "length_m": 20.0, "width_m": 4.0}
+            for k in range(10)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    truth = load_truth(path)
+    rlat, rlon = _ll(50.0, 8.0)
+    north = footprint_distance(truth, "boat", T0 + 2 * NS, rlat, rlon)
+    east = footprint_distance(truth, "boat", T0 + 7 * NS, rlat, rlon)
+    assert north is not None
+    assert math.isclose(north[0], 6.0, abs_tol=0.01)
+    assert east is not None
+    assert east[0] == 0.0

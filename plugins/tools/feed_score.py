@@ -60,7 +60,7 @@ class Truth:
     lat: dict[str, np.ndarray]
     lon: dict[str, np.ndarray]
     range_m: dict[str, np.ndarray]
-    course_rad: dict[str, float]
+    course_rad: dict[str, np.ndarray]  # per truth time, unwrapped (a target may turn)
     size: dict[str, tuple[float, float]]  # length, width
     own: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # t, lat, lon of the own ship
 
@@ -73,18 +73,21 @@ class Truth:
                 float(np.interp(t_ns, t, self.lon[target])),
                 float(np.interp(t_ns, t, self.range_m[target])))
 
+    def course(self, target: str, t_ns: int) -> float:
+        """The target's course (rad) at ``t_ns``, between its truth records."""
+        return float(np.interp(t_ns, self.t_ns[target], self.course_rad[target]))
+
 
 def load_truth(path: Path) -> Truth:
-    rows: dict[str, list[tuple[int, float, float, float]]] = defaultdict(list)
+    rows: dict[str, list[tuple[int, float, float, float, float]]] = defaultdict(list)
     own: dict[int, tuple[float, float]] = {}
-    course: dict[str, float] = {}
     size: dict[str, tuple[float, float]] = {}
     for line in path.read_text().splitlines():
         if not line.strip():
             continue
         r = json.loads(line)
-        rows[r["id"]].append((int(r["t_ns"]), r["lat"], r["lon"], r["range_m"]))
-        course[r["id"]] = math.radians(r.get("course_deg", 0.0))
+        rows[r["id"]].append((int(r["t_ns"]), r["lat"], r["lon"], r["range_m"],
+                              math.radians(r.get("course_deg", 0.0))))
         size[r["id"]] = (float(r.get("length_m", 0.0)), float(r.get("width_m", 0.0)))
         if "north_m" in r and int(r["t_ns"]) not in own:  # the own ship: target minus offset
             la, lo, _ = ned_to_geodetic(np.array([[-r["north_m"], -r["east_m"], 0.0]]),
@@ -97,7 +100,7 @@ def load_truth(path: Path) -> Truth:
                  lat={k: a[:, 1] for k, a in arrays.items()},
                  lon={k: a[:, 2] for k, a in arrays.items()},
                  range_m={k: a[:, 3] for k, a in arrays.items()},
-                 course_rad=course, size=size,
+                 course_rad={k: np.unwrap(a[:, 4]) for k, a in arrays.items()}, size=size,
                  own=None if not own else tuple(np.array(v) for v in zip(
                      *sorted((t, a, o) for t, (a, o) in own.items()), strict=True)))
 
@@ -177,7 +180,7 @@ def footprint_distance(truth: Truth, target: str, t_ns: int, lat: float,
     tlat, tlon, rng = at
     ned = np.asarray(geodetic_to_ned(np.array([lat]), np.array([lon]), np.zeros(1),
                                      tlat, tlon, 0.0)).reshape(3)
-    c = truth.course_rad[target]
+    c = truth.course(target, t_ns)
     along = ned[0] * math.cos(c) + ned[1] * math.sin(c)
     across = -ned[0] * math.sin(c) + ned[1] * math.cos(c)
     length, width = truth.size[target]
