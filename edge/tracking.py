@@ -67,7 +67,8 @@ MOVING_MPS = 1.0  # faster than this a hull points along its course
 _SOURCES = ("lidar", "fused", "camera")
 _SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k-d tree
 _SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
-_EYE4 = np.eye(4)
+_EYE2, _EYE4 = np.eye(2), np.eye(4)
+_LOW_BITS = np.array([(1 << k) - 1 for k in range(64)], np.uint64)  # [k]: the lowest k set
 _BOWRING_ITERATIONS = 3  # edge.geo.ecef_to_geodetic's
 _COV_ROW, _COV_COL = np.array([0, 0, 1, 2, 2, 3]), np.array([0, 1, 1, 2, 3, 3])  # pos, vel
 _POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
@@ -109,8 +110,7 @@ def _inv2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _cov_along(u: np.ndarray, along: np.ndarray, across: np.ndarray) -> np.ndarray:
     """(K, 2, 2) covariances with variances ``along`` unit vectors ``u`` (K, 2), ``across``."""
     uu = u[:, :, None] * u[:, None, :]
-    eye = np.eye(2)[None]
-    return along[:, None, None] * uu + across[:, None, None] * (eye - uu)
+    return along[:, None, None] * uu + across[:, None, None] * (_EYE2 - uu)
 
 
 class KalmanTracker:
@@ -126,6 +126,7 @@ class KalmanTracker:
         self._own_ne = np.zeros(2)  # the own ship in the plane at the latest scan
         self._next_id = 1
         self._classes: list[str] = []
+        self._static_of = np.zeros(0, bool)  # see _static_classes
         self._alloc(0)
 
     # -- storage -------------------------------------------------------------------------------
@@ -168,6 +169,12 @@ class KalmanTracker:
             self._classes.append(name)
             self.votes = np.concatenate([self.votes, np.zeros((len(self.votes), 1))], axis=1)
         return self._classes.index(name)
+
+    def _static_classes(self) -> np.ndarray:
+        """[c]: whether class c keeps zero velocity (kept until a class is added)."""
+        if len(self._static_of) != len(self._classes):
+            self._static_of = np.array([c in STATIC_CLASSES for c in self._classes], bool)
+        return self._static_of
 
     def __len__(self) -> int:
         return len(self.x)
@@ -323,9 +330,10 @@ class KalmanTracker:
         axis = self._hull_axis()[tr]
         known = np.hypot(axis[:, 0], axis[:, 1]) > 0
         along = y[:, 0] * axis[:, 0] + y[:, 1] * axis[:, 1]  # innovation along the hull
-        shift = (short / 2.0)[:, None] * _SHIFTS  # to the centre from the centre, either end
+        half = short / 2.0
+        shift = half[:, None] * _SHIFTS  # to the centre from the centre, either end
         best = np.argmin(np.abs(along[:, None] + shift), axis=1)
-        chosen = np.take_along_axis(shift, best[:, None], axis=1)[:, 0] * known
+        chosen = half * _SHIFTS[best] * known
         var = np.where(known, 0.0, short ** 2 / 12.0)
         return (z[di] + axis * chosen[:, None]) - self.x[tr, :2], var
 
@@ -437,7 +445,7 @@ class KalmanTracker:
         voted = c >= 0
         if voted.any():
             np.add.at(self.votes, (rows[voted], c[voted]), dets["prob"][cols[voted]])
-            static = np.array([name in STATIC_CLASSES for name in self._classes], bool)
+            static = self._static_classes()
             votes = self.votes[rows]
             self.static[rows] = static[np.argmax(votes, axis=1)] & (votes.max(axis=1) > 0)
 
@@ -457,6 +465,8 @@ class KalmanTracker:
                                         zf, sig_f, half_f, cam_f, own_ne)
             keep = np.ones(len(free), bool)
             keep[frag] = False
+            if not keep.any():
+                return
             free, zf, sig_f, half_f, cam_f = (free[keep], zf[keep], sig_f[keep], half_f[keep],
                                               cam_f[keep])
         if not len(free):
@@ -538,8 +548,7 @@ class KalmanTracker:
         unseen = (t_ns - self.seen_ns) * _NS > cfg.max_age_s
         lost = self.confirmed & unseen
         window = np.minimum(self.frames, cfg.hold_scans)
-        mask = (np.left_shift(np.uint64(1), window.astype(np.uint64)) - np.uint64(1))
-        seen_in = _popcount(self.hist & mask)
+        seen_in = _popcount(self.hist & _LOW_BITS[window])
         held = self.confirmed & ~unseen & (window - seen_in <= cfg.hold_scans - cfg.hold_hits)
         out = self._targets(np.flatnonzero(held), t_ns, own)
         out += self._targets(np.flatnonzero(lost), t_ns, own, status="L")
