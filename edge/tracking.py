@@ -68,6 +68,10 @@ _SOURCES = ("lidar", "fused", "camera")
 _SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k-d tree
 _SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
 _EYE2, _EYE4 = np.eye(2), np.eye(4)
+# a symmetric 2x2's adjugate [[d, -b], [-b, a]]: where its entries are, and their signs
+_ADJ_ROW, _ADJ_COL, _ADJ_SIGN = np.array([[1, 0], [0, 0]]), np.array([[1, 1], [1, 0]]), \
+    np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ONE = np.uint64(1)
 _LOW_BITS = np.array([(1 << k) - 1 for k in range(64)], np.uint64)  # [k]: the lowest k set
 _BOWRING_ITERATIONS = 3  # edge.geo.ecef_to_geodetic's
 _COV_ROW, _COV_COL = np.array([0, 0, 1, 2, 2, 3]), np.array([0, 1, 1, 2, 3, 3])  # pos, vel
@@ -101,10 +105,7 @@ def _inv2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverses and determinants of (..., 2, 2) symmetric matrices."""
     a, b, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 1]
     det = a * d - b * b
-    inv = np.empty_like(m)
-    inv[..., 0, 0], inv[..., 1, 1] = d / det, a / det
-    inv[..., 0, 1] = inv[..., 1, 0] = -b / det
-    return inv, det
+    return m[..., _ADJ_ROW, _ADJ_COL] * _ADJ_SIGN / det[..., None, None], det
 
 
 def _cov_along(u: np.ndarray, along: np.ndarray, across: np.ndarray) -> np.ndarray:
@@ -213,15 +214,14 @@ class KalmanTracker:
         own_ne = self._own_ne = self._anchor_at(own)
         self._predict(t_ns)
         z, R, dets = self._measurements(detections, own_ne)
-        matched = np.zeros(len(self.x), bool)
         used = np.zeros(len(z), bool)
+        self.hist <<= _ONE
         if len(self.x) and len(z):
             rows, cols, S, Sinv, d2, y = self._associate(z, R, dets)
             if len(rows):
                 self._correct(rows, cols, y, S, Sinv, d2, dets, t_ns)
-                matched[rows] = True
+                self.hist[rows] |= _ONE  # seen this scan
                 used[cols] = True
-        self.hist = (self.hist << np.uint64(1)) | matched.astype(np.uint64)
         self.frames += 1
         self._spawn(np.flatnonzero(~used), z, R, dets, own_ne, t_ns)
         return self._manage(t_ns, own)
