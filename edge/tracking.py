@@ -220,7 +220,7 @@ class KalmanTracker:
             rows, cols, S, Sinv, d2, y = self._associate(z, R, dets)
             if len(rows):
                 self._correct(rows, cols, y, S, Sinv, d2, dets, t_ns)
-                self.hist[rows] |= _ONE  # seen this scan
+                self.hist[_every(rows, len(self.x))] |= _ONE  # seen this scan
                 used[cols] = True
         self.frames += 1
         self._spawn(np.flatnonzero(~used), z, R, dets, own_ne, t_ns)
@@ -340,8 +340,8 @@ class KalmanTracker:
     def _associate(self, z: np.ndarray, R: np.ndarray, dets: dict[str, np.ndarray]
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                               np.ndarray]:
-        """Optimal gated assignment: (track rows, detection cols, their 2x2 innovation
-        covariances and its inverses, their squared Mahalanobis distances, their
+        """Optimal gated assignment: (track rows, ascending, detection cols, their 2x2
+        innovation covariances and its inverses, their squared Mahalanobis distances, their
         innovations)."""
         cfg = self.cfg
         pred = self.x[:, :2]
@@ -388,7 +388,8 @@ class KalmanTracker:
             a, b = linear_sum_assignment(m)
             good = m[a, b] < _BIG
             pick.append(index[a[good], b[good]])
-        sel = np.sort(np.concatenate(pick))
+        sel = np.concatenate(pick)
+        sel = sel[np.argsort(tr[sel])]  # by track: see _every
         g = gated[sel]
         return tr[sel], di[sel], S[g], Sinv[g], d2[g], y[g]
 
@@ -398,7 +399,8 @@ class KalmanTracker:
         """Kalman update of the matched tracks (Joseph form: the gain is not always the
         optimal one, see the camera rule in the module docstring)."""
         cfg = self.cfg
-        P = self.P[rows]
+        r = _every(rows, len(self.x))
+        P = self.P[r]
         K = P[:, :, :2] @ Sinv  # (K, 4, 2)
         cam = dets["camera"][cols]
         if cam.any():  # a camera-only range says nothing of the motion along its sight line
@@ -407,12 +409,12 @@ class KalmanTracker:
             K[cam, 2:, :] = proj[cam] @ K[cam, 2:, :]
         d = np.sqrt(d2)
         scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
-        self.x[rows] += np.einsum("kij,kj->ki", K, y * scale[:, None])
+        self.x[r] += np.einsum("kij,kj->ki", K, y * scale[:, None])
         IKH = np.empty_like(P)
         IKH[:, :, 2:] = _EYE4[:, 2:]
         np.subtract(_EYE4[:, :2], K, out=IKH[:, :, :2])
         Rm = S - P[:, :2, :2]  # the measurement's covariance, partial sightings included
-        self.P[rows] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
+        self.P[r] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
         self._absorb(rows, cols, dets, t_ns)
         self._pin_static()
 
@@ -420,14 +422,15 @@ class KalmanTracker:
                 t_ns: int) -> None:
         """What a matched detection gives its track besides the position: extent, class,
         source."""
-        self.hits[rows] += 1
-        self.seen_ns[rows] = t_ns
+        r = _every(rows, len(self.x))
+        self.hits[r] += 1
+        self.seen_ns[r] = t_ns
         ld, wd = dets["length"][cols], dets["width"][cols]
         # a whole view is quickly believed, a partial one shrinks the hull slowly
         shrink = 1.0 - math.exp(-self._dt / self.cfg.extent_shrink_s)
-        lt, wt = self.length[rows], self.width[rows]
-        self.length[rows] = lt + np.where(ld > lt, 0.5, shrink) * (ld - lt)
-        self.width[rows] = wt + np.where(wd > wt, 0.5, shrink) * (wd - wt)
+        lt, wt = self.length[r], self.width[r]
+        self.length[r] = lt + np.where(ld > lt, 0.5, shrink) * (ld - lt)
+        self.width[r] = wt + np.where(wd > wt, 0.5, shrink) * (wd - wt)
         o = dets["orient"][cols]
         known = np.isfinite(o)
         if known.any():
@@ -439,15 +442,16 @@ class KalmanTracker:
         """Source, size and the class vote: the track's class is the one with the most
         probability over its sightings, so a frame that sees only a sail or only a hull
         does not flip it."""
-        self.source[rows] = dets["source"][cols]
-        self.n_points[rows] = dets["n_points"][cols]
+        r = _every(rows, len(self.x))
+        self.source[r] = dets["source"][cols]
+        self.n_points[r] = dets["n_points"][cols]
         c = dets["class"][cols]
         voted = c >= 0
         if voted.any():
             np.add.at(self.votes, (rows[voted], c[voted]), dets["prob"][cols[voted]])
             static = self._static_classes()
-            votes = self.votes[rows]
-            self.static[rows] = static[np.argmax(votes, axis=1)] & (votes.max(axis=1) > 0)
+            votes = self.votes[r]
+            self.static[r] = static[np.argmax(votes, axis=1)] & (votes.max(axis=1) > 0)
 
     def _spawn(self, free: np.ndarray, z: np.ndarray, R: np.ndarray,
                dets: dict[str, np.ndarray], own_ne: np.ndarray, t_ns: int) -> None:
@@ -572,17 +576,18 @@ class KalmanTracker:
         if not len(rows):
             return []
         cfg = self.cfg
-        xr, P = self.x[rows], self.P[rows]
+        n, r = len(rows), _every(rows, len(self.x))
+        xr, P = self.x[r], self.P[r]
         pos, v = xr[:, :2], xr[:, 2:]
         lat, lon = self._to_geodetic(pos)
         rel = pos - self._own_ne
         cpa, tcpa = cpa_tcpa(rel, v - velocity_ne(own.sog_mps, own.cog_rad)[None, :])
         speed = np.hypot(v[:, 0], v[:, 1])
         course = np.arctan2(v[:, 1], v[:, 0]) % (2 * math.pi)
-        axis = self._hull_axis()[rows]
+        axis = self._hull_axis()[r]
         orient = np.arctan2(axis[:, 1], axis[:, 0]) % (2 * math.pi)
         rng, brg = self._range_bearing(rel, own)
-        votes = self.votes[rows]
+        votes = self.votes[r]
         names = [*self._classes, "unknown"]
         cls = np.where(votes.max(axis=1, initial=0.0) > 0,
                        np.argmax(votes, axis=1) if votes.shape[1] else -1, -1)
@@ -591,19 +596,19 @@ class KalmanTracker:
             states = list(map(("Q", "T").__getitem__, settled.tolist()))
             risk = (cpa <= cfg.risk_cpa_m) & (tcpa >= 0.0) & (tcpa <= cfg.risk_tcpa_s)
         else:
-            states = [status] * len(rows)
-            cpa = tcpa = np.full(len(rows), math.nan)
-            risk = np.zeros(len(rows), bool)
+            states = [status] * n
+            cpa = tcpa = np.full(n, math.nan)
+            risk = np.zeros(n, bool)
         # numbers to Python by kind, one tolist each (the per-call cost is the rows' 17)
         (lat, lon, rng, brg, course, speed, p_nn, p_ne, p_ee, v_nn, v_ne, v_ee, length, width,
          orient, cpa, tcpa) = np.stack([lat, lon, rng, brg, course, speed,
-                                        *P[:, _COV_ROW, _COV_COL].T, self.length[rows],
-                                        self.width[rows], orient, cpa, tcpa]).tolist()
-        ids, numbers, n_points, seen = np.stack([self.ids[rows], self.numbers[rows],
-                                                 self.n_points[rows], self.seen_ns[rows]]).tolist()
+                                        *P[:, _COV_ROW, _COV_COL].T, self.length[r],
+                                        self.width[r], orient, cpa, tcpa]).tolist()
+        ids, numbers, n_points, seen = np.stack([self.ids[r], self.numbers[r],
+                                                 self.n_points[r], self.seen_ns[r]]).tolist()
         cols = zip(ids, numbers, lat, lon, rng, brg, course, speed,
                    list(map(names.__getitem__, cls.tolist())), states, n_points,
-                   list(map(_SOURCES.__getitem__, self.source[rows].tolist())), seen,
+                   list(map(_SOURCES.__getitem__, self.source[r].tolist())), seen,
                    zip(p_nn, p_ne, p_ee, strict=True), zip(v_nn, v_ne, v_ee, strict=True),
                    length, width, orient, cpa, tcpa, risk.tolist(), strict=True)
         return _targets_from(t_ns, cols)
@@ -716,6 +721,12 @@ def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray
         i = np.repeat(np.arange(len(a)), n)
         j = order[np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)]
     return i, j, b[j] - a[i]
+
+
+def _every(rows: np.ndarray, n: int) -> np.ndarray | slice:
+    """Ascending distinct ``rows`` of n as a slice where they are all n (the usual scan:
+    every track seen, every track reported): views and slice writes, not copies."""
+    return slice(None) if len(rows) == n else rows
 
 
 def _compact(v: np.ndarray, n: int) -> tuple[int, np.ndarray]:
