@@ -4,6 +4,7 @@ held-out scenarios, refusal of damaged or foreign models, and a train/export rou
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +13,8 @@ import pytest
 
 from edge.perception.classifier import (
     DEFAULT_MODEL,
+    FULL_MODEL,
+    META_FEATURES,
     META_SCHEMA,
     ClusterClassifier,
     ModelError,
@@ -23,7 +26,7 @@ from edge.perception.dataset import (
     random_scenario,
     split_clusters,
 )
-from edge.perception.features import FEATURE_NAMES
+from edge.perception.features import FEATURE_NAMES, LIGHT_FEATURES
 from plugins.tools.train_classifier import render_xt32
 
 HELD_OUT_SEED = 424242  # the shipped model was trained on seed 1
@@ -143,7 +146,7 @@ def model() -> ClusterClassifier:
 
 def test_shipped_model_classifies_held_out_clusters(model: ClusterClassifier) -> None:
     assert model.classes == list(CLASSES)
-    assert model.feature_names == list(FEATURE_NAMES)
+    assert model.feature_names == list(LIGHT_FEATURES)
     assert model.training["hyperparameters"]["n_estimators"] == 128
     rng = np.random.default_rng(HELD_OUT_SEED)
     clusters, truth = [], []
@@ -201,8 +204,8 @@ def test_model_of_another_feature_schema_is_refused(tmp_path: Path) -> None:
     m = onnx.load(str(DEFAULT_MODEL))
     for p in m.metadata_props:
         if p.key == META_SCHEMA:
-            assert p.value == feature_schema()
-            p.value = feature_schema(version=0)
+            assert p.value == feature_schema(LIGHT_FEATURES)
+            p.value = feature_schema(LIGHT_FEATURES, version=0)
     other = tmp_path / "old.onnx"
     onnx.save(m, str(other))
     with pytest.raises(ModelError, match="feature schema"):
@@ -211,6 +214,33 @@ def test_model_of_another_feature_schema_is_refused(tmp_path: Path) -> None:
     onnx.save(m, str(other))
     with pytest.raises(ModelError, match="lacks metadata"):
         ClusterClassifier(other)
+    m = onnx.load(str(DEFAULT_MODEL))  # features this build does not compute in this order
+    for p in m.metadata_props:
+        if p.key == META_FEATURES:
+            p.value = json.dumps(list(reversed(LIGHT_FEATURES)))
+    onnx.save(m, str(other))
+    with pytest.raises(ModelError, match="expects features"):
+        ClusterClassifier(other)
+
+
+def test_the_default_model_skips_the_spatial_features_the_full_one_is_kept() -> None:
+    """The shipped default is the 17-feature forest (no Moran's I, Geary's C: no k-d tree
+    per cluster); the 19-feature one stays beside it, and both take full feature rows."""
+    light, full = ClusterClassifier(DEFAULT_MODEL), ClusterClassifier(FULL_MODEL)
+    assert light.feature_names == list(LIGHT_FEATURES)
+    assert not light.spatial
+    assert full.feature_names == list(FEATURE_NAMES)
+    assert full.spatial
+    X = np.random.default_rng(3).normal(size=(40, len(FEATURE_NAMES))).astype(np.float32)
+    cols = [FEATURE_NAMES.index(n) for n in LIGHT_FEATURES]
+    np.testing.assert_array_equal(light.predict_features(X), light.predict_features(X[:, cols]))
+    with pytest.raises(ValueError, match="width"):
+        light.predict_features(X[:, :5])
+    # scored at training on the same held-out scenarios: within a point of the full forest
+    a, b = light.training["holdout"], full.training["holdout"]
+    assert a["dataset"] == b["dataset"]
+    assert a["all"]["n"] == b["all"]["n"] > 1000
+    assert a["all"]["accuracy"] >= b["all"]["accuracy"] - 0.01
 
 
 def test_unavailable_provider_falls_back_to_cpu(caplog: pytest.LogCaptureFixture) -> None:
@@ -250,6 +280,8 @@ def test_train_command_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert set(clf.classes) <= set(CLASSES)
     assert len(clf.classes) >= 3
     assert 0.0 <= clf.training["cv_accuracy_mean"] <= 1.0
+    assert clf.feature_names == list(LIGHT_FEATURES)  # the default
+    assert clf.training["features"] == list(LIGHT_FEATURES)
     probs = clf.predict_features(np.zeros((2, len(FEATURE_NAMES)), np.float32))
     assert probs.shape == (2, len(clf.classes))
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)

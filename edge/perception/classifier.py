@@ -29,11 +29,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from edge.errors import EdgeError
-from edge.perception.features import FEATURE_NAMES, batch_features
+from edge.perception.features import FEATURE_NAMES, N_FEATURES, SPATIAL_FEATURES, batch_features
 
 _LOG = logging.getLogger(__name__)
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lidar_rf.onnx"
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lidar_rf.onnx"  # 17 features
+FULL_MODEL = DEFAULT_MODEL.with_name("lidar_rf19.onnx")  # all 19, Moran's I and Geary's C too
 FEATURE_K = 8  # k of the k-NN weights behind Moran's I and Geary's C
 # Bump when the meaning of any feature changes (not only its name): old models are refused.
 FEATURE_SCHEMA_VERSION = 1
@@ -96,6 +97,8 @@ class ClusterClassifier:
         self.providers = self._sess.get_providers()
         meta = self._sess.get_modelmeta().custom_metadata_map
         self.classes, self.feature_names, self.training = self._check(meta)
+        self._columns = [FEATURE_NAMES.index(n) for n in self.feature_names]
+        self.spatial = any(n in SPATIAL_FEATURES for n in self.feature_names)
         self._input = self._sess.get_inputs()[0].name
         outs = [o.name for o in self._sess.get_outputs()]
         self._prob_output = "probabilities" if "probabilities" in outs else outs[-1]
@@ -105,28 +108,41 @@ class ClusterClassifier:
         if missing:
             raise ModelError(f"classifier model {self.path} lacks metadata {missing}: it was "
                              "not written by `edge train-classifier`")
-        want = feature_schema()
-        if meta[META_SCHEMA] != want:
-            raise ModelError(
-                f"classifier model {self.path} was trained on feature schema "
-                f"{meta[META_SCHEMA]!r}, this build computes {want!r}: retrain it with "
-                "`edge train-classifier`")
         try:
             classes = [str(c) for c in json.loads(meta[META_CLASSES])]
             names = [str(c) for c in json.loads(meta[META_FEATURES])]
             training = json.loads(meta.get(META_TRAINING, "{}"))
         except (ValueError, TypeError) as err:
             raise ModelError(f"classifier model {self.path}: bad metadata ({err})") from None
-        if names != list(FEATURE_NAMES):
+        # any of this build's features, in their order (the 17 without the spatial pair)
+        if not names or names != [n for n in FEATURE_NAMES if n in names]:
             raise ModelError(f"classifier model {self.path} expects features {names}, this "
-                             f"build computes {list(FEATURE_NAMES)}")
+                             f"build computes {list(FEATURE_NAMES)} (or some of them, in "
+                             "that order)")
+        want = feature_schema(names)
+        if meta[META_SCHEMA] != want:
+            raise ModelError(
+                f"classifier model {self.path} was trained on feature schema "
+                f"{meta[META_SCHEMA]!r}, this build computes {want!r}: retrain it with "
+                "`edge train-classifier`")
         if not classes:
             raise ModelError(f"classifier model {self.path} names no classes")
         return classes, names, training
 
     def predict_features(self, X: np.ndarray) -> np.ndarray:
-        """Class probabilities (M, n_classes) of feature rows (M, 19)."""
-        X = np.ascontiguousarray(X, dtype=np.float32).reshape(-1, len(self.feature_names))
+        """Class probabilities (M, n_classes) of feature rows: all of ``FEATURE_NAMES``
+        (M, 19), or the model's own columns (M, len(feature_names))."""
+        X = np.asarray(X)
+        if X.size == 0:
+            return np.zeros((0, len(self.classes)), np.float32)
+        X = X.reshape(1, -1) if X.ndim == 1 else X
+        width = X.shape[-1] if X.ndim == 2 else 0
+        if width == N_FEATURES and len(self._columns) != N_FEATURES:
+            X = X[:, self._columns]
+        elif width != len(self.feature_names):
+            raise ValueError(f"feature rows of width {width}: this model takes "
+                             f"{N_FEATURES} (all) or its {len(self.feature_names)}")
+        X = np.ascontiguousarray(X, dtype=np.float32)
         if X.shape[0] == 0:
             return np.zeros((0, len(self.classes)), np.float32)
         X = np.nan_to_num(X, nan=0.0, posinf=0.0, neginf=0.0)
@@ -137,7 +153,8 @@ class ClusterClassifier:
         """The most probable class of each cluster and its probability."""
         if not clusters:
             return [], []
-        X = batch_features([(c.xyz, c.intensity) for c in clusters], k=FEATURE_K)
+        X = batch_features([(c.xyz, c.intensity) for c in clusters], k=FEATURE_K,
+                           spatial=self.spatial)
         prob = self.predict_features(X)
         best = prob.argmax(axis=1)
         return ([self.classes[i] for i in best],

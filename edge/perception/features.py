@@ -60,6 +60,9 @@ FEATURE_NAMES: tuple[str, ...] = (
 )
 SPATIAL_FEATURES: tuple[str, ...] = ("moran_i", "geary_c")
 N_FEATURES = len(FEATURE_NAMES)
+# Paper 001's elimination study here (``edge bench rfe``): without Moran's I and Geary's C
+# the forest is as accurate, and extraction 13x cheaper (they need a k-d tree per cluster)
+LIGHT_FEATURES: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n not in SPATIAL_FEATURES)
 
 # Variances (m^2 for coordinates, intensity units^2) at or below this count as zero: far
 # below what a LiDAR resolves, above float32 rounding of coordinates out to about 1 km.

@@ -6,9 +6,11 @@ only runs the exported file (``edge.perception.classifier``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -130,7 +132,7 @@ def cross_validate(data: ClusterSet, folds: int = 5, seed: int = 0, jobs: int = 
 
 
 def export_onnx(forest: Any, classes: list[str], path: str | Path,
-                summary: dict[str, Any]) -> Path:
+                summary: dict[str, Any], features: Sequence[str] = FEATURE_NAMES) -> Path:
     """Write the forest as ONNX (float features in, int64 label and (M, C) probabilities out,
     no ZipMap) with class names, feature names, schema id and training summary as metadata."""
     import onnx
@@ -138,11 +140,11 @@ def export_onnx(forest: Any, classes: list[str], path: str | Path,
     from skl2onnx.common.data_types import FloatTensorType
 
     model = convert_sklearn(
-        forest, initial_types=[("features", FloatTensorType([None, len(FEATURE_NAMES)]))],
+        forest, initial_types=[("features", FloatTensorType([None, len(features)]))],
         options={id(forest): {"zipmap": False}}, target_opset={"": 17, "ai.onnx.ml": 3})
     model.doc_string = "edge LiDAR cluster classifier (paper 001 Random Forest)"
-    meta = {META_CLASSES: json.dumps(classes), META_FEATURES: json.dumps(list(FEATURE_NAMES)),
-            META_SCHEMA: feature_schema(), META_TRAINING: json.dumps(summary)}
+    meta = {META_CLASSES: json.dumps(classes), META_FEATURES: json.dumps(list(features)),
+            META_SCHEMA: feature_schema(features), META_TRAINING: json.dumps(summary)}
     del model.metadata_props[:]
     for key, value in meta.items():
         entry = model.metadata_props.add()
@@ -156,13 +158,24 @@ def export_onnx(forest: Any, classes: list[str], path: str | Path,
     return out
 
 
+def feature_columns(data: ClusterSet, features: Sequence[str]) -> ClusterSet:
+    """``data`` with only the columns of ``features`` (its X holds all of FEATURE_NAMES)."""
+    unknown = [n for n in features if n not in FEATURE_NAMES]
+    if unknown:
+        raise ValueError(f"unknown features {unknown}; known: {list(FEATURE_NAMES)}")
+    return dataclasses.replace(data, X=data.X[:, [FEATURE_NAMES.index(n) for n in features]])
+
+
 def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: int = 0,
                      jobs: int = 1, verbose: bool = True,
-                     holdout: ClusterSet | None = None) -> dict[str, Any]:
+                     holdout: ClusterSet | None = None,
+                     features: Sequence[str] = FEATURE_NAMES) -> dict[str, Any]:
     """Cross-validate, fit on everything, score the ``holdout`` set (scenarios of another
     seed, never trained on: :func:`holdout_table`), export; returns the summary stored in
-    the model."""
+    the model. ``data`` and ``holdout`` hold every feature; the model uses ``features``."""
     t0 = time.monotonic()
+    data = feature_columns(data, features)
+    holdout = feature_columns(holdout, features) if holdout is not None else None
     cv = cross_validate(data, folds, seed, jobs, verbose) if folds > 1 else None
     classes = cv["classes"] if cv else class_order(data.y)
     y = np.array([classes.index(c) for c in data.y])
@@ -171,7 +184,7 @@ def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: i
     forest = make_forest(seed, jobs).fit(data.X, y)
     summary: dict[str, Any] = {
         "hyperparameters": PAPER_RF, "clusters": len(y), "class_counts": data.counts(),
-        "dataset": data.params, "feature_k": FEATURE_K,
+        "dataset": data.params, "feature_k": FEATURE_K, "features": list(features),
         "median_points": float(np.median(data.n_points)) if len(data) else 0.0,
         "train_s": round(time.monotonic() - t0, 1)}
     if cv:
@@ -185,7 +198,7 @@ def train_and_export(data: ClusterSet, path: str | Path, folds: int = 5, seed: i
         pred = np.asarray(classes)[forest.predict(holdout.X)]
         summary["holdout"] = {"dataset": holdout.params,
                               **holdout_table(holdout.y, pred, holdout.range_m)}
-    export_onnx(forest, classes, path, summary)
+    export_onnx(forest, classes, path, summary, features)
     summary["report_text"] = cv["report_text"] if cv else ""
     summary["classes"] = classes
     return summary

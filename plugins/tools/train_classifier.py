@@ -62,7 +62,7 @@ def render_xt32(scenario: dict[str, Any], frames: int) -> list[LabelledFrame]:
 
 
 def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
-    from edge.perception.classifier import DEFAULT_MODEL
+    from edge.perception.classifier import DEFAULT_MODEL, FULL_MODEL
 
     p = subparsers.add_parser(
         "train-classifier",
@@ -72,7 +72,12 @@ def add_train_command(subparsers: Any) -> Callable[[argparse.Namespace], int]:
     p.add_argument("--frames-per-scenario", type=int, default=2,
                    help="revolutions kept per scenario (1.2 s apart)")
     p.add_argument("--seed", type=int, default=1, help="seed of the random scenarios")
-    p.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write")
+    p.add_argument("--features", choices=("light", "all"), default="light",
+                   help="light: paper 001's features without Moran's I and Geary's C (as "
+                        "accurate, 13x cheaper to extract; the shipped default); all: the 19")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"model file to write (default: {DEFAULT_MODEL.name} for light, "
+                        f"{FULL_MODEL.name} for all, in {DEFAULT_MODEL.parent})")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes for rendering and features, and for the forest")
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds")
@@ -104,7 +109,9 @@ def _previous(path: Path) -> Any:
 def run_train(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from edge.perception.classifier import DEFAULT_MODEL, FULL_MODEL
     from edge.perception.dataset import build_dataset
+    from edge.perception.features import FEATURE_NAMES, LIGHT_FEATURES
     from edge.perception.training import (
         format_holdout,
         format_report,
@@ -112,6 +119,9 @@ def run_train(args: argparse.Namespace) -> int:
         train_and_export,
     )
 
+    features = LIGHT_FEATURES if args.features == "light" else FEATURE_NAMES
+    if args.out is None:
+        args.out = DEFAULT_MODEL if args.features == "light" else FULL_MODEL
     if args.holdout_scenarios > 0 and args.holdout_seed == args.seed:
         print(f"--holdout-seed {args.holdout_seed} is the training seed: the held-out "
               "scenarios would be the training ones")
@@ -131,10 +141,11 @@ def run_train(args: argparse.Namespace) -> int:
         holdout = build_dataset(args.holdout_scenarios, args.frames_per_scenario,
                                 args.holdout_seed, render_xt32, jobs=args.jobs,
                                 min_points=args.min_points)
+    print(f"features: {len(features)} ({args.features})", flush=True)
     summary = train_and_export(data, args.out, folds=args.folds, jobs=args.jobs,
-                               holdout=holdout)
+                               holdout=holdout, features=features)
     print(format_report(summary))
-    if "holdout" in summary:
+    if "holdout" in summary and holdout is not None:
         tables = {"new": summary["holdout"]}
         if previous is not None:
             prob = previous.predict_features(holdout.X)
