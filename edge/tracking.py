@@ -69,8 +69,8 @@ _SWEEP_MAX_SHARE = 16  # candidate pairs per point beyond which _pairs takes a k
 _SHIFTS = np.array([0.0, 1.0, -1.0])  # a partial sighting's readings: centre, ends
 _EYE2, _EYE4 = np.eye(2), np.eye(4)
 # a symmetric 2x2's adjugate [[d, -b], [-b, a]]: where its entries are, and their signs
-_ADJ_ROW, _ADJ_COL, _ADJ_SIGN = np.array([[1, 0], [0, 0]]), np.array([[1, 1], [1, 0]]), \
-    np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ADJ_ROW, _ADJ_COL = np.array([[1, 0], [0, 0]]), np.array([[1, 1], [1, 0]])
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 _ONE = np.uint64(1)
 _LOW_BITS = np.array([(1 << k) - 1 for k in range(64)], np.uint64)  # [k]: the lowest k set
 _BOWRING_ITERATIONS = 3  # edge.geo.ecef_to_geodetic's
@@ -123,7 +123,7 @@ class KalmanTracker:
         self._plane: _Plane | None = None
         self._t_ns: int | None = None
         self._dt = 0.0  # of the latest scan
-        self._model_dt: tuple[float, np.ndarray, np.ndarray] | None = None  # see _model
+        self._model_dt: tuple[float, float, np.ndarray, np.ndarray] | None = None  # _model
         self._own_ne = np.zeros(2)  # the own ship in the plane at the latest scan
         self._next_id = 1
         self._classes: list[str] = []
@@ -240,16 +240,16 @@ class KalmanTracker:
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """The transition and process noise over ``dt`` (the latest pair kept: scans come
         at one rate)."""
-        if self._model_dt is None or self._model_dt[0] != dt:
+        q = self.cfg.accel_sigma_mps2 ** 2
+        if self._model_dt is None or self._model_dt[:2] != (dt, q):
             F = np.eye(4)
             F[0, 2] = F[1, 3] = dt
-            q = self.cfg.accel_sigma_mps2 ** 2
             Q = np.zeros((4, 4))
             Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
             Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
             Q[[2, 3], [2, 3]] = q * dt
-            self._model_dt = (dt, F, Q)
-        return self._model_dt[1], self._model_dt[2]
+            self._model_dt = (dt, q, F, Q)
+        return self._model_dt[2], self._model_dt[3]
 
     def _pin_static(self) -> None:
         s = self.static
