@@ -87,7 +87,7 @@ MAX_LAG_NS = 250_000_000  # rendering this far behind the clock skips frames
 class OusterSimOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    model: Literal["OS1-64", "OS1-32", "OS2-128"] = "OS1-64"
+    model: Literal["OS1-128", "OS1-64", "OS1-32", "OS2-128"] = "OS1-64"
     metadata: Path | None = Field(
         None, description="metadata JSON (flat or nested): its beams, transforms and identity")
     lidar_mode: LidarMode = "1024x10"
@@ -183,7 +183,7 @@ class OusterSim(SimDevice):
         self._surf = world.surfaces()
         # the product line the metadata names (OS-1-64, OS-2-128, ...) sets the link budget
         line = self.model.prod_line.replace("OS-", "OS")
-        line = "OS2-128" if line.startswith("OS2") else (
+        line = "OS2-128" if line.startswith("OS2") else (  # every OS1 has the OS1's budget
             "OS1-32" if line.startswith("OS1") and self.model.h <= 32 else "OS1-64")
         self.product = phys.PRODUCTS[line]
         self._alpha = phys.extinction(world.scenario.visibility_m)

@@ -35,7 +35,9 @@ METADATA_PARTS = ("sensor_info", "beam_intrinsics", "lidar_intrinsics", "imu_int
                   "lidar_data_format", "calibration_status", "config_params")
 
 # Built-in beams: OS1-64 and OS1-32 from the real sample metadata in shared/data/ouster;
-# OS2-128 a regular fan over its 22.5 deg field of view with the real unit's azimuth pattern.
+# OS2-128 a regular fan over its 22.5 deg field of view with the real unit's azimuth pattern;
+# OS1-128 a regular fan over its 45 deg (datasheet: +-22.5 deg, 0.35 deg apart) with the OS1's
+# four-column azimuth pattern.
 _OS1_64_ALT = [16.46, 15.88, 15.32, 14.8, 14.29, 13.71, 13.17, 12.63, 12.15, 11.58, 11.05,
                10.52, 10.05, 9.49, 8.95, 8.43, 7.95, 7.41, 6.88, 6.34, 5.87, 5.33, 4.8, 4.27,
                3.79, 3.26, 2.72, 2.19, 1.71, 1.18, 0.65, 0.12, -0.36, -0.9, -1.43, -1.96,
@@ -85,10 +87,14 @@ class SensorModel:
 
 
 def builtin_model(name: str) -> SensorModel:
-    """OS1-64, OS1-32 or OS2-128 with realistic beams and the SDK's default transforms."""
+    """OS1-128, OS1-64, OS1-32 or OS2-128 with realistic beams and the SDK's default
+    transforms."""
     alt: Any
     az: Any
-    if name == "OS2-128":
+    if name == "OS1-128":
+        alt, az = np.linspace(22.5, -22.5, 128), np.tile([4.23, 1.41, -1.41, -4.23], 32)
+        line, pn, n, z, imu = "OS-1-128", "840-103575-06", 15.806, 36.18, _IMU_OS1
+    elif name == "OS2-128":
         alt, az = np.linspace(10.76, -11.09, 128), np.tile([2.07, 0.69, -0.70, -2.07], 32)
         line, pn, n, z = "OS-2-128", "840-103576-06", 13.762, 78.296
         imu = (6.253, -11.775, 11.645)

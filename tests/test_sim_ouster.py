@@ -121,7 +121,8 @@ def xyz_sensor(rng_mm: np.ndarray, mid: np.ndarray, meta: dict[str, Any]) -> np.
 
 @pytest.mark.parametrize(("model", "profile", "size"), [
     ("OS1-64", "LEGACY", 12608), ("OS1-64", RNG19, 12544), ("OS2-128", "LEGACY", 24896),
-    ("OS2-128", RNG19, 24832), ("OS1-32", "LEGACY", 6464), ("OS1-32", RNG19, 6400)])
+    ("OS2-128", RNG19, 24832), ("OS1-32", "LEGACY", 6464), ("OS1-32", RNG19, 6400),
+    ("OS1-128", "LEGACY", 24896), ("OS1-128", RNG19, 24832)])
 def test_packet_sizes(model: str, profile: str, size: int) -> None:
     f = make(model=model, udp_profile_lidar=profile).render_frame(0)
     assert f.packets.shape == (64, size)
@@ -294,7 +295,8 @@ def test_targets_return_strong_the_sea_weak() -> None:
 # --- the vendor SDK as an oracle -----------------------------------------------------------------
 
 @pytest.mark.parametrize(("model", "profile", "fw"), [
-    ("OS1-64", RNG19, "v3.1.0"), ("OS1-64", "LEGACY", "v2.3.0"), ("OS2-128", RNG19, "v2.3.0")])
+    ("OS1-64", RNG19, "v3.1.0"), ("OS1-64", "LEGACY", "v2.3.0"), ("OS2-128", RNG19, "v2.3.0"),
+    ("OS1-128", RNG19, "v3.1.0")])
 def test_ouster_sdk_decodes_our_packets(tmp_path: Path, model: str, profile: str,
                                         fw: str) -> None:
     sdk = pytest.importorskip("ouster.sdk")
