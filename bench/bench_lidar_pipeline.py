@@ -6,7 +6,9 @@ The frames are real packets: the simulated Ouster OS1-64 1024x10 of the harbour 
 renders them and the Ouster driver's decoder decodes them, so the clouds are what the boat
 would see. Stages (ours): filter (range, hull, water, spray), voxel 0.2 m, SOR (k = 1.5),
 clustering (each method), detections (box fit), features (the 19 of paper 001, with and
-without Moran/Geary) and classification (the shipped Random Forest, ONNX). Peer: Open3D
+without Moran/Geary) and classification (the shipped Random Forest, ONNX); then the range
+image path (``ClusterConfig.method = "range_image"``): the image build, its clustering, the
+detections of its raw-point clusters and the whole pipeline with it. Peer: Open3D
 ``voxel_down_sample`` + ``remove_statistical_outlier`` and scikit-learn ``DBSCAN``.
 
 Writes bench/out/lidar_pipeline.json. Run: ``python bench/bench_lidar_pipeline.py``
@@ -31,15 +33,20 @@ import numpy as np  # noqa: E402
 from bench.common import cpu_model, measure, pin_one_core  # noqa: E402
 from drivers.ouster.driver import OusterDecoder, OusterOptions  # noqa: E402
 from drivers.ouster.metadata import parse_metadata  # noqa: E402
-from edge.config import ClusterConfig, LidarPerceptionConfig, VesselConfig  # noqa: E402
+from edge.config import ClusterConfig, LidarPerceptionConfig, Mount, VesselConfig  # noqa: E402
+from edge.messages import PointCloud  # noqa: E402
 from edge.perception.classifier import ClusterClassifier  # noqa: E402
-from edge.perception.clustering import cluster  # noqa: E402
+from edge.perception.clustering import cluster, range_image_labels  # noqa: E402
 from edge.perception.features import batch_features  # noqa: E402
 from edge.perception.lidar_pipeline import (  # noqa: E402
+    FIT_POINTS,
+    detect_obstacles,
     detections_from,
     merge_to_body,
+    obstacle_mask,
     segment,
 )
+from edge.perception.range_image import RangeImager  # noqa: E402
 from edge.perception.sor import sor_mask  # noqa: E402
 from edge.perception.voxel import voxel_downsample  # noqa: E402
 from edge.plugins import build_registry  # noqa: E402
@@ -51,8 +58,9 @@ VESSEL = VesselConfig(hull_box={"min": (-6.0, -2.0, -4.0), "max": (3.0, 2.0, 0.5
 BASE = LidarPerceptionConfig(min_range_m=3.0, max_range_m=200.0)
 
 
-def harbour_frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``n`` body-frame clouds of the OS1-64 harbour scenario, decoded by the driver."""
+def harbour_clouds(n: int) -> tuple[list[PointCloud], dict[str, Mount]]:
+    """``n`` sensor-frame clouds of the OS1-64 harbour scenario, decoded by the driver, and
+    the mounts that take them to the body frame."""
     registry = build_registry(load_entry_points=False)
     sim = Simulation(load_scenario("harbour_ouster"), registry.simulators, speed=0)
     dev = next(d for d in sim.devices if d.spec.sim == "ouster")
@@ -60,27 +68,36 @@ def harbour_frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     doc = metadata_document(dev.model, snap.params, snap.init_id, dev.prod_sn, dev.firmware)
     decoder = OusterDecoder("lidar_bow", parse_metadata(doc), OusterOptions(max_range_m=200.0,
                                                                              sensor_host="sim"))
-    frames = []
+    clouds: list[PointCloud] = []
     k = dev.first_frame(snap)
-    while len(frames) < n:
+    while len(clouds) < n:
         f = dev.render_frame(k, snap)
         for p, t in zip(f.packets, f.ready_ns, strict=True):
-            for cloud in decoder.feed("lidar", bytes(p), int(t)):
-                if cloud.complete:
-                    frames.append(merge_to_body([cloud], {"lidar_bow": dev.spec.mount}))
+            clouds.extend(c for c in decoder.feed("lidar", bytes(p), int(t)) if c.complete)
         k += 3  # frames 0.3 s apart: different views
-    return frames[:n]
+    return clouds[:n], {"lidar_bow": dev.spec.mount}
 
 
-def recorded_frame() -> list[tuple[np.ndarray, np.ndarray]]:
-    """The real OS-2-128 capture (one frame, ~120k points), for a dense workload."""
+def harbour_frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` body-frame clouds of the OS1-64 harbour scenario, decoded by the driver."""
+    clouds, mounts = harbour_clouds(n)
+    return [merge_to_body([c], mounts) for c in clouds]
+
+
+def recorded_clouds() -> list[PointCloud]:
+    """The real OS-2-128 capture (one frame, ~120k points, sensor frame), a dense workload."""
     from bench.common import find_data
     from drivers.ouster.driver import replay_pcap
 
     data = find_data("ouster")
     clouds = list(replay_pcap(data / "OS-2-128-U1_v2.3.0_1024x10.pcap",
                               data / "OS-2-128-U1_v2.3.0_1024x10.json"))
-    return [merge_to_body([c], {}) for c in clouds[:1]]
+    return clouds[:1]
+
+
+def recorded_frame() -> list[tuple[np.ndarray, np.ndarray]]:
+    """The real OS-2-128 capture in the body frame (its mount: none)."""
+    return [merge_to_body([c], {}) for c in recorded_clouds()]
 
 
 def stats(times: list[float]) -> dict[str, float]:
@@ -99,9 +116,15 @@ def cycling(items: list):
     return nxt
 
 
-def run_workload(frames: list[tuple[np.ndarray, np.ndarray]], seconds: float,
+WHOLE = "ours: whole pipeline (grid, default RF)"
+WHOLE_IMAGE = "ours: whole pipeline (range image, default RF)"
+PEER = "peer whole: filters + Open3D voxel/SOR + DBSCAN"
+
+
+def run_workload(clouds: list[PointCloud], mounts: dict[str, Mount], seconds: float,
                  rf: ClusterClassifier) -> dict[str, dict[str, float]]:
     res: dict[str, dict[str, float]] = {}
+    frames = [merge_to_body([c], mounts) for c in clouds]
 
     def case(name: str, fn, items: list) -> None:
         nxt = cycling(items)
@@ -142,9 +165,10 @@ def run_workload(frames: list[tuple[np.ndarray, np.ndarray]], seconds: float,
             print(f"  {name:48s} {res[name]['median_ms']:9.3f} ms")
         case("ours: RF classification of a frame's clusters", rf.predict,
              [cl for cl in clusters if cl])
-    case("ours: whole pipeline (grid, 19 features, RF)",
-         lambda f: detections_from(segment(f[0], f[1], full, VESSEL, None, StageClock()), 0,
-                                   "l", classifier=rf), frames)
+    case(WHOLE, lambda f: detections_from(segment(f[0], f[1], full, VESSEL, None,
+                                                  StageClock()), 0, "l", classifier=rf),
+         frames)
+    run_range_image(clouds, mounts, frames, seconds, rf, case)
     try:
         import open3d as o3d
         from sklearn.cluster import DBSCAN
@@ -169,17 +193,54 @@ def run_workload(frames: list[tuple[np.ndarray, np.ndarray]], seconds: float,
             if len(kept) >= 5:
                 db.fit_predict(kept)
 
-    case("peer whole: filters + Open3D voxel/SOR + DBSCAN", peer, frames)
+    case(PEER, peer, frames)
     return res
+
+
+def run_range_image(clouds: list[PointCloud], mounts: dict[str, Mount],
+                    frames: list[tuple[np.ndarray, np.ndarray]], seconds: float,
+                    rf: ClusterClassifier, case) -> None:
+    """The range-image path's stages: the image of each sensor-frame cloud, the clustering
+    on it (the filters' mask applied in the image), the detections of its raw-point
+    clusters, and the whole pipeline with it (the image, the move to the body frame, the
+    filters, the clusters, box fit, features and RF)."""
+    image_cfg = BASE.model_copy(update={"cluster": ClusterConfig(method="range_image",
+                                                                 min_points=8)})
+    imager = RangeImager()
+    images = [imager.build(c.xyz, c.channel, c.return_id) for c in clouds]
+    if any(im is None for im in images):
+        print("  range image skipped: no column count fits")
+        return
+    keeps = [obstacle_mask(x, i, BASE, VESSEL, None) for x, i in frames]
+    items = list(zip(clouds, frames, images, keeps, strict=True))
+    case("ours: range image build", lambda it: imager.build(it[0].xyz, it[0].channel,
+                                                             it[0].return_id), items)
+    case("ours: cluster range_image (filters' mask)",
+         lambda it: range_image_labels(it[2], image_cfg.cluster, it[3]), items)
+    segs = [segment(f[0], f[1], image_cfg, VESSEL, None, StageClock(), keep=k, image=im)
+            for _, f, im, k in items]
+    print(f"  range image: {np.median([len(s) for s in segs]):.0f} clusters per frame, "
+          f"{np.median([sum(c.n_points for c in s) for s in segs]):.0f} raw points in them")
+    case("ours: detections, range image (box fit)",
+         lambda sg: detections_from(sg, 0, "l", fit_points=FIT_POINTS), segs)
+    case("ours: RF classification, range image clusters", rf.predict,
+         [sg for sg in segs if sg] or [[]])
+    def whole(c: PointCloud) -> None:
+        image = imager.build(c.xyz, c.channel, c.return_id)
+        xyz, inten = merge_to_body([c], mounts)
+        detect_obstacles(xyz, inten, 0, "l", image_cfg, VESSEL, None, StageClock(),
+                         classifier=rf, image=image)
+
+    case(WHOLE_IMAGE, whole, clouds)
 
 
 def run(n_frames: int, seconds: float) -> dict[str, object]:
     rf = ClusterClassifier()
     print("workload: simulated OS1-64 1024x10, harbour scenario")
-    harbour = harbour_frames(n_frames)
-    out = {"harbour_os1_64": run_workload(harbour, seconds, rf)}
+    clouds, mounts = harbour_clouds(n_frames)
+    out = {"harbour_os1_64": run_workload(clouds, mounts, seconds, rf)}
     print("workload: recorded OS-2-128 frame (ouster-sdk sample, dense land scene)")
-    out["recorded_os2_128"] = run_workload(recorded_frame(), seconds, rf)
+    out["recorded_os2_128"] = run_workload(recorded_clouds(), {}, seconds, rf)
     return out
 
 
@@ -192,13 +253,19 @@ def main() -> int:
     t0 = time.time()
     report: dict[str, object] = {"results": run(args.frames, args.seconds)}
     for workload, res in report["results"].items():  # type: ignore[union-attr]
-        ours = res["ours: whole pipeline (grid, 19 features, RF)"]["median_ms"]
-        peer = res.get("peer whole: filters + Open3D voxel/SOR + DBSCAN", {}).get("median_ms")
+        ours = res[WHOLE]["median_ms"]
+        image = res.get(WHOLE_IMAGE, {}).get("median_ms")
+        peer = res.get(PEER, {}).get("median_ms")
         line = f"{workload}: whole pipeline {ours:.2f} ms median"
+        if image:
+            line += f", with the range image {image:.2f} ms"
         if peer:
-            line += f"; peer {peer:.2f} ms (peer/ours {peer / ours:.2f}x, without features/RF)"
+            line += f"; peer {peer:.2f} ms (peer/ours {peer / ours:.2f}x"
+            line += f", peer/range image {peer / image:.2f}x" if image else ""
+            line += ", the peer without features/RF)"
         print(line)
-    print("goal: whole pipeline < 10 ms median (paper 001: 9-12 ms with features + RF)")
+    print("goals (issue 14): 128x1024 frame < 25 ms median with classification, >= 3x the "
+          "peer; the sparse frame < 5 ms")
     report["machine"] = {"cpu": cpu_model(), "cores_visible": os.cpu_count(),
                          "pinned_core": core, "wall_s": round(time.time() - t0, 1)}
     out = REPO / "bench" / "out"

@@ -92,11 +92,15 @@ class ClusterConfig(StrictModel):
     ``min_points``. ``dbscan``: paper 001's baseline (``eps_m``, ``min_samples``).
     ``voxel_cc``: DBSCAN's rule with the same parameters, its neighbours found through
     voxels. ``pca_kmeans``: ``voxel_cc`` objects, each summarised by paper 000's
-    Algorithm 1 (``pca_segment_m``, ``pca_max_k``). The last three keep
+    Algorithm 1 (``pca_segment_m``, ``pca_max_k``). These three keep
     clusters of at least ``min_cluster_points`` raw points (paper 001: "more than 50").
+    ``range_image``: one spinning LiDAR's frame in its range image, adjacent pixels joined by
+    depth_clustering's angle criterion (``angle_deg``, ``max_gap_m``, ``gap_beams``,
+    ``bridge_px``), all raw points (no voxel grid), clusters of at least ``min_points``; on
+    merged multi-sensor clouds it falls back to ``grid``.
     """
 
-    method: Literal["grid", "dbscan", "voxel_cc", "pca_kmeans"] = "grid"
+    method: Literal["grid", "dbscan", "voxel_cc", "pca_kmeans", "range_image"] = "grid"
     cell_m: float = Field(1.0, gt=0, description="grid: cell size for connected components")
     min_points: int = Field(5, ge=1, description="grid: smallest cluster kept (raw points)")
     eps_m: float = Field(1.0, gt=0, description="dbscan, voxel_cc: neighbourhood radius")
@@ -107,6 +111,17 @@ class ClusterConfig(StrictModel):
     pca_segment_m: float = Field(10.0, gt=0, description="pca_kmeans: length along PC1 "
                                                          "each centroid stands for")
     pca_max_k: int = Field(8, ge=1, description="pca_kmeans: most centroids per object")
+    angle_deg: float = Field(10.0, gt=0, lt=90, description="range_image: adjacent points "
+                             "join when the angle at the far one between its ray and the "
+                             "near one exceeds this (depth_clustering's beta)")
+    max_gap_m: float = Field(1.0, gt=0, description="range_image: adjacent points further "
+                             "apart than this do not join...")
+    gap_beams: float = Field(2.5, ge=0, description="range_image: ...unless within this many "
+                             "ray spacings (far surfaces between sparse beams)")
+    bridge_px: int = Field(2, ge=0, le=4, description="range_image: empty pixels an edge may "
+                           "step over (dropouts, removed points)")
+    range_image_columns: int | None = Field(None, gt=0, le=8192, description="range_image: "
+                                            "azimuth columns; default: from the data")
     max_extent_m: float = Field(400.0, gt=0)
 
 

@@ -26,10 +26,18 @@ voxel grid. Methods, by ``ClusterConfig.method``:
   per 2D detection); for a whole LiDAR frame the crops are the ``voxel_cc`` objects, and
   each object gets its K-Means centroids and its principal-axis extremity
   (:func:`pca_kmeans_clusters`). Its labels are the objects'.
+- ``range_image``: one spinning LiDAR's frame in its own layout
+  (:mod:`edge.perception.range_image`), :func:`range_image_labels`: adjacent pixels
+  (up/down, left/right with the azimuth wrapping around) join when depth_clustering's angle
+  criterion holds (Bogoslavskyi and Stachniss 2016) and they are close enough; connected
+  components of those edges. O(N): a gather per neighbour, no tree, no sort. It needs the
+  image, so ``cluster()`` does not offer it: ``lidar_pipeline.segment`` runs it when it has
+  one and falls back to ``grid`` on merged multi-sensor clouds.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +46,7 @@ from scipy.sparse.csgraph import connected_components
 
 from edge.config import ClusterConfig
 from edge.perception.grid_clusters import grid_labels
+from edge.perception.range_image import RangeImage
 
 # the 13 offsets (di, dj, dk) > (0, 0, 0): each 26-neighbour pair is visited once
 _FORWARD = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -279,3 +288,137 @@ def cluster(xyz: np.ndarray, cfg: ClusterConfig, weights: np.ndarray | None = No
     if cfg.method == "pca_kmeans":
         return pca_kmeans_clusters(xyz, cfg, weights).labels
     raise ValueError(f"unknown clustering method {cfg.method!r}")
+
+
+# --- range image (depth_clustering's angle criterion) ------------------------------------------
+class _Scratch(threading.local):
+    """Work arrays of one image shape, kept between frames (per thread): whole-image
+    temporaries are large enough that fresh ones cost page faults every frame."""
+
+    shape: tuple[int, int] = (0, 0)
+    bufs: list[np.ndarray]
+    mask: list[np.ndarray]
+
+    def get(self, rows: int, cols: int, pad: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        if self.shape != (rows, cols + pad):
+            self.shape = (rows, cols + pad)
+            self.bufs = [np.empty(rows * (cols + pad), np.float32) for _ in range(6)]
+            self.mask = [np.empty(rows * cols, bool) for _ in range(4)]
+        return self.bufs, self.mask
+
+
+_SCRATCH = _Scratch()
+
+
+def joins(near: np.ndarray, far: np.ndarray, cos_a: np.ndarray | float,
+          sin_a: np.ndarray | float, angle_rad: float, max_gap_m: float, gap_beams: float,
+          out: np.ndarray, work: list[np.ndarray]) -> np.ndarray:
+    """Which pairs of ranges, their rays ``alpha`` apart, lie on one surface (into ``out``;
+    ``work``: five float32 arrays of its size or larger).
+
+    depth_clustering's test (Bogoslavskyi and Stachniss 2016): with ``d1`` the longer and
+    ``d2`` the shorter range, ``beta = atan2(d2 sin(alpha), d1 - d2 cos(alpha))`` is the
+    angle at the far point between its ray and the line to the near point: near 90 deg on a
+    surface facing the sensor, near 0 across a depth jump; a pair with ``beta > angle_rad``
+    joins (tested as a cross product, no atan2). The angle alone joins anything far enough
+    away (at 150 m two hulls 2 m apart in depth make beta 25 deg), so the pair must also be
+    within ``max_gap_m`` of each other, or within ``gap_beams`` ray spacings (``d2
+    sin(alpha)``) where the rays are that far apart (a far hull between sparse beams).
+    Empty pixels are range 0 and never join.
+    """
+    shape = near.shape
+    d1, d2, y, x, t = (w[: near.size].reshape(shape) for w in work[:5])
+    np.maximum(near, far, out=d1)
+    np.minimum(near, far, out=d2)
+    np.multiply(d2, sin_a, out=y)
+    np.multiply(d2, cos_a, out=x)
+    np.subtract(d1, x, out=x)
+    np.greater(d2, 0, out=out)
+    np.multiply(y, np.float32(np.cos(angle_rad)), out=d1)
+    np.multiply(x, np.float32(np.sin(angle_rad)), out=t)
+    out &= d1 > t  # beta > angle
+    np.multiply(y, np.float32(gap_beams), out=d1)
+    np.maximum(d1, np.float32(max_gap_m), out=d1)
+    d1 *= d1  # reach^2
+    np.multiply(x, x, out=t)
+    y *= y
+    t += y  # |a - b|^2
+    out &= t <= d1
+    return out
+
+
+def image_edges(rng: np.ndarray, row_elevation: np.ndarray, cfg: ClusterConfig
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel pairs (p, q) of a (rows, cols) range image (0: empty) that join
+    (:func:`joins`): each pixel and its right neighbour (the azimuth wraps around) and its
+    lower one. Where that neighbour is empty (a missed return, a removed point) the pixel
+    looks up to ``cfg.bridge_px`` pixels further, so a single dropout does not split a
+    hull. Whole-image array arithmetic in reused buffers: no gathers, O(rows x cols)."""
+    rows, cols = rng.shape
+    reach = cfg.bridge_px + 1
+    bufs, masks = _SCRATCH.get(rows, cols, reach)
+    wrap = bufs[5].reshape(rows, cols + reach)  # the image, its first columns again after it
+    wrap[:, :cols] = rng
+    wrap[:, cols:] = rng[:, :reach]
+    ok_buf, open_h, open_v, empty = masks
+    angle, gap, beams = np.radians(cfg.angle_deg), cfg.max_gap_m, cfg.gap_beams
+    src, dst = [], []
+    open_h.fill(True)  # still looking right: every pixel before it was empty
+    open_v.fill(True)
+    for step in range(1, reach + 1):
+        alpha = step * 2.0 * np.pi / cols
+        right = wrap[:, step:step + cols]
+        ok = joins(rng, right, np.float32(np.cos(alpha)), np.float32(np.sin(alpha)),
+                   angle, gap, beams, ok_buf.reshape(rows, cols), bufs)
+        ok &= open_h.reshape(rows, cols)
+        p = np.flatnonzero(ok)
+        src.append(p)
+        col = p % cols
+        dst.append(p - col + (col + step) % cols)
+        np.less_equal(right, 0, out=empty.reshape(rows, cols))
+        open_h &= empty
+        if step < rows:
+            m = (rows - step) * cols
+            a_v = (row_elevation[:-step] - row_elevation[step:]).astype(np.float32)[:, None]
+            below = rng[step:]
+            ok = joins(rng[:-step], below, np.cos(a_v), np.sin(a_v), angle, gap, beams,
+                       ok_buf[:m].reshape(rows - step, cols), bufs)
+            ok &= open_v[:m].reshape(rows - step, cols)
+            p = np.flatnonzero(ok)  # row-major over rows - step rows: the same pixel numbers
+            src.append(p)
+            dst.append(p + step * cols)
+            np.less_equal(below, 0, out=empty[:m].reshape(rows - step, cols))
+            open_v[:m] &= empty[:m]
+    return np.concatenate(src), np.concatenate(dst)
+
+
+def range_image_labels(image: RangeImage, cfg: ClusterConfig,
+                       keep: np.ndarray | None = None) -> np.ndarray:
+    """Cluster label per point of the image (N,), -1 for removed points, noise and
+    clusters under ``cfg.min_points`` (raw points, as ``grid``).
+
+    ``keep`` is the obstacle mask: removed points leave their pixels empty, so they break
+    adjacency. Points that share a pixel with the image's point (dual returns, see
+    :mod:`edge.perception.range_image`) take its label when their ranges agree within
+    ``cfg.max_gap_m``, else they are noise.
+    """
+    n = len(image)
+    if n == 0:
+        return np.empty(0, np.int64)
+    index = image.index(keep)
+    flat = index.reshape(-1)
+    placed = flat >= 0
+    rng = np.zeros(flat.shape, np.float32)
+    rng[placed] = image.range[flat[placed]]
+    p, q = image_edges(rng.reshape(index.shape), image.row_elevation, cfg)
+    graph = coo_matrix((np.ones(p.size, np.int8), (p, q)), shape=(flat.size, flat.size))
+    _, comp = connected_components(graph, directed=False)
+    labels = np.full(n, -1, np.int64)
+    labels[flat[placed]] = comp[placed]
+    extra = image.extras(index, keep)
+    if extra.size:
+        host = flat[image.pixel[extra]]
+        near = host >= 0
+        near[near] = np.abs(image.range[extra[near]] - image.range[host[near]]) <= cfg.max_gap_m
+        labels[extra[near]] = labels[host[near]]
+    return keep_large(labels, None, cfg.min_points)
