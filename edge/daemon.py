@@ -214,6 +214,8 @@ class Daemon:
             pipeline = Pipeline(cfg, self.strategy)
         else:
             self.strategy = getattr(pipeline, "strategy", None)
+        if hasattr(pipeline, "sectors"):  # computed only for a sink that reads them
+            pipeline.sectors = any(s.reads_sectors for s, _ in self.sinks.values())
         gnss = [n for n, s in cfg.sensors.items() if _role(s) == "gnss"]
         self._nav_source = gnss[0] if gnss else None
         self.nav = self._make_nav(self._nav_source)

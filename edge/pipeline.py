@@ -26,6 +26,8 @@ class Pipeline:
         self.ais = AisMatcher(config.raw.ais)  # AIS identity on the tracks (edge.ais_match)
         self.quality_levels = strategy.quality_levels
         self.ungeolocated = 0  # ticks whose detections could not be placed (no nav state)
+        # the LiDAR's nearest obstacle per sector, for sinks that read it (the daemon says)
+        self.sectors = True
 
     def run_tick(self, bundle: Bundle, quality: int, clock: StageClock) -> TargetReport:
         """``quality`` is the budget's cap; the strategy runs the best level at or below it
@@ -33,7 +35,7 @@ class Pipeline:
         level = self.strategy.select_level(bundle, quality)
         name = self.strategy.levels[level].name
         detections = self.strategy.process(bundle, level, clock)
-        cloud = self.strategy.obstacle_cloud()
+        cloud = self.strategy.obstacle_cloud() if self.sectors else None
         sectors = None if cloud is None else sector_ranges(cloud, bundle.t_ns)
         nav = bundle.nav
         # Dead reckoning keeps the targets: their range and bearing (TTM) stay right even

@@ -6,6 +6,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable
+from typing import ClassVar
 
 from edge.channel import Latest
 from edge.config import SinkSpec
@@ -30,7 +31,13 @@ class Sink(ABC):
     :func:`edge.target_motion.at`, and stamps its sentence or message with that instant.
     The daemon sets ``utc_now`` to its clock model's UTC (the host clock disciplined by PPS
     where there is one); the default is the host clock.
+
+    A sink that reads ``TargetReport.sectors`` (the LiDAR's nearest obstacle per 5-deg
+    sector, for an autopilot's proximity picture) says so with ``reads_sectors = True``: the
+    pipeline computes them only while some sink does (a millisecond or two a tick).
     """
+
+    reads_sectors: ClassVar[bool] = False
 
     def __init__(self, spec: SinkSpec) -> None:
         self.spec = spec

@@ -109,6 +109,8 @@ def _kind(err: OSError) -> str:
 class MavlinkSink(Sink):
     """Sends the obstacle picture to an autopilot (or a ground station) over MAVLink 2."""
 
+    reads_sectors = True  # OBSTACLE_DISTANCE holds the LiDAR's sectors
+
     def __init__(self, spec: SinkSpec) -> None:
         super().__init__(spec)
         opts = spec.options

@@ -32,7 +32,9 @@ class LidarStrategyOptions(BaseModel):
 
     coarse_voxel_scale: float = Field(2.0, ge=1.0, description="voxel growth at quality 'coarse'")
     classify: bool = Field(True, description="classify clusters with the Random Forest")
-    model: Path | None = Field(None, description="ONNX classifier; default: the shipped one")
+    model: Path | None = Field(None, description="ONNX classifier; default: the shipped one "
+                               "(17 features; edge/perception/models/lidar_rf19.onnx has all "
+                               "19 of paper 001)")
     motion_compensation: bool = Field(
         True, description="move every point to the bundle time with the own ship's poses "
                           "(when the bundle has them)")
