@@ -38,7 +38,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from bench.common import cpu_model, find_data, measure, pin_one_core  # noqa: E402
-from drivers.ouster import OusterDecoder, load_metadata, replay_pcap  # noqa: E402
+from drivers.ouster import OusterDecoder, kernels, load_metadata, replay_pcap  # noqa: E402
 from drivers.ouster.crc import crc64_xz  # noqa: E402
 from drivers.ouster.protocol import layout_for  # noqa: E402
 from edge.pcap import read_udp  # noqa: E402
@@ -72,32 +72,48 @@ def with_frame_id(payload: bytes, fid: int, legacy: bool, crc: bool) -> bytes:
     return bytes(data)
 
 
-def our_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], int, int]]:
+def bench_frames(pcap: Path, meta: Path) -> list[list[bytes]]:
+    """The capture's lidar payloads as 8 frames (frame ids 0..7), which both sides cycle
+    through, so that neither reads the same few megabytes from cache every run."""
     info = load_metadata(meta)
     lay = layout_for(info)
     lidar = [p.payload for p in read_udp(pcap) if len(p.payload) == lay.size]
-    frames = [[with_frame_id(p, fid, lay.legacy, info.fw_version is not None
-                             and info.fw_version[0] >= 3) for p in lidar] for fid in range(8)]
-    decoder = OusterDecoder("bench", info)
-    state = {"i": 0}
+    return [[with_frame_id(p, fid, lay.legacy, info.fw_version is not None
+                           and info.fw_version[0] >= 3) for p in lidar] for fid in range(8)]
+
+
+def our_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], int, int]]:
+    info = load_metadata(meta)
+    frames = bench_frames(pcap, meta)
     now = time.time_ns()
 
-    def decode() -> int:
-        batch = frames[state["i"] % 8]
-        state["i"] += 1
-        n = 0
-        for p in batch:
-            for frame in decoder.feed("lidar", p, now):
-                n += len(frame)
-        return n
+    def decoder_run(compiled: bool) -> Callable[[], int]:
+        decoder = OusterDecoder("bench", info)
+        decoder.assembler.compiled = compiled and kernels.AVAILABLE
+        state = {"i": 0}
 
+        def decode() -> int:
+            batch = frames[state["i"] % 8]
+            state["i"] += 1
+            n = 0
+            for p in batch:
+                for frame in decoder.feed("lidar", p, now):
+                    n += len(frame)
+            return n
+        return decode
+
+    decode, decode_numpy = decoder_run(True), decoder_run(False)
     points = max(decode(), decode())  # a one-packet capture emits on the next frame
+    max(decode_numpy(), decode_numpy())
 
     def from_file() -> int:
         return sum(len(f) for f in replay_pcap(pcap, info, include_partial=True))
 
-    return {"ours, packets -> frame": (decode, len(lidar), points),
-            "ours, pcap -> frame": (from_file, len(lidar), from_file())}
+    cases = {"ours, packets -> frame": (decode, len(frames[0]), points)}
+    if kernels.AVAILABLE:
+        cases["ours numpy, pkts -> frame"] = (decode_numpy, len(frames[0]), points)
+    cases["ours, pcap -> frame"] = (from_file, len(frames[0]), from_file())
+    return cases
 
 
 def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], int, int]]:
@@ -105,8 +121,16 @@ def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], i
     from ouster.sdk import pcap as opcap
 
     info = core.SensorInfo(meta.read_text())
-    packets = [pk for _, pk in opcap.PcapPacketSource(str(pcap), sensor_info=[info])]
-    lidar = [pk for pk in packets if isinstance(pk, core.LidarPacket)]
+    fmt = core.PacketFormat(info)
+    frames = []
+    for payloads in bench_frames(pcap, meta):  # the very packets our side decodes
+        frame_packets = []
+        for payload in payloads:
+            pk = core.LidarPacket(fmt)
+            pk.buf[:] = np.frombuffer(payload, dtype=np.uint8)
+            frame_packets.append(pk)
+        frames.append(frame_packets)
+    state = {"i": 0}
     xyzlut = core.XYZLut(info)
 
     def batch(source) -> object:
@@ -117,6 +141,8 @@ def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], i
         return frame
 
     def decode() -> object:
+        lidar = frames[state["i"] % 8]
+        state["i"] += 1
         frame = batch(lidar)
         return frame, xyzlut(frame)
 
@@ -134,9 +160,10 @@ def sdk_cases(pcap: Path, meta: Path) -> dict[str, tuple[Callable[[], object], i
         return xyzlut(frame)
 
     n_points = points()
-    return {"sdk, packets -> frame": (decode, len(lidar), n_points),
-            "sdk + points": (points, len(lidar), n_points),
-            "sdk, pcap -> frame": (from_file, len(lidar), n_points)}
+    n = len(frames[0])
+    return {"sdk, packets -> frame": (decode, n, n_points),
+            "sdk + points": (points, n, n_points),
+            "sdk, pcap -> frame": (from_file, n, n_points)}
 
 
 def run(seconds: float) -> dict[str, object]:
@@ -156,12 +183,17 @@ def run(seconds: float) -> dict[str, object]:
                           "packets": n_packets, "points": n_points,
                           "packets_per_s": n_packets / med, "points_per_s": n_points / med,
                           "ms_per_frame": med * 1e3}
-        for ours, theirs in (("ours, packets -> frame", "sdk, packets -> frame"),
-                             ("ours, packets -> frame", "sdk + points"),
-                             ("ours, pcap -> frame", "sdk, pcap -> frame")):
-            if theirs in rows:
-                rows[theirs]["ratio_ours_over_theirs"] = (rows[theirs]["median_s"]
-                                                          / rows[ours]["median_s"])
+        # (row that shows it, ours, theirs): the SDK rows show ours against them; the numpy
+        # row shows itself against the SDK's dense image.
+        for at, ours, theirs in (
+                ("sdk, packets -> frame", "ours, packets -> frame", "sdk, packets -> frame"),
+                ("sdk + points", "ours, packets -> frame", "sdk + points"),
+                ("sdk, pcap -> frame", "ours, pcap -> frame", "sdk, pcap -> frame"),
+                ("ours numpy, pkts -> frame", "ours numpy, pkts -> frame",
+                 "sdk, packets -> frame")):
+            if theirs in rows and ours in rows:
+                rows[at]["ratio_ours_over_theirs"] = (rows[theirs]["median_s"]
+                                                      / rows[ours]["median_s"])
         results[label] = rows
     return results
 
@@ -194,6 +226,7 @@ def main() -> int:
     except importlib.metadata.PackageNotFoundError:
         sdk_version = None
     report = {"machine": {"cpu": cpu_model(), "cores_visible": os.cpu_count(),
+                          "loadavg": os.getloadavg(), "numba": kernels.AVAILABLE,
                           "pinned_core": core, "python": platform.python_version(),
                           "numpy": np.__version__, "ouster_sdk": sdk_version,
                           "platform": platform.platform()},
@@ -201,7 +234,10 @@ def main() -> int:
     print(table(results))  # type: ignore[arg-type]
     print("\nours/sdk: the SDK's time over ours for the same frame (above 1: we are faster).")
     print("'sdk, packets -> frame' gives an (H, W, 3) image; 'sdk + points' also picks the")
-    print("valid returns and their times, as our PointCloud carries them.")
+    print("valid returns and their times, as our PointCloud carries them. 'ours' runs the")
+    print("compiled kernel when numba is installed; 'ours numpy' is the pure-numpy fallback")
+    print("(its ratio: against 'sdk, packets -> frame'). Both sides cycle through the same 8")
+    print("frames of packets.")
     out_dir = REPO / "bench" / "out"
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "ouster_decode.json").write_text(json.dumps(report, indent=2))

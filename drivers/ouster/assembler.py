@@ -17,14 +17,16 @@ from typing import Any
 
 import numpy as np
 
+from drivers.ouster import kernels
 from drivers.ouster.metadata import RNG19, SensorInfo
 from drivers.ouster.protocol import (
     FW2_PLACEHOLDER_CRC,
     PACKET_TYPE_LIDAR,
+    RANGE_MASK,
     FrameImage,
     crc64_xz,
     decode_packets,
-    frame_points,
+    frame_points_numpy,
     guess_layouts,
     layout_for,
     make_xyz_lut,
@@ -162,7 +164,8 @@ class FrameAssembler:
     def __init__(self, sensor: str, info: SensorInfo, *, counters: Counter[str] | None = None,
                  notes: dict[str, Any] | None = None, min_range_m: float = 0.0,
                  max_range_m: float = 2000.0, clock_tolerance_s: float = 86_400.0,
-                 verify_crc: bool = True, ptp_utc_offset_s: float = 37.0) -> None:
+                 verify_crc: bool = True, ptp_utc_offset_s: float = 37.0,
+                 compiled: bool | None = None) -> None:
         self.sensor = sensor
         self.info = info
         self.counters: Counter[str] = counters if counters is not None else Counter()
@@ -172,6 +175,8 @@ class FrameAssembler:
                                  utc_lead_s(info, ptp_utc_offset_s))
         self.layout = lay = layout_for(info)
         self.lut = make_xyz_lut(info)
+        # The compiled kernel when numba is installed; the numpy path is its reference.
+        self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self._min_mm = max(1, int(round(min_range_m * 1000)))
         self._max_mm = int(round(max_range_m * 1000))
         self._crc = crc_policy(info, verify_crc)
@@ -366,14 +371,26 @@ class FrameAssembler:
         have = np.frombuffer(self._have, dtype=bool)
         complete = self._n_in_window == self._n_expected
         rows = self._buf if self._n == self._packets else self._buf[have]
-        image = decode_packets(rows, self.layout, self._width, ("range", "reflectivity"))
+        if self.compiled:  # the kernel reads range and reflectivity from the packets itself
+            image = decode_packets(rows, self.layout, self._width, ())
+        else:
+            image = decode_packets(rows, self.layout, self._width, ("range", "reflectivity"))
         if image.bad_columns:
             c["columns_bad_measurement_id"] += image.bad_columns
-        pts = frame_points(image, self.lut, self._min_mm, self._max_mm)
+        if not self.compiled:
+            pts = frame_points_numpy(image, self.lut, self._min_mm, self._max_mm)
         self._check_frame(image)
         verdict = self.clock.verdict(self._last_ts, self._last_rx)
-        t_ns = pts.t_sensor_ns
-        t_ns += verdict.offset_ns
+        if self.compiled:
+            lay, lut = self.layout, self.lut
+            xyz, t_ns, intensity, channel, _ = kernels.packets_cloud_kernel(
+                rows, lay.legacy, lay.channels, lay.columns, self._width,
+                RANGE_MASK[lay.profile], self._min_mm, min(self._max_mm, 0xFFFFFFFF),
+                lut.direction, lut.offset, verdict.offset_ns)
+        else:
+            xyz, t_ns, channel = pts.xyz, pts.t_sensor_ns, pts.channel
+            t_ns += verdict.offset_ns
+            intensity = pts.reflectivity.astype(np.float32)
         stamp = int(t_ns.min()) if len(t_ns) else min(self._last_ts, _INT64_MAX) + \
             verdict.offset_ns
         fid = self._fid if self._fid is not None else 0
@@ -389,7 +406,7 @@ class FrameAssembler:
         self._have[:] = bytes(self._packets)
         self._n = self._n_in_window = 0
         return PointCloud(
-            sensor=self.sensor, stamp_ns=stamp, xyz=pts.xyz, t_ns=t_ns,
-            intensity=pts.reflectivity.astype(np.float32), channel=pts.channel,
+            sensor=self.sensor, stamp_ns=stamp, xyz=xyz, t_ns=t_ns,
+            intensity=intensity, channel=channel,
             return_id=np.zeros(len(t_ns), dtype=np.uint8), frame=Frame.SENSOR,
             time_quality=verdict.quality, frame_id=fid, complete=complete)

@@ -19,6 +19,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from drivers.ouster import kernels
 from drivers.ouster.crc import FW2_PLACEHOLDER_CRC, crc64_xz, crc64_xz_many, packet_crc_ok
 from drivers.ouster.metadata import IMU_NMEA, LEGACY, RNG19, SensorInfo
 
@@ -331,8 +332,28 @@ class Points:
 
 
 def frame_points(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
-                 max_range_mm: int = 0xFFFFFFFF) -> Points:
+                 max_range_mm: int = 0xFFFFFFFF, *, compiled: bool | None = None) -> Points:
     """Every pixel with min_range_mm <= range <= max_range_mm (and never a zero range).
+
+    Runs the compiled kernel (:mod:`drivers.ouster.kernels`) when numba is installed, else
+    (or with ``compiled=False``) :func:`frame_points_numpy`, its reference: the same arrays.
+    """
+    if compiled is None:
+        compiled = kernels.AVAILABLE
+    if not compiled:
+        return frame_points_numpy(image, lut, min_range_mm, max_range_mm)
+    got = np.flatnonzero(image.received)
+    c0, c1 = (int(got[0]), int(got[-1]) + 1) if len(got) else (0, 0)
+    lo, hi = max(min_range_mm, 1), min(max_range_mm, 0xFFFFFFFF)
+    xyz, t, refl, channel, per_column = kernels.frame_points_kernel(
+        image.fields_t["range"], image.fields_t.get("reflectivity"), image.timestamp, c0, c1,
+        lo, hi, lut.direction, lut.offset)
+    return Points(xyz, t, refl, channel, per_column)
+
+
+def frame_points_numpy(image: FrameImage, lut: XyzLut, min_range_mm: int = 1,
+                       max_range_mm: int = 0xFFFFFFFF) -> Points:
+    """:func:`frame_points` in pure numpy (the fallback and the kernel's test oracle).
 
     Points come column by column (staggered order). XYZ is computed over the span of columns
     that arrived (all of a full frame, a slice of a partial or azimuth-windowed one) in flat
