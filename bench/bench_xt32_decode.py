@@ -21,6 +21,7 @@ import platform
 import statistics
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,6 +30,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from bench.common import cpu_model, find_data, measure, pin_one_core  # noqa: E402
+from drivers.hesai_xt32 import kernels  # noqa: E402
 from drivers.hesai_xt32.calibration import Xt32Calibration  # noqa: E402
 from drivers.hesai_xt32.driver import FrameAssembler, replay_pcap  # noqa: E402
 from drivers.hesai_xt32.protocol import block_azimuths, decode_packets  # noqa: E402
@@ -64,10 +66,14 @@ def run_cases(seconds: float) -> dict[str, object]:
     everything = b"".join(payloads)
     all_points = len(decode_packets(everything, calib))
 
-    def assemble() -> None:
-        asm = FrameAssembler("bench", calib)
-        for p, t in zip(payloads, times_ns, strict=True):
-            asm.feed(p, t)
+    def assembler(compiled: bool | None) -> Callable[[], None]:
+        def assemble() -> None:
+            asm = FrameAssembler("bench", calib, compiled=compiled)
+            for p, t in zip(payloads, times_ns, strict=True):
+                asm.feed(p, t)
+        return assemble
+
+    assemble = assembler(None)
 
     asm_probe = FrameAssembler("bench", calib)
     asm_frames = [f for p, t in zip(payloads, times_ns, strict=True)
@@ -82,6 +88,14 @@ def run_cases(seconds: float) -> dict[str, object]:
             lambda: decode_packets(everything, calib), len(payloads), all_points, 4),
         "FrameAssembler.feed, packet by packet": (
             assemble, len(payloads), asm_points, len(asm_frames)),
+    }
+    if kernels.AVAILABLE:  # the same with the pure-numpy fallback
+        cases["decode one rotation, numpy path"] = (
+            lambda: decode_packets(rotation, calib, prev_azimuth=prev_az, only_turn=-2,
+                                   compiled=False), n_rot_packets, rot_points, 1)
+        cases["FrameAssembler.feed, numpy path"] = (
+            assembler(False), len(payloads), asm_points, len(asm_frames))
+    cases |= {
         "replay_pcap: file -> frames": (
             lambda: list(replay_pcap(data / "xt32_dual_4scans.pcap", calibration=calib)),
             len(payloads), asm_points, len(asm_frames)),
@@ -98,7 +112,8 @@ def run_cases(seconds: float) -> dict[str, object]:
             "x_single_line_rate": n_points / med / SINGLE_LINE_RATE,
             "x_dual_real_time": n_packets / med / DUAL_PACKET_RATE,
         }
-    return {"cases": results, "malloc_top_pad": os.environ.get("MALLOC_TOP_PAD_")}
+    return {"cases": results, "malloc_top_pad": os.environ.get("MALLOC_TOP_PAD_"),
+            "numba": kernels.AVAILABLE, "loadavg": os.getloadavg()}
 
 
 def table(results: dict[str, dict[str, float]], title: str) -> str:
@@ -147,6 +162,8 @@ def main() -> int:
         print(table(tuned, "same, with MALLOC_TOP_PAD_=64MiB"))
     print("\nx 640k pt/s: decoded points/s over the single-return line rate (640,000 points/s).")
     print("x dual rt: packets/s over the dual-return packet rate (5,000/s = 1,280,000 returns/s).")
+    print("The decode runs the compiled kernel when numba is installed (numba: "
+          f"{kernels.AVAILABLE}); the 'numpy path' rows are the pure-numpy fallback.")
     out_dir = REPO / "bench" / "out"
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "xt32_decode.json").write_text(json.dumps(report, indent=2))

@@ -69,6 +69,7 @@ class FrameAssembler:
         *,
         counters: Counter[str] | None = None,
         max_packets: int = 4000,
+        compiled: bool | None = None,
     ) -> None:
         if options is None:
             from drivers.hesai_xt32.driver import Xt32Options  # the driver module imports this one
@@ -85,6 +86,8 @@ class FrameAssembler:
         self._cut = int(round(o.cut_azimuth_deg * 100)) % FULL_TURN
         self._tolerance_s = o.clock_tolerance_s
         self._max_packets = max_packets
+        # The compiled kernel when numba is installed (None: whatever decode_packets picks).
+        self.compiled = compiled
         self._payloads: list[bytes] = []
         self._last_rx_ns = 0
         self._start_prev_az: int | None = None  # block azimuth before the buffer's first packet
@@ -167,8 +170,10 @@ class FrameAssembler:
         return frame
 
     def _emit(self, complete: bool, only_turn: int | None = -2) -> PointCloud:
+        # Every buffered packet passed inspect_packet: no second validation.
         pts = decode_packets(b"".join(self._payloads), self.calibration,
                              prev_azimuth=self._start_prev_az, only_turn=only_turn,
+                             validated=True, compiled=self.compiled,
                              **self._decode_args)  # type: ignore[arg-type]
         times = pts.packet_time_ns
         sensor_ns = int(times[-1]) if len(times) else self._last_rx_ns

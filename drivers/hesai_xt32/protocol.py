@@ -20,6 +20,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from drivers.hesai_xt32 import kernels
 from drivers.hesai_xt32.calibration import Xt32Calibration
 
 PACKET_SIZE = 1080
@@ -151,9 +152,38 @@ _FIELDS = struct.Struct("<4s2xBBxBBx" + "H128x" * N_BLOCKS + "10xB2x6BIxI")
 assert _FIELDS.size == PACKET_SIZE
 
 
+# The header bytes 0..10 (SOP, version, reserved, lasers, blocks, first block return,
+# dis_unit, return_num) that passed the checks, each with the return modes that fit its
+# return_num, and the (year, month, day, hour) bytes already converted: a sensor sends one or
+# two such headers and a new hour once an hour, so one unpack and two dict look-ups check them.
+_GOOD_HEADS: dict[bytes, frozenset[int]] = {}
+_HOURS: dict[bytes, int] = {}
+_SINGLES = _MODES - _DUALS
+# header[11], 8 azimuths, mode, utc[0:4], minute, second, µs, sequence
+_FAST = struct.Struct("<11sx" + "H128x" * (N_BLOCKS - 1) + "H128x10xB2x4sBBIxI")
+assert _FAST.size == PACKET_SIZE
+
+
 def inspect_packet(payload: bytes) -> PacketCheck:
     """Validate one packet (the scalar twin of :func:`validate_packets`) and pick its
-    first/last block azimuth and UDP sequence number."""
+    first/last block azimuth and UDP sequence number.
+
+    The common case (a header already seen valid, an hour already converted) is one unpack
+    and two dict look-ups; anything else takes the full check, which learns them.
+    """
+    if len(payload) == PACKET_SIZE:
+        f = _FAST.unpack(payload)
+        modes = _GOOD_HEADS.get(f[0])
+        hour = _HOURS.get(f[10])
+        if (modes is not None and hour is not None and f[9] in modes
+                and max(f[1:9]) < FULL_TURN and f[11] < 60 and f[12] < 61 and f[13] < 1_000_000):
+            return (None, f[1], f[8], f[14],
+                    (hour + f[11] * 60 + f[12]) * 1_000_000_000 + f[13] * 1000)
+    return _inspect_full(payload)
+
+
+def _inspect_full(payload: bytes) -> PacketCheck:
+    """:func:`inspect_packet` field by field; learns the valid headers for the fast path."""
     n = len(payload)
     if n != PACKET_SIZE:
         return ("short" if n < PACKET_SIZE else "long", 0, 0, 0, 0)
@@ -164,8 +194,14 @@ def inspect_packet(payload: bytes) -> PacketCheck:
             and max(f[5:13]) < FULL_TURN and f[20] < 1_000_000
             and (f[14] == 0 or (1 <= f[15] <= 12 and 1 <= f[16] <= 31 and f[17] < 24
                                 and f[18] < 60 and f[19] < 61))):
+        if len(_GOOD_HEADS) > 16 or len(_HOURS) > 64:  # odd packets must not grow them
+            _GOOD_HEADS.clear()
+            _HOURS.clear()
+        _GOOD_HEADS[payload[:11]] = _DUALS if f[4] == 2 else _SINGLES
         if f[14]:
-            secs = _hour_s(f[14], f[15], f[16], f[17]) + f[18] * 60 + f[19]
+            hour = _hour_s(f[14], f[15], f[16], f[17])
+            _HOURS[payload[1065:1069]] = hour
+            secs = hour + f[18] * 60 + f[19]
         else:  # year 0: bytes 2..5 are big-endian Unix seconds
             secs = f[16] << 24 | f[17] << 16 | f[18] << 8 | f[19]
         return None, f[5], f[12], f[21], secs * 1_000_000_000 + f[20] * 1000  # the common case
@@ -347,8 +383,101 @@ def decode_packets(
     prev_azimuth: int | None = None,
     only_turn: int | None = None,
     frame: Literal["frd", "native"] = "frd",
+    compiled: bool | None = None,
+    validated: bool = False,
 ) -> Xt32Points:
     """Decode many packets at once; invalid packets are skipped and reported in ``reasons``.
+
+    Runs the compiled kernel (:mod:`drivers.hesai_xt32.kernels`) when numba is installed and
+    the settings are the default ones (no firetime correction, no dual-return distance
+    threshold); otherwise, or with ``compiled=False``, :func:`decode_packets_numpy`, the
+    reference, which gives the same arrays. The arguments are those of the numpy path, plus
+    ``validated``: every packet already passed :func:`inspect_packet` (the frame assembler's
+    case), so the vectorised check is skipped.
+    """
+    if compiled is None:
+        compiled = kernels.AVAILABLE
+    if not compiled or firetime_correction or dual_return_distance_threshold_m > 0:
+        return decode_packets_numpy(
+            buf, calib, min_range_m=min_range_m, max_range_m=max_range_m,
+            dual_return_distance_threshold_m=dual_return_distance_threshold_m,
+            firetime_correction=firetime_correction, cut_azimuth_deg=cut_azimuth_deg,
+            prev_azimuth=prev_azimuth, only_turn=only_turn, frame=frame, validated=validated)
+    b8 = as_bytes(buf)
+    if validated:
+        reasons = np.zeros(len(b8), dtype=np.uint8)
+    else:
+        reasons = validate_packets(b8.view(PACKET).reshape(-1))
+        if not (reasons == 0).all():
+            b8 = b8[reasons == 0]
+    pk = b8.view(PACKET).reshape(-1)
+    n = len(pk)
+    dis = pk["dis_unit"]
+    values, inverse = np.unique(dis, return_inverse=True)
+    lims = np.array([_raw_limits(int(v), min_range_m, max_range_m) for v in values],
+                    dtype=np.int64).reshape(-1, 2)
+    lo, hi = lims[inverse, 0], lims[inverse, 1]
+    scale = (values.astype(np.float32) / np.float32(1000))[inverse]
+    dual = _MODE_DUAL[pk["return_mode"]]
+    az = pk["blocks"]["azimuth"].reshape(-1).astype(np.intp)
+    block_turn, near, near_turns, n_turns = _turns(az, calib, pk["motor_rpm"],
+                                                   cut_azimuth_deg, prev_azimuth)
+    selected = None
+    if only_turn is not None:
+        selected = only_turn if only_turn >= 0 else n_turns + 1 + only_turn
+    near_row = np.full(n * N_BLOCKS, -1, dtype=np.int32)
+    near_row[near] = np.arange(len(near), dtype=np.int32)
+    ptime = packet_times_ns(pk)
+    block_time = (ptime[:, None] + _BLOCK_TIME_NS[dual.astype(np.intp)]).reshape(-1)
+    return_id_of_block = (dual[:, None] & _ODD_BLOCK).view(np.uint8).reshape(-1)
+    xyz, t_ns, reflectivity, channel, return_id, turn = kernels.decode_kernel(
+        b8, lo, hi, scale, dual, az, block_time, return_id_of_block, block_turn, near_row,
+        near_turns, selected, _UNIT_CIRCLE, calib.horizontal, calib.sin_el, frame == "frd")
+    return Xt32Points(
+        xyz=xyz, t_ns=t_ns, reflectivity=reflectivity, channel=channel, return_id=return_id,
+        turn=turn, reasons=reasons, packet_time_ns=ptime, return_mode=pk["return_mode"].copy(),
+        motor_rpm=pk["motor_rpm"].copy(), udp_sequence=pk["udp_sequence"].copy(),
+        n_turns=n_turns, frame=frame)
+
+
+def _turns(az: npt.NDArray[np.intp], calib: Xt32Calibration, rpm: np.ndarray,
+           cut_azimuth_deg: float, prev_azimuth: int | None
+           ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.intp], npt.NDArray[np.int32], int]:
+    """Per block: its rotation index; the blocks near the cut, their per-channel rotation.
+
+    The same arithmetic as :func:`decode_packets_numpy` (no firetime correction).
+    """
+    cut = int(round(cut_azimuth_deg * 100)) % FULL_TURN
+    rel = (az - cut) % FULL_TURN
+    first = rel[:1] if prev_azimuth is None else np.array([(prev_azimuth - cut) % FULL_TURN])
+    crossings = np.cumsum(np.diff(rel, prepend=first) < -FULL_TURN // 2)
+    n_turns = int(crossings[-1]) if len(crossings) else 0
+    offset = calib.azimuth_offset_deg
+    fire = np.zeros(N_CHANNELS)
+    reach = float(offset.max()) + float(fire.max()) * float(rpm.max(initial=0))
+    near = np.flatnonzero((rel / 100 + min(float(offset.min()), 0.0) < 0)
+                          | (rel / 100 + max(reach, 0.0) >= 360))
+    unwrapped = (rel[near] + FULL_TURN * crossings[near]) / 100
+    near_az = unwrapped[:, None] + offset + fire * rpm[near >> 3][:, None]
+    near_turns = np.floor(near_az / 360).astype(np.int32)
+    return crossings.astype(np.int32), near, near_turns, n_turns
+
+
+def decode_packets_numpy(
+    buf: bytes | bytearray | memoryview | np.ndarray,
+    calib: Xt32Calibration,
+    *,
+    min_range_m: float = DEFAULT_MIN_RANGE_M,
+    max_range_m: float = DEFAULT_MAX_RANGE_M,
+    dual_return_distance_threshold_m: float = 0.0,
+    firetime_correction: bool = False,
+    cut_azimuth_deg: float = 0.0,
+    prev_azimuth: int | None = None,
+    only_turn: int | None = None,
+    frame: Literal["frd", "native"] = "frd",
+    validated: bool = False,
+) -> Xt32Points:
+    """:func:`decode_packets` in pure numpy (the fallback and the kernel's test oracle).
 
     ``turn`` counts, for each point, the crossings of the cut azimuth before it in this
     batch: a rotation is the set of points sharing a turn. Like nebula, the cut applies to each
@@ -359,10 +488,12 @@ def decode_packets(
     indexing (-1 is the open rotation after the last crossing, -2 the last completed one).
     """
     b8 = as_bytes(buf)
-    reasons = validate_packets(b8.view(PACKET).reshape(-1))
-    ok = reasons == 0
-    if not ok.all():
-        b8 = b8[ok]
+    if validated:
+        reasons = np.zeros(len(b8), dtype=np.uint8)
+    else:
+        reasons = validate_packets(b8.view(PACKET).reshape(-1))
+        if not (reasons == 0).all():
+            b8 = b8[reasons == 0]
     pk = b8.view(PACKET).reshape(-1)
     n = len(pk)
     ws = _SCRATCH
