@@ -127,7 +127,9 @@ def main() -> int:
     cfg = TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3, confirm_frames=5)
     from plugins.tools.tracker_baseline import NearestTracker
 
+    imm = cfg.model_copy(update={"motion_model": "imm"})
     contenders = {"kalman (edge.tracking)": lambda: KalmanTracker(cfg),
+                  "kalman imm (cv + 2 turns)": lambda: KalmanTracker(imm),
                   "alpha-beta (before)": lambda: NearestTracker(cfg),
                   "filterpy per track": lambda: FilterpyTracker(cfg)}
     rows: dict[str, dict[str, Any]] = {}

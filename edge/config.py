@@ -201,6 +201,21 @@ class TrackerConfig(StrictModel):
     fragment_m: float = Field(8.0, ge=0, description="a new detection this near a track is part of it")
     accel_sigma_mps2: float = Field(0.1, gt=0, description="process noise: the white "
                                     "acceleration (1 sigma) of the constant-velocity model")
+    motion_model: Literal["cv", "imm"] = Field("imm", description="cv: one constant-velocity "
+                                               "filter per track; imm: an interacting "
+                                               "multiple model of it and two coordinated "
+                                               "turns (to port and starboard at "
+                                               "imm_turn_rate_deg_s)")
+    imm_turn_rate_deg_s: float = Field(4.0, gt=0, le=30, description="imm: the turn models' "
+                                       "rate (a boat's turn at its helm's usual rate; the "
+                                       "mix covers rates between)")
+    imm_turn_accel_sigma_mps2: float = Field(0.15, gt=0, description="imm: the turn models' "
+                                             "white acceleration (the turn rate is not "
+                                             "exactly theirs)")
+    imm_mode_time_s: float = Field(30.0, gt=0, description="imm: the mean time a target "
+                                   "keeps one motion (turning or holding its course)")
+    imm_turn_prior: float = Field(0.1, gt=0, lt=1, description="imm: a new track's "
+                                  "probability of turning (either way)")
     lidar_sigma_m: float = Field(1.0, gt=0, description="1 sigma of a LiDAR-grade detection's "
                                  "centre (cluster centres jitter as the view changes)...")
     size_sigma_share: float = Field(0.1, ge=0, description="...or this share of its length if "

@@ -74,7 +74,7 @@ def test_a_short_run_scores_both_trackers_on_the_same_detections(tmp_path):
     frame = World(parse_scenario({k: v for k, v in spec.items() if k != "name"}),
                   fs.START_NS).frame
     results = bt.evaluate([stream], [frame])
-    assert set(results) == {"kalman", "alpha-beta (before)"}
+    assert set(results) == {"kalman", "kalman cv", "alpha-beta (before)"}  # imm: the default
     assert results["kalman"]["recall_150m"] > 0.3
     assert "speed p95" in bt.format_table(results)
 

@@ -218,7 +218,7 @@ def test_the_filter_is_filterpys_kalman_filter():
     from filterpy.common import Q_continuous_white_noise
     from filterpy.kalman import KalmanFilter
 
-    cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, huber_k=1e6)
+    cfg = TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2, huber_k=1e6, motion_model="cv")
     tr = KalmanTracker(cfg)
     rng = np.random.default_rng(2)
     truth = np.array([80.0, -30.0])
@@ -249,6 +249,85 @@ def test_the_filter_is_filterpys_kalman_filter():
     (target,) = out
     assert target.speed_mps == pytest.approx(2.5, abs=0.3)
     assert target.vel_cov == pytest.approx((kf.P[2, 2], kf.P[2, 3], kf.P[3, 3]))
+
+
+def test_the_imm_is_filterpys_imm_estimator():
+    """With ``motion_model: imm``, one LiDAR track's mixed state, covariance and model
+    probabilities scan by scan equal filterpy's IMMEstimator over three KalmanFilters (the
+    constant-velocity model and coordinated turns either way at the configured rate) with
+    the same transition probabilities, on a boat that runs straight, turns, and runs again."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import IMMEstimator, KalmanFilter
+
+    from edge.tracking import _ct
+
+    cfg = TrackerConfig(gate_m=1e3, gate_chi2=1e9, max_age_s=2, confirm_hits=2, huber_k=1e6,
+                        motion_model="imm", imm_turn_accel_sigma_mps2=0.3, imm_mode_time_s=10.0)
+    tr = KalmanTracker(cfg)
+    dt, w = 0.1, math.radians(cfg.imm_turn_rate_deg_s)
+    models = []
+    for rate, accel in ((0.0, cfg.accel_sigma_mps2), (w, cfg.imm_turn_accel_sigma_mps2),
+                        (-w, cfg.imm_turn_accel_sigma_mps2)):
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+        kf.R = np.eye(2) * cfg.lidar_sigma_m ** 2
+        kf.F = _ct(dt, rate) if rate else np.array(
+            [[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+        kf.Q = Q_continuous_white_noise(2, dt, accel ** 2, block_size=2, order_by_dim=False)
+        models.append(kf)
+    leave = 1.0 - math.exp(-dt / cfg.imm_mode_time_s)
+    M = np.full((3, 3), leave / 2)
+    np.fill_diagonal(M, 1.0 - leave)
+    rng = np.random.default_rng(4)
+    pos, course, speed = np.array([60.0, -20.0]), 0.3, 4.0
+    imm = None
+    for k in range(120):
+        turn = math.radians(8.0) if 40 <= k < 80 else 0.0  # 8 deg/s to starboard for 4 s
+        course += turn * dt
+        pos = pos + speed * dt * np.array([math.cos(course), math.sin(course)])
+        meas = pos + rng.normal(0.0, 0.3, 2)
+        out = tr.update(k * 100_000_000, OWN, [det(*meas)])
+        if imm is None:
+            for kf in models:
+                kf.x = np.array([*meas, 0.0, 0.0])
+                kf.P = np.diag([kf.R[0, 0], kf.R[1, 1], cfg.init_speed_sigma_mps ** 2,
+                                cfg.init_speed_sigma_mps ** 2])
+            p = cfg.imm_turn_prior
+            imm = IMMEstimator(models, np.array([1 - p, p / 2, p / 2]), M)
+        else:
+            imm.predict()
+            imm.update(meas)
+        assert np.allclose(tr.x[0], imm.x, atol=1e-6), (k, tr.x[0], imm.x)
+        assert np.allclose(tr.P[0], imm.P, atol=1e-8), k
+        assert np.allclose(tr.mu[0], imm.mu, atol=1e-9), (k, tr.mu[0], imm.mu)
+        if k == 75:  # deep in the turn to starboard: that model leads
+            assert int(np.argmax(tr.mu[0])) == 1, tr.mu[0]
+    (target,) = out
+    assert target.speed_mps == pytest.approx(speed, abs=0.3)
+    assert math.degrees(target.course_rad) == pytest.approx(math.degrees(course) % 360, abs=5)
+
+
+def test_the_imm_follows_a_turn_the_constant_velocity_filter_lags():
+    """A boat turning 90 deg at 6 deg/s: during the turn the IMM's course stays within a few
+    degrees of the truth, the constant-velocity filter's falls well behind."""
+    rng = np.random.default_rng(5)
+    errors: dict[str, list[float]] = {"cv": [], "imm": []}
+    for model in errors:
+        tr = KalmanTracker(TrackerConfig(gate_m=8, max_age_s=2, confirm_hits=2,
+                                         motion_model=model))
+        pos, course = np.array([80.0, 0.0]), 0.0
+        for k in range(300):
+            if 150 <= k < 300 and course < math.pi / 2:
+                course = min(course + math.radians(6.0) * 0.1, math.pi / 2)
+            pos = pos + 5.0 * 0.1 * np.array([math.cos(course), math.sin(course)])
+            out = tr.update(k * 100_000_000, OWN, [det(*(pos + rng.normal(0, 0.5, 2)))])
+            if 160 <= k < 300 and course < math.pi / 2 and out:
+                err = (math.degrees(out[0].course_rad - course) + 180) % 360 - 180
+                errors[model].append(abs(err))
+    assert len(errors["imm"]) > 50
+    assert np.percentile(errors["imm"], 95) < 8.0, np.percentile(errors["imm"], 95)
+    print({m: round(float(np.percentile(e, 95)), 1) for m, e in errors.items()})
+    assert np.percentile(errors["cv"], 95) > 2 * np.percentile(errors["imm"], 95)
 
 
 def test_the_fast_target_is_the_constructors():

@@ -397,8 +397,11 @@ def trackers(overrides: dict[str, Any] | None = None) -> dict[str, Callable[[], 
 
     base = edge_config("lidar", _NO_CALIBRATION)["tracker"]
     cfg = TrackerConfig(**{**base, **(overrides or {})})
-    return {"kalman": lambda: KalmanTracker(cfg), "alpha-beta (before)": lambda: NearestTracker(
-        TrackerConfig(**base))}
+    # the configured motion model, and the other beside it
+    other = cfg.model_copy(update={"motion_model": "imm" if cfg.motion_model == "cv" else "cv"})
+    return {"kalman": lambda: KalmanTracker(cfg),
+            f"kalman {other.motion_model}": lambda: KalmanTracker(other),
+            "alpha-beta (before)": lambda: NearestTracker(TrackerConfig(**base))}
 
 
 def evaluate(streams: list[DetectionStream], worlds: list[Any],
