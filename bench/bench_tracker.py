@@ -6,7 +6,8 @@ seen as a second, 4 m piece of their hull (what LiDAR clusters do; no new tracks
 tracks, 300 detections, the issue's case); case ``clutter``, 100 detections at random places
 (each starts a tentative track that M-of-N drops: about 500 tracks). The update after 30
 scans is timed, from the same state each time. Contenders on the same
-detections: the Kalman tracker (edge/tracking.py), the alpha-beta tracker it replaced
+detections: the Kalman tracker (edge/tracking.py) with the constant-velocity model and with
+the IMM (its default: three models per track), the alpha-beta tracker it replaced
 (plugins/tools/tracker_baseline.py), and filterpy's KalmanFilter (one object per track,
 predict + update in a Python loop, with the same dense gating and scipy's assignment):
 what "use filterpy if a benchmark shows it is fast enough for 200 tracks" measures.
@@ -127,9 +128,10 @@ def main() -> int:
     cfg = TrackerConfig(gate_m=8.0, max_age_s=3.0, confirm_hits=3, confirm_frames=5)
     from plugins.tools.tracker_baseline import NearestTracker
 
+    cv = cfg.model_copy(update={"motion_model": "cv"})
     imm = cfg.model_copy(update={"motion_model": "imm"})
-    contenders = {"kalman (edge.tracking)": lambda: KalmanTracker(cfg),
-                  "kalman imm (cv + 2 turns)": lambda: KalmanTracker(imm),
+    contenders = {"kalman cv": lambda: KalmanTracker(cv),
+                  "kalman imm (default)": lambda: KalmanTracker(imm),
                   "alpha-beta (before)": lambda: NearestTracker(cfg),
                   "filterpy per track": lambda: FilterpyTracker(cfg)}
     rows: dict[str, dict[str, Any]] = {}
@@ -150,14 +152,15 @@ def main() -> int:
     print(f"tracker update, {N_TRACKS} boats + {N_CLUTTER} more detections, after "
           f"{WARM_SCANS} scans; {cpu_model()}, core {core}")
     print(f"{'case':<11}{'tracker':<26}{'median ms':>11}{'p90 ms':>9}{'tracks':>8}"
-          f"{'x kalman':>10}")
+          f"{'x kalman cv':>12}")
     for r in rows.values():
-        ref = rows[f"{r['case']}: kalman (edge.tracking)"]["median_ms"]
+        ref = rows[f"{r['case']}: kalman cv"]["median_ms"]
         print(f"{r['case']:<11}{r['tracker']:<26}{r['median_ms']:>11.2f}{r['p90_ms']:>9.2f}"
-              f"{r['tracks_before']:>8}{r['median_ms'] / ref:>10.1f}")
-    ref = rows["fragments: kalman (edge.tracking)"]["median_ms"]
-    print(f"goal (200 tracks, 300 detections): under 2 ms -> "
-          f"{'met' if ref < 2.0 else 'NOT met'} ({ref:.2f} ms)")
+              f"{r['tracks_before']:>8}{r['median_ms'] / ref:>12.1f}")
+    for name in ("kalman cv", "kalman imm (default)"):
+        ms = rows[f"fragments: {name}"]["median_ms"]
+        print(f"goal (200 tracks, 300 detections): under 2 ms -> {name}: "
+              f"{'met' if ms < 2.0 else 'NOT met'} ({ms:.2f} ms)")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "tracker.json").write_text(json.dumps(
         {"cpu": cpu_model(), "core": core, "rows": rows}, indent=1))
