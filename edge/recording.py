@@ -179,9 +179,10 @@ class Recorder:
             if len(self._queue) == 1:
                 self._wake.notify()
 
-    def note_tick(self, t_ns: int, quality: str, missing: Iterable[str]) -> None:
+    def note_tick(self, t_ns: int, quality: str, missing: Iterable[str],
+                  made_ns: int | None = None) -> None:
         """Queue the record of one tick (``edge.tick_plan``); never blocks, drops when full."""
-        payload = tick_plan.encode(t_ns, quality, missing)
+        payload = tick_plan.encode(t_ns, quality, missing, made_ns)
         with self._lock:
             if self._closed or self._queued_bytes + len(payload) > self.queue_bytes:
                 self.counters["ticks_dropped"] += 1

@@ -22,6 +22,7 @@ the recorded world at the (recorded) instant each sentence leaves.
 from __future__ import annotations
 
 import asyncio
+import heapq
 import json
 import logging
 import time
@@ -345,7 +346,21 @@ class ReplaySource:
         c = self.counters
         anchor: tuple[int, float] | None = None  # (recorded ns, loop time) of the pacing origin
         last_ns = 0
+        plan = self.plan()
+        # a frame whose live tick made its bundle later than the frame came (a loaded daemon)
+        # waits until every packet received by then is in: its GNSS fixes, its images
+        held: list[tuple[int, int, EdgeMessage, Publish]] = []
+
+        async def release(upto: int | None) -> None:
+            while held and (upto is None or held[0][0] < upto):
+                _, _, msg, publish = heapq.heappop(held)
+                publish(msg)
+                if settle is not None and self.speed is None:
+                    await settle()
+
         for i, pkt in enumerate(self.packets(drivers)):
+            if held:
+                await release(pkt.rx_ns)
             decoder = decoders.get(pkt.sensor)
             if decoder is None:
                 c["skipped_unknown_sensor" if pkt.sensor not in drivers else "skipped"] += 1
@@ -370,14 +385,22 @@ class ReplaySource:
             cloud = False
             for msg in msgs:
                 c["messages"] += 1
-                cloud = cloud or isinstance(msg, PointCloud)
                 if self.on_message is not None:
                     self.on_message(msg)
                 publish = publishers.get(pkt.sensor)
-                if publish is not None:
-                    publish(msg)
+                if publish is None:
+                    continue
+                tick = plan.get(msg.stamp_ns) if plan is not None and isinstance(
+                    msg, PointCloud) else None
+                if tick is not None and tick.made_ns is not None and tick.made_ns > pkt.rx_ns:
+                    c["frames_held"] += 1
+                    heapq.heappush(held, (tick.made_ns, c["frames_held"], msg, publish))
+                    continue
+                cloud = cloud or isinstance(msg, PointCloud)
+                publish(msg)
             if cloud and settle is not None and self.speed is None:
                 await settle()
+        await release(None)
         if settle is not None:
             await settle()
         self.done = True

@@ -212,7 +212,8 @@ class Scheduler:
     ran (``TargetReport.level``, chosen by the strategy from the sensors present) is recorded;
     a change is counted and logged once, with what was missing, never per tick.
 
-    ``on_tick(t_ns, quality, missing)`` hears what each tick did (the recorder keeps it);
+    ``on_tick(t_ns, quality, missing, made_ns)`` hears what each tick did (the recorder
+    keeps it; ``made_ns``: host UTC when the bundle was made, what it could hold);
     with a ``plan`` (``edge.tick_plan``, a replay of such a recording) the ticks do the same:
     a frame the plan's span holds but the plan does not is skipped, a planned one runs at its
     recorded quality with its recorded sensors missing.
@@ -242,7 +243,7 @@ class Scheduler:
         ring: int = 32,
         monotonic: Callable[[], float] = time.monotonic,
         timer: Callable[[], float] = time.perf_counter,
-        on_tick: Callable[[int, str, tuple[str, ...]], None] | None = None,
+        on_tick: Callable[[int, str, tuple[str, ...], int], None] | None = None,
         plan: TickPlan | None = None,
     ) -> None:
         self._on_tick = on_tick
@@ -445,6 +446,7 @@ class Scheduler:
         clock = StageClock()
         self._busy_since = self._mono()
         try:
+            made_ns = time.time_ns()
             bundle = self._bundle(trig, planned)
             report, cost = await loop.run_in_executor(self._executor, self._timed, bundle, q,
                                                       clock)
@@ -478,7 +480,7 @@ class Scheduler:
         self._adapt()
         if self._on_tick is not None:
             try:
-                self._on_tick(bundle.t_ns, self.levels[q], bundle.missing)
+                self._on_tick(bundle.t_ns, self.levels[q], bundle.missing, made_ns)
             except Exception:  # the recorder's bug must not stop the ticks
                 self.counters["on_tick_errors"] += 1
                 if self.counters["on_tick_errors"] == 1:

@@ -23,6 +23,14 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def free_tcp_port() -> int:
+    """A TCP port nothing listens on or connects from now (a simulator's HTTP server): the
+    UDP space says nothing of the TCP one, where clients' ephemeral ports live."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 @pytest.fixture
 def udp_port() -> int:
     return free_udp_port()

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from plugins.tools.feed_score import load_truth, parse_feed, score
-from tests.conftest import free_udp_port
+from tests.conftest import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.integration
 
@@ -54,7 +54,8 @@ def _world(lidar_dev: dict, att_dev: dict | None, gnss_port: int) -> dict:
 
 def setup(tmp: Path, source: str) -> tuple[Path, Path, int, str]:
     """(scenario, daemon config, NMEA port, the attitude sensor's name)."""
-    lp, ap, gp, out, att_port, http = (free_udp_port() for _ in range(6))
+    lp, ap, gp, out, att_port = (free_udp_port() for _ in range(5))
+    http = free_tcp_port()  # the Ouster's HTTP API
     mount = {"x": 2.0, "z": -2.5}
     if source == "ouster_imu":
         lidar_dev = {"name": "lidar", "sim": "ouster", "model": "OS1-64", "lidar_mode": "1024x10",

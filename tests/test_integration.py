@@ -25,7 +25,7 @@ import pytest
 import yaml
 
 from edge.geo import range_bearing
-from tests.conftest import free_udp_port
+from tests.conftest import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.integration
 
@@ -44,7 +44,7 @@ class Harness:
         self.speed = speed
         self.lidar_port, self.gnss_port, self.nmea_port, self.aux_port = (
             free_udp_port() for _ in range(4))
-        http_port = free_udp_port()  # a free number; TCP and UDP ports are separate spaces
+        http_port = free_tcp_port()  # the Ouster's HTTP API
         scen = yaml.safe_load(SCENARIO.read_text())
         cfg = yaml.safe_load(DEMO_CONFIG.read_text())
         mount = cfg["sensors"]["lidar_bow"]["mount"]
@@ -69,7 +69,7 @@ class Harness:
                      "lidar_listen": f"127.0.0.1:{self.lidar_port}",
                      "imu_listen": f"127.0.0.1:{self.aux_port}"}
         # the demo configuration's bow camera, served by a simulated one on a free port
-        camera_port = self.camera_port = free_udp_port()
+        camera_port = self.camera_port = free_tcp_port()
         camera = {**cfg["sensors"]["camera_bow"],
                   "url": f"http://127.0.0.1:{camera_port}/stream"}
         scen["devices"] = [d for d in scen["devices"] if d["sim"] != "camera"] + [{

@@ -103,7 +103,8 @@ def test_tick_records_ride_beside_the_packets_and_read_back_as_a_plan(tmp_path):
         rec.tap(*p)
         if i % 100 == 99:  # a tick after every hundred packets, across the rotations
             k = i // 100
-            rec.note_tick(p.rx_ns, "full" if k % 2 else "coarse", [] if k % 3 == 2 else ["gnss"])
+            rec.note_tick(p.rx_ns, "full" if k % 2 else "coarse", [] if k % 3 == 2 else ["gnss"],
+                          p.rx_ns + 5)
     rec.close()
     assert rec.counters["ticks"] == 30
     assert rec.counters["messages"] == 3000
@@ -115,8 +116,8 @@ def test_tick_records_ride_beside_the_packets_and_read_back_as_a_plan(tmp_path):
     plan = read_plan(rec.files)
     assert plan is not None
     assert len(plan) == 30
-    assert plan.get(pkts[199].rx_ns) == ("full", ("gnss",))
-    assert plan.get(pkts[299].rx_ns) == ("coarse", ())
+    assert plan.get(pkts[199].rx_ns) == ("full", ("gnss",), pkts[199].rx_ns + 5)
+    assert plan.get(pkts[299].rx_ns) == ("coarse", (), pkts[299].rx_ns + 5)
     assert plan.skips(pkts[150].rx_ns)
     assert plan.skips(pkts[50].rx_ns)
     assert not plan.skips(pkts[2999].rx_ns + 1)  # after the last record: the replay's call

@@ -35,7 +35,6 @@ from edge.replay import (
     config_from_recording,
     expand,
     read_mcap,
-    read_plan,
     stream_ports,
 )
 from edge.strategy import StageClock
@@ -499,16 +498,17 @@ def test_simulated_boat_recorded_then_replayed_finds_the_same_targets(tmp_path):
     cut = tmp_path / "cut.mcap"
     at = int(rng.integers(3 * len(data) // 4, len(data)))
     cut.write_bytes(data[:at])
-    part = replay(str(cut), out="cut.jsonl")
-    whole = replay(str(files[0]), out="first.jsonl")
+    # decided afresh (--replan: every frame, full quality), a replay is a function of the
+    # packets: the cut one's reports are the whole recording's up to the cut, every one
+    # (the live ticks' records may not have reached the first file yet)
+    replan = replay(str(rec_dir), "--replan", out="replan.jsonl")
+    assert "recorded ticks" not in said[-1], said[-1]
+    part = replay(str(cut), "--replan", out="cut.jsonl")
+    whole = replay(str(files[0]), "--replan", out="first.jsonl")
     assert 1 <= len(part) <= len(whole), f"cut at byte {at} of {len(data)}"
-    # every report up to the last tick recorded before the cut, the same (the frames after
-    # it, whose records the cut lost, are the replay's own to tick)
-    plan = read_plan([cut])
-    assert plan is not None, f"cut at byte {at} of {len(data)}"
-    planned = [t for t in part if t <= plan.last_ns]
-    assert planned == [t for t in sorted(again) if t <= plan.last_ns], f"cut at byte {at}"
-    assert all(part[t] == again[t] for t in planned)
+    order = sorted(replan)
+    assert list(part) == order[:len(part)], f"cut at byte {at} of {len(data)}"
+    assert all(part[t] == replan[t] for t in part)  # every report up to the cut, the same
 
 
 OUSTER = ["OS-1-32-G_v2.1.1_1024x10", "OS-2-128-U1_v2.3.0_1024x10",

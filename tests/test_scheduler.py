@@ -462,7 +462,7 @@ def test_ticks_are_told_and_a_recorded_plan_is_followed():
     budget says (a replay on an idle desk doing what the loaded boat did)."""
     from edge.tick_plan import PlannedTick, TickPlan
 
-    told: list[tuple[int, str, tuple[str, ...]]] = []
+    told: list[tuple[int, str, tuple[str, ...], int]] = []
     plan = TickPlan({T0 + 100 * MS: PlannedTick("half", ("port",)),
                      T0 + 300 * MS: PlannedTick("full", ()),
                      T0 + 400 * MS: PlannedTick("no such level", ())})
@@ -498,6 +498,7 @@ def test_ticks_are_told_and_a_recorded_plan_is_followed():
     assert bundles[1].missing == ("port",)
     assert "port" not in bundles[1].clouds
     assert bundles[6].missing == ("gnss", "port")  # its own health (port out of sync)
-    assert [(t - T0) // (100 * MS) for t, _, _ in told] == ticked
-    assert told[0][1:] == ("half", ("port",))
-    assert {q for _, q, _ in told} <= set(pipe.quality_levels)
+    assert [(t - T0) // (100 * MS) for t, *_ in told] == ticked
+    assert told[0][1:3] == ("half", ("port",))
+    assert {q for _, q, *_ in told} <= set(pipe.quality_levels)
+    assert all(made > 0 for *_, made in told)  # host UTC when each bundle was made
