@@ -1,14 +1,8 @@
 """Multi-target tracker: a Kalman filter per track, vectorised over tracks.
 
 The motion model (``motion_model``) is a constant-velocity filter, or (the default) an
-interacting multiple model of it and two coordinated turns, to starboard and to port at
-``imm_turn_rate_deg_s``, all on the same state: each scan mixes the models' estimates by
-their transition probabilities (a target keeps one motion ``imm_mode_time_s`` on average),
-predicts each, updates each with the same measurement and weighs them by their likelihoods
-(Blom and Bar-Shalom's IMM; filterpy's ``IMMEstimator`` is the test's oracle). ``x`` and
-``P`` are always the models' mix, so everything below reads one estimate. A fixed-rate turn
-pair, not an estimated turn rate, keeps every model linear: a turn between the rates is a mix
-of a turn model and the straight one.
+interacting multiple model of it and two coordinated turns (:mod:`edge.imm`). ``x`` and
+``P`` are always the models' mix, so everything below reads one estimate.
 
 Each scan (one tracker update per tick) predicts every track to the scan's time, gates the
 detections on the Mahalanobis distance of their innovation, assigns them optimally
@@ -59,6 +53,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from edge import imm
 from edge.config import TrackerConfig
 from edge.geo import WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F, geodetic_to_ecef
 from edge.messages import NavState, Target
@@ -109,34 +104,6 @@ _NUMERIC = attrgetter("lat_deg", "lon_deg", "sigma_m", "length_m", "width_m", "o
 _N_NUMERIC = 8
 _CLASS_NAME, _SOURCE = attrgetter("class_name"), attrgetter("source")
 _SOURCE_INDEX = {s: i for i, s in enumerate(_SOURCES)}
-
-
-N_MODELS = 3  # the IMM's: constant velocity, a turn to starboard, a turn to port
-
-
-def _cv(dt: float, accel_sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Constant velocity over ``dt``: the transition and the white-acceleration noise."""
-    q = accel_sigma ** 2
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    Q = np.zeros((4, 4))
-    Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
-    Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
-    Q[[2, 3], [2, 3]] = q * dt
-    return F, Q
-
-
-def _ct(dt: float, rate: float) -> np.ndarray:
-    """A coordinated turn at ``rate`` rad/s (positive to starboard: the course grows) over
-    ``dt``, on (north, east, v_north, v_east): the velocity turns by rate * dt, the position
-    follows the arc."""
-    a = rate * dt
-    s, c = math.sin(a), math.cos(a)
-    F = np.eye(4)
-    F[0, 2], F[0, 3] = s / rate, -(1.0 - c) / rate
-    F[1, 2], F[1, 3] = (1.0 - c) / rate, s / rate
-    F[2, 2], F[2, 3], F[3, 2], F[3, 3] = c, -s, s, c
-    return F
 
 
 def _inv2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,9 +158,9 @@ class KalmanTracker:
         self.n_points = np.zeros(n, np.int64)
         self.votes = np.zeros((n, len(self._classes)))
         if self._imm:  # per motion model (cv, turn to starboard, to port): x and P are their mix
-            self.xm = np.zeros((n, N_MODELS, 4))
-            self.Pm = np.zeros((n, N_MODELS, 4, 4))
-            self.mu = np.zeros((n, N_MODELS))
+            self.xm = np.zeros((n, imm.N_MODELS, 4))
+            self.Pm = np.zeros((n, imm.N_MODELS, 4, 4))
+            self.mu = np.zeros((n, imm.N_MODELS))
 
     _ARRAYS = ("x", "P", "ids", "numbers", "hist", "frames", "hits", "confirmed", "seen_ns",
                "length", "width", "axis", "static", "source", "n_points", "votes")
@@ -293,56 +260,22 @@ class KalmanTracker:
         at one rate)."""
         q = self.cfg.accel_sigma_mps2 ** 2
         if self._model_dt is None or self._model_dt[:2] != (dt, q):
-            F = np.eye(4)
-            F[0, 2] = F[1, 3] = dt
-            Q = np.zeros((4, 4))
-            Q[[0, 1], [0, 1]] = q * dt ** 3 / 3
-            Q[[0, 1, 2, 3], [2, 3, 0, 1]] = q * dt ** 2 / 2
-            Q[[2, 3], [2, 3]] = q * dt
-            self._model_dt = (dt, q, F, Q)
+            self._model_dt = (dt, q, *imm.cv_model(dt, self.cfg.accel_sigma_mps2))
         return self._model_dt[2], self._model_dt[3]
 
     def _imm_model(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The models' transitions and process noises (M, 4, 4) and the model transition
-        probabilities [i, j] (from i to j) over ``dt`` (the latest kept)."""
+        """:func:`edge.imm.models` over ``dt`` (the latest kept: scans come at one rate)."""
         cfg = self.cfg
         if self._imm_dt is None or self._imm_dt[0] != dt:
-            F = np.empty((N_MODELS, 4, 4))
-            Q = np.empty((N_MODELS, 4, 4))
-            F[0], Q[0] = _cv(dt, cfg.accel_sigma_mps2)
-            w = math.radians(cfg.imm_turn_rate_deg_s)
-            for m, rate in ((1, w), (2, -w)):
-                F[m] = _ct(dt, rate)
-                Q[m] = _cv(dt, cfg.imm_turn_accel_sigma_mps2)[1]
-            leave = 1.0 - math.exp(-dt / cfg.imm_mode_time_s)
-            pi = np.full((N_MODELS, N_MODELS), leave / (N_MODELS - 1))
-            np.fill_diagonal(pi, 1.0 - leave)
-            self._imm_dt = (dt, F, Q, pi)
+            self._imm_dt = (dt, *imm.models(dt, cfg.accel_sigma_mps2,
+                                            math.radians(cfg.imm_turn_rate_deg_s),
+                                            cfg.imm_turn_accel_sigma_mps2, cfg.imm_mode_time_s))
         return self._imm_dt[1], self._imm_dt[2], self._imm_dt[3]
 
     def _imm_predict(self, dt: float) -> None:
-        """IMM mixing (each model starts from the mix its predecessors give it), then each
-        model's prediction; x and P become the models' mix."""
-        F, Q, pi = self._imm_model(dt)
-        mu, xm, Pm = self.mu, self.xm, self.Pm
-        c = mu @ pi  # (n, M): the predicted model probabilities
-        w = mu[:, :, None] * pi[None] / np.maximum(c[:, None, :], 1e-300)  # [n, i, j]
-        x0 = np.einsum("nij,nik->njk", w, xm)
-        d = xm[:, :, None, :] - x0[:, None, :, :]  # [n, i, j]: model i from mix j
-        P0 = (np.einsum("nij,nikl->njkl", w, Pm)
-              + np.einsum("nij,nijk,nijl->njkl", w, d, d))
-        self.xm = np.einsum("jkl,njl->njk", F, x0)
-        self.Pm = F @ P0 @ F.transpose(0, 2, 1) + Q
-        self.mu = c
-        self._imm_mix(slice(None))
-
-    def _imm_mix(self, r: np.ndarray | slice) -> None:
-        """x and P of rows ``r`` from their models (the moment-matched mixture)."""
-        mu, xm = self.mu[r], self.xm[r]
-        x = np.einsum("nj,njk->nk", mu, xm)
-        d = xm - x[:, None, :]
-        self.x[r] = x
-        self.P[r] = np.einsum("nj,njkl->nkl", mu, self.Pm[r] + d[..., :, None] * d[..., None, :])
+        """Every track's models mixed and predicted; x and P their mixture."""
+        self.mu, self.xm, self.Pm = imm.predict(self.mu, self.xm, self.Pm, *self._imm_model(dt))
+        self.x, self.P = imm.mix(self.mu, self.xm, self.Pm)
 
     def _pin_static(self) -> None:
         s = self.static
@@ -522,35 +455,23 @@ class KalmanTracker:
 
     def _imm_correct(self, rows: np.ndarray, cols: np.ndarray, y: np.ndarray, S: np.ndarray,
                      d2: np.ndarray, dets: dict[str, np.ndarray]) -> None:
-        """Each model's Kalman update with the same measurement (as referenced, with the same
-        covariance and bounded influence as the single filter's), the model probabilities
-        from their likelihoods, and the mix."""
+        """Each model updated with the same measurement as the single filter takes it (as
+        referenced, the same covariance, the camera rule, bounded influence), the model
+        probabilities from their likelihoods, x and P their mixture."""
         cfg = self.cfg
-        Rm = S - self.P[rows, :2, :2]  # the measurement's covariance, partial sightings included
+        R = S - self.P[rows, :2, :2]  # the measurement's covariance, partial sightings included
         z = self.x[rows, :2] + y
-        xm, Pm = self.xm[rows], self.Pm[rows]  # (K, M, 4), (K, M, 4, 4)
-        ym = z[:, None, :] - xm[:, :, :2]
-        Sinv, det = _inv2(Pm[:, :, :2, :2] + Rm[:, None])
-        K = Pm[:, :, :, :2] @ Sinv  # (K, M, 4, 2)
         cam = dets["camera"][cols]
+        across = None
         if cam.any():  # a camera-only range says nothing of the motion along its sight line
             n = np.stack([-dets["los"][cols, 1], dets["los"][cols, 0]], axis=1)
-            proj = n[:, :, None] * n[:, None, :]
-            K[cam, :, 2:, :] = proj[cam][:, None] @ K[cam, :, 2:, :]
+            across = np.where(cam[:, None, None], n[:, :, None] * n[:, None, :], np.nan)
         d = np.sqrt(d2)
         scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
-        xm = xm + np.einsum("kmij,kmj->kmi", K, ym * scale[:, None, None])
-        IKH = np.empty_like(Pm)
-        IKH[..., 2:] = _EYE4[:, 2:]
-        np.subtract(_EYE4[:, :2], K, out=IKH[..., :2])
-        Pm = IKH @ Pm @ IKH.swapaxes(-1, -2) + K @ Rm[:, None] @ K.swapaxes(-1, -2)
-        q = np.einsum("kmi,kmij,kmj->km", ym, Sinv, ym)
-        like = np.exp(-0.5 * (q - q.min(axis=1, keepdims=True))) / np.sqrt(det)
-        mu = self.mu[rows] * like
-        total = mu.sum(axis=1, keepdims=True)
-        mu = np.where(total > 0, mu / np.where(total > 0, total, 1.0), self.mu[rows])
-        self.xm[rows], self.Pm[rows], self.mu[rows] = xm, Pm, mu
-        self._imm_mix(rows)
+        mu, xm, Pm = imm.update(self.mu[rows], self.xm[rows], self.Pm[rows], z, R, scale,
+                                across)
+        self.mu[rows], self.xm[rows], self.Pm[rows] = mu, xm, Pm
+        self.x[rows], self.P[rows] = imm.mix(mu, xm, Pm)
 
     def _absorb(self, rows: np.ndarray, cols: np.ndarray, dets: dict[str, np.ndarray],
                 t_ns: int) -> None:

@@ -259,7 +259,7 @@ def test_the_imm_is_filterpys_imm_estimator():
     from filterpy.common import Q_continuous_white_noise
     from filterpy.kalman import IMMEstimator, KalmanFilter
 
-    from edge.tracking import _ct
+    from edge.imm import ct_transition
 
     cfg = TrackerConfig(gate_m=1e3, gate_chi2=1e9, max_age_s=2, confirm_hits=2, huber_k=1e6,
                         motion_model="imm", imm_turn_accel_sigma_mps2=0.3, imm_mode_time_s=10.0)
@@ -271,7 +271,7 @@ def test_the_imm_is_filterpys_imm_estimator():
         kf = KalmanFilter(dim_x=4, dim_z=2)
         kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
         kf.R = np.eye(2) * cfg.lidar_sigma_m ** 2
-        kf.F = _ct(dt, rate) if rate else np.array(
+        kf.F = ct_transition(dt, rate) if rate else np.array(
             [[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
         kf.Q = Q_continuous_white_noise(2, dt, accel ** 2, block_size=2, order_by_dim=False)
         models.append(kf)
