@@ -1,4 +1,4 @@
-"""Benchmark: the LiDAR pipeline per stage on a 64 x 1024 harbour frame, against the same
+"""Benchmark: the LiDAR pipeline per stage on harbour frames (64 and 128 x 1024), against the same
 pipeline built from Open3D (voxel grid + statistical outlier removal) and scikit-learn
 DBSCAN, in the same run, on one core.
 
@@ -58,11 +58,13 @@ VESSEL = VesselConfig(hull_box={"min": (-6.0, -2.0, -4.0), "max": (3.0, 2.0, 0.5
 BASE = LidarPerceptionConfig(min_range_m=3.0, max_range_m=200.0)
 
 
-def harbour_clouds(n: int) -> tuple[list[PointCloud], dict[str, Mount]]:
-    """``n`` sensor-frame clouds of the OS1-64 harbour scenario, decoded by the driver, and
-    the mounts that take them to the body frame."""
+def harbour_clouds(n: int, scenario: str = "harbour_ouster"
+                   ) -> tuple[list[PointCloud], dict[str, Mount]]:
+    """``n`` sensor-frame clouds of a harbour scenario's Ouster (the OS1-64 harbour, or
+    ``harbour_dense``'s OS1-128), decoded by the driver, and the mounts that take them to
+    the body frame."""
     registry = build_registry(load_entry_points=False)
-    sim = Simulation(load_scenario("harbour_ouster"), registry.simulators, speed=0)
+    sim = Simulation(load_scenario(scenario), registry.simulators, speed=0)
     dev = next(d for d in sim.devices if d.spec.sim == "ouster")
     snap = dev.snapshot()
     doc = metadata_document(dev.model, snap.params, snap.init_id, dev.prod_sn, dev.firmware)
@@ -239,6 +241,10 @@ def run(n_frames: int, seconds: float) -> dict[str, object]:
     print("workload: simulated OS1-64 1024x10, harbour scenario")
     clouds, mounts = harbour_clouds(n_frames)
     out = {"harbour_os1_64": run_workload(clouds, mounts, seconds, rf)}
+    print("workload: simulated OS1-128 1024x10, harbour_dense scenario (quays, cranes, "
+          "pontoons, moored boats, a ship alongside)")
+    clouds, mounts = harbour_clouds(max(2, n_frames // 2), "harbour_dense")
+    out["harbour_dense_os1_128"] = run_workload(clouds, mounts, seconds, rf)
     print("workload: recorded OS-2-128 frame (ouster-sdk sample, dense land scene)")
     out["recorded_os2_128"] = run_workload(recorded_clouds(), {}, seconds, rf)
     return out
