@@ -55,8 +55,8 @@ from scipy.spatial import cKDTree
 
 from edge import imm
 from edge.config import TrackerConfig
-from edge.geo import WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F, geodetic_to_ecef
 from edge.messages import NavState, Target
+from edge.tangent_plane import TangentPlane
 from edge.target_motion import cpa_tcpa, velocity_ne
 
 _NS = 1e-9
@@ -78,7 +78,6 @@ _ADJ_ROW, _ADJ_COL = np.array([[1, 0], [0, 0]]), np.array([[1, 1], [1, 0]])
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 _ONE = np.uint64(1)
 _LOW_BITS = np.array([(1 << k) - 1 for k in range(64)], np.uint64)  # [k]: the lowest k set
-_BOWRING_ITERATIONS = 3  # edge.geo.ecef_to_geodetic's
 _COV_ROW, _COV_COL = np.array([0, 0, 1, 2, 2, 3]), np.array([0, 1, 1, 2, 3, 3])  # pos, vel
 _POS, _VEL, _ALL4 = np.arange(2), np.arange(2, 4), np.arange(4)  # state indices
 
@@ -125,7 +124,7 @@ class KalmanTracker:
     def __init__(self, cfg: TrackerConfig) -> None:
         self.cfg = cfg
         self._anchor: tuple[float, float] | None = None
-        self._plane: _Plane | None = None
+        self._plane: TangentPlane | None = None
         self._t_ns: int | None = None
         self._dt = 0.0  # of the latest scan
         self._model_dt: tuple[float, float, np.ndarray, np.ndarray] | None = None  # _model
@@ -207,12 +206,12 @@ class KalmanTracker:
         ``REANCHOR_M`` (the tracks' positions carried over exactly)."""
         if self._plane is None:
             self._anchor = (own.lat_deg, own.lon_deg)
-            self._plane = _Plane(own.lat_deg, own.lon_deg)
+            self._plane = TangentPlane(own.lat_deg, own.lon_deg)
         own_ne = self._plane.point(own.lat_deg, own.lon_deg)
         if float(np.hypot(*own_ne)) > REANCHOR_M:
             lat, lon = self._to_geodetic(self.x[:, :2])
             self._anchor = (own.lat_deg, own.lon_deg)
-            self._plane = _Plane(own.lat_deg, own.lon_deg)
+            self._plane = TangentPlane(own.lat_deg, own.lon_deg)
             if len(self.x):
                 moved = self._to_plane(lat, lon) - self.x[:, :2]
                 self.x[:, :2] += moved
@@ -427,51 +426,36 @@ class KalmanTracker:
                  Sinv: np.ndarray, d2: np.ndarray, dets: dict[str, np.ndarray], t_ns: int
                  ) -> None:
         """Kalman update of the matched tracks (Joseph form: the gain is not always the
-        optimal one, see the camera rule in the module docstring)."""
+        optimal one, see the camera rule in the module docstring); with the IMM, each of a
+        track's models takes the same measurement (:func:`edge.imm.update`)."""
         cfg = self.cfg
-        if self._imm:
-            self._imm_correct(rows, cols, y, S, d2, dets)
-            self._absorb(rows, cols, dets, t_ns)
-            self._pin_static()
-            return
-        r = _every(rows, len(self.x))
-        P = self.P[r]
-        K = P[:, :, :2] @ Sinv  # (K, 4, 2)
+        d = np.sqrt(d2)
+        scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
         cam = dets["camera"][cols]
+        proj = None
         if cam.any():  # a camera-only range says nothing of the motion along its sight line
             n = np.stack([-dets["los"][cols, 1], dets["los"][cols, 0]], axis=1)
             proj = n[:, :, None] * n[:, None, :]
-            K[cam, 2:, :] = proj[cam] @ K[cam, 2:, :]
-        d = np.sqrt(d2)
-        scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
-        self.x[r] += np.einsum("kij,kj->ki", K, y * scale[:, None])
-        IKH = np.empty_like(P)
-        IKH[:, :, 2:] = _EYE4[:, 2:]
-        np.subtract(_EYE4[:, :2], K, out=IKH[:, :, :2])
+        r = _every(rows, len(self.x))
+        P = self.P[r]
         Rm = S - P[:, :2, :2]  # the measurement's covariance, partial sightings included
-        self.P[r] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
+        if self._imm:
+            across = None if proj is None else np.where(cam[:, None, None], proj, np.nan)
+            mu, xm, Pm = imm.update(self.mu[rows], self.xm[rows], self.Pm[rows],
+                                    self.x[rows, :2] + y, Rm, scale, across)
+            self.mu[rows], self.xm[rows], self.Pm[rows] = mu, xm, Pm
+            self.x[rows], self.P[rows] = imm.mix(mu, xm, Pm)
+        else:
+            K = P[:, :, :2] @ Sinv  # (K, 4, 2)
+            if proj is not None:
+                K[cam, 2:, :] = proj[cam] @ K[cam, 2:, :]
+            self.x[r] += np.einsum("kij,kj->ki", K, y * scale[:, None])
+            IKH = np.empty_like(P)
+            IKH[:, :, 2:] = _EYE4[:, 2:]
+            np.subtract(_EYE4[:, :2], K, out=IKH[:, :, :2])
+            self.P[r] = IKH @ P @ IKH.transpose(0, 2, 1) + K @ Rm @ K.transpose(0, 2, 1)
         self._absorb(rows, cols, dets, t_ns)
         self._pin_static()
-
-    def _imm_correct(self, rows: np.ndarray, cols: np.ndarray, y: np.ndarray, S: np.ndarray,
-                     d2: np.ndarray, dets: dict[str, np.ndarray]) -> None:
-        """Each model updated with the same measurement as the single filter takes it (as
-        referenced, the same covariance, the camera rule, bounded influence), the model
-        probabilities from their likelihoods, x and P their mixture."""
-        cfg = self.cfg
-        R = S - self.P[rows, :2, :2]  # the measurement's covariance, partial sightings included
-        z = self.x[rows, :2] + y
-        cam = dets["camera"][cols]
-        across = None
-        if cam.any():  # a camera-only range says nothing of the motion along its sight line
-            n = np.stack([-dets["los"][cols, 1], dets["los"][cols, 0]], axis=1)
-            across = np.where(cam[:, None, None], n[:, :, None] * n[:, None, :], np.nan)
-        d = np.sqrt(d2)
-        scale = np.where(d > cfg.huber_k, cfg.huber_k / np.maximum(d, 1e-12), 1.0)
-        mu, xm, Pm = imm.update(self.mu[rows], self.xm[rows], self.Pm[rows], z, R, scale,
-                                across)
-        self.mu[rows], self.xm[rows], self.Pm[rows] = mu, xm, Pm
-        self.x[rows], self.P[rows] = imm.mix(mu, xm, Pm)
 
     def _absorb(self, rows: np.ndarray, cols: np.ndarray, dets: dict[str, np.ndarray],
                 t_ns: int) -> None:
@@ -696,60 +680,6 @@ def _targets_from(t_ns: int, rows: Iterable[tuple]) -> list[Target]:  # type: ig
         put(t, "__dict__", d)
         out.append(t)
     return out
-
-
-class _Plane:
-    """The tangent plane at an anchor: WGS84 <-> (north, east) metres, exact (through
-    ECEF), with the anchor's ECEF position and rotation computed once."""
-
-    def __init__(self, lat_deg: float, lon_deg: float) -> None:
-        self.lat, self.lon = lat_deg, lon_deg
-        la, lo = math.radians(lat_deg), math.radians(lon_deg)
-        sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
-        self.rot = np.array([[-sla * clo, -sla * slo, cla], [-slo, clo, 0.0]])  # N, E rows
-        self.ecef0 = geodetic_to_ecef(lat_deg, lon_deg, 0.0).reshape(3)
-
-    def to_plane(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-        """``geodetic_to_ecef``'s arithmetic at height 0, bit for bit (the test suite
-        checks), in a third of its numpy calls."""
-        la, lo = np.radians(lat), np.radians(lon)
-        slat = np.sin(la)
-        n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * slat * slat)
-        nc = n * np.cos(la)
-        e = np.empty((len(la), 3))
-        np.multiply(nc, np.cos(lo), out=e[:, 0])
-        np.multiply(nc, np.sin(lo), out=e[:, 1])
-        np.multiply(n * (1.0 - WGS84_E2), slat, out=e[:, 2])
-        e -= self.ecef0
-        out: np.ndarray = e @ self.rot.T
-        return out
-
-    def point(self, lat_deg: float, lon_deg: float) -> np.ndarray:
-        """One point, without numpy's per-call overhead."""
-        la, lo = math.radians(lat_deg), math.radians(lon_deg)
-        sla = math.sin(la)
-        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sla * sla)
-        e = (n * math.cos(la) * math.cos(lo) - self.ecef0[0],
-             n * math.cos(la) * math.sin(lo) - self.ecef0[1],
-             n * (1.0 - WGS84_E2) * sla - self.ecef0[2])
-        r = self.rot
-        return np.array([r[0, 0] * e[0] + r[0, 1] * e[1] + r[0, 2] * e[2],
-                         r[1, 0] * e[0] + r[1, 1] * e[1]])
-
-    def to_geodetic(self, ne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``ecef_to_geodetic``'s Bowring iterations, bit for bit (the test suite checks),
-        without the height and the last iteration's unused reduced latitude."""
-        ecef = ne @ self.rot + self.ecef0
-        x, y, z = ecef[:, 0], ecef[:, 1], ecef[:, 2]
-        p = np.hypot(x, y)
-        lon = np.arctan2(y, x)
-        beta = np.arctan2(z, (1.0 - WGS84_F) * p)
-        for k in range(_BOWRING_ITERATIONS):
-            sb, cb = np.sin(beta), np.cos(beta)
-            lat = np.arctan2(z + WGS84_EP2 * WGS84_B * sb ** 3, p - WGS84_E2 * WGS84_A * cb ** 3)
-            if k + 1 < _BOWRING_ITERATIONS:
-                beta = np.arctan2((1.0 - WGS84_F) * np.sin(lat), np.cos(lat))
-        return np.degrees(lat), np.degrees(lon)
 
 
 def _pairs(a: np.ndarray, b: np.ndarray, radius: np.ndarray

@@ -402,10 +402,10 @@ def test_range_and_bearing_from_the_plane_are_the_geodetic_ones():
 
     rng = np.random.default_rng(0)
     for lat0 in (10.0, 45.0, 63.44, -50.0):
-        from edge.tracking import _Plane
+        from edge.tangent_plane import TangentPlane
 
         tr = KalmanTracker(TrackerConfig())
-        tr._anchor, tr._plane = (lat0, 10.0), _Plane(lat0, 10.0)
+        tr._anchor, tr._plane = (lat0, 10.0), TangentPlane(lat0, 10.0)
         for _ in range(50):
             o = rng.uniform(-1900, 1900, 2)
             la, lo, _ = ned_to_geodetic(np.array([[o[0], o[1], 0.0]]), lat0, 10.0, 0.0)
@@ -474,13 +474,13 @@ def test_candidate_pairs_are_every_pair_within_reach_sweep_or_tree(layout, monke
 
 
 def test_the_planes_conversions_are_edge_geos_bit_for_bit():
-    """_Plane's own arithmetic (fewer numpy calls) is edge.geo's, exactly."""
+    """TangentPlane's own arithmetic (fewer numpy calls) is edge.geo's, exactly."""
     from edge.geo import ecef_to_geodetic, geodetic_to_ecef
-    from edge.tracking import _Plane
+    from edge.tangent_plane import TangentPlane
 
     rng = np.random.default_rng(5)
     for lat0, lon0 in [(63.44, 10.40), (-33.9, 151.2), (0.0, -179.9), (89.9, 45.0)]:
-        plane = _Plane(lat0, lon0)
+        plane = TangentPlane(lat0, lon0)
         ne = rng.uniform(-3000, 3000, (300, 2))
         ecef = ne @ plane.rot + plane.ecef0
         la, lo, _ = ecef_to_geodetic(ecef[:, 0], ecef[:, 1], ecef[:, 2])
